@@ -1,0 +1,1 @@
+"""PhysGaia-Env: live PhysGaia scenes as Gymnasium environments (see README)."""

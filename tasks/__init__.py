@@ -1,0 +1,1 @@
+"""Benchmark tasks and metrics (imported as ``physgaia_env.tasks``)."""

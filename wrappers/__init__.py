@@ -1,0 +1,1 @@
+"""Gymnasium wrappers for PhysGaia envs (imported as ``physgaia_env.wrappers``)."""
