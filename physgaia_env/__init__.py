@@ -1,1 +1,26 @@
-"""PhysGaia-Env: live PhysGaia scenes as Gymnasium environments (see README)."""
+"""PhysGaia-Env: live PhysGaia scenes as Gymnasium environments.
+
+Importing the package only registers the env ids (``PhysGaia/<Scene>-v0``) with Gymnasium, by
+entry-point string: no Taichi or MuJoCo import happens until an env is made::
+
+    import gymnasium as gym
+    import physgaia_env
+    gym.register_envs(physgaia_env)
+    env = gym.make("PhysGaia/JellyParty-v0", quality="draft", width=160, height=180)
+
+Only scenes that are implemented end to end are registered (`physgaia_env.scenes.SCENES`).
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .scenes import SCENES
+
+__version__ = "0.1.0"
+ENV_IDS = tuple(f"PhysGaia/{name}-v0" for name in SCENES)
+
+for _name in SCENES:
+    _id = f"PhysGaia/{_name}-v0"
+    if _id not in registry:
+        register(id=_id, entry_point="physgaia_env.env:PhysGaiaEnv", kwargs={"scene": _name})
+
+__all__ = ["ENV_IDS", "SCENES", "__version__"]

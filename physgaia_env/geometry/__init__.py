@@ -1,1 +1,51 @@
-"""geometry."""
+"""Geometry for PhysGaia-Env scenes: signed-distance shapes, the procedural cow, and sampling.
+
+Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
+at y = 0.
+
+* ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
+  ``Box``, ``Cylinder``, ``Capsule``, ``HalfSpace``, ``BowlShell``) and their
+  combinations (``Union``, smooth with ``blend``; ``Transformed`` to place a
+  shape in the world), each with ``sdf``, ``bounds`` and ``mesh``.
+* ``rotation``: rotation matrices from Euler angles, quaternions, directions.
+* ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
+  per-point part labels (for per-part muscle actuation) and Holstein colours.
+* ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
+  and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
+"""
+
+from physgaia_env.geometry.cow import Cow, make_cow
+from physgaia_env.geometry.rotation import rotation_between, rotation_from_euler_deg, rotation_from_quaternion
+from physgaia_env.geometry.sampling import grid_sdf, sample_volume
+from physgaia_env.geometry.shapes import (
+    BowlShell,
+    Box,
+    Capsule,
+    Cylinder,
+    Ellipsoid,
+    HalfSpace,
+    Shape,
+    Sphere,
+    Transformed,
+    Union,
+)
+
+__all__ = [
+    "BowlShell",
+    "Box",
+    "Capsule",
+    "Cow",
+    "Cylinder",
+    "Ellipsoid",
+    "HalfSpace",
+    "Shape",
+    "Sphere",
+    "Transformed",
+    "Union",
+    "grid_sdf",
+    "make_cow",
+    "rotation_between",
+    "rotation_from_euler_deg",
+    "rotation_from_quaternion",
+    "sample_volume",
+]

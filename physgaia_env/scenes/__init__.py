@@ -1,1 +1,48 @@
-"""scenes."""
+"""PhysGaia scenes, one module per scene: ``default_config()`` and ``build(config) -> Scene``.
+
+`SCENES` maps the scene name (the env id is ``PhysGaia/<name>-v0``) to its module path, so
+listing scenes imports nothing heavy; `load_scene` builds one with config overrides applied.
+Only scenes that are implemented end to end are listed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from ..config import SceneConfig
+
+
+@dataclass(frozen=True)
+class SceneEntry:
+    module: str
+    release_name: str  # folder name in the public PhysGaia release
+    materials: tuple[str, ...]
+    solvers: tuple[str, ...]
+    coverage: str  # camera rig: "360" or "180"
+
+
+SCENES: dict[str, SceneEntry] = {
+    "JellyParty": SceneEntry("physgaia_env.scenes.jelly_party", "falling_jelly", ("elastic",), ("mpm",), "360"),
+    "BouncingBalls": SceneEntry("physgaia_env.scenes.bouncing_balls", "bouncing_balls", ("elastic",), ("mpm",), "360"),
+    "Cow": SceneEntry("physgaia_env.scenes.cow", "cow", ("elastic",), ("mpm",), "180"),
+    "Pancake": SceneEntry("physgaia_env.scenes.pancake", "pancake", ("viscous", "chunky"), ("mpm",), "360"),
+}
+
+
+def scene_module(name: str):
+    """The module of scene `name` (raises KeyError with the valid names)."""
+    if name not in SCENES:
+        raise KeyError(f"unknown PhysGaia scene {name!r}; available: {sorted(SCENES)}")
+    return importlib.import_module(SCENES[name].module)
+
+
+def default_config(name: str) -> SceneConfig:
+    return scene_module(name).default_config()
+
+
+def load_scene(name: str, config_overrides: Mapping[str, Any] | None = None):
+    """Build scene `name` with its locked default config and `config_overrides` applied."""
+    module = scene_module(name)
+    return module.build(module.default_config().replace(config_overrides))

@@ -1,0 +1,189 @@
+"""Typed, validated material parameters with SI units.
+
+A material says *what* a body is made of; the solver that simulates it is derived from its type
+(`Material.solver`), so a scene that contains only MPM materials allocates only the MPM solver.
+Every parameter has a unit in its name and a documented valid range; an invalid value raises
+`ParameterError` naming the material, the field, the value and the range.
+
+Implemented (MPM, ``physgaia_env.solvers.mpm``):
+
+- `ElasticMaterial`   jelly, elastic balls, the cow: fixed-corotated hyperelasticity driven by
+  Young's modulus E and Poisson's ratio nu, with optional Kelvin-Voigt viscosity.
+- `ViscousMaterial`   honey: a weakly compressible Newtonian fluid. E and nu set the bulk
+  modulus K = E / (3 (1 - 2 nu)); the shear resistance is the viscosity alone.
+- `ChunkyMaterial`    the pancakes: fixed-corotated elastoplasticity with singular-value
+  clamping (Stomakhin et al. 2013, no hardening): elastic for small strains, permanently
+  dented or torn into chunks beyond the critical compression / stretch.
+
+The paper's constitutive model is sigma = sigma_elastic + sigma_viscous with
+sigma_viscous = 2 mu (D - tr(D)/3 I) + zeta tr(D) I; `shear_viscosity_pa_s` is its mu and
+`bulk_viscosity_pa_s` its zeta.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar, Mapping
+
+
+class ParameterError(ValueError):
+    """A physical parameter is outside its valid range, or names an unknown field."""
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """Valid closed range and unit of one material parameter."""
+
+    unit: str
+    low: float
+    high: float
+    scale: bool  # True for positive scale parameters (compared in log space by the metrics)
+    description: str
+
+
+def _check(owner: str, field: str, value: Any, spec: ParameterSpec) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{owner}.{field} must be a number in [{spec.low:g}, {spec.high:g}] {spec.unit}, got {value!r}") from None
+    if not math.isfinite(number) or not spec.low <= number <= spec.high:
+        raise ParameterError(
+            f"{owner}.{field} = {number!r} is outside its valid range [{spec.low:g}, {spec.high:g}] {spec.unit} "
+            f"({spec.description}); choose a value inside it"
+        )
+    if spec.scale and number <= 0.0:
+        raise ParameterError(f"{owner}.{field} = {number!r} must be > 0 {spec.unit} ({spec.description})")
+    return number
+
+
+_E = ParameterSpec("Pa", 0.0, 1e12, True, "Young's modulus, > 0")
+_NU = ParameterSpec("1", 0.0, 0.5, False, "Poisson's ratio; 0.5 is incompressible")
+_RHO = ParameterSpec("kg/m^3", 0.0, 1e5, True, "mass density, > 0")
+_ETA = ParameterSpec("Pa s", 0.0, 1e6, False, "dynamic viscosity, >= 0")
+_STRAIN = ParameterSpec("1", 0.0, 1.0, False, "critical principal strain before plastic flow")
+
+
+@dataclass(frozen=True)
+class Material:
+    """Base class: validates every field against `SPECS` on construction."""
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {}
+    solver: ClassVar[str] = ""
+    kind: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name, spec in self.SPECS.items():
+            object.__setattr__(self, name, _check(owner, name, getattr(self, name), spec))
+
+    def parameters(self) -> dict[str, float]:
+        """All physical parameters as a plain ``{name: value}`` dict (units in the names)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Material":
+        """A copy with some parameters replaced; unknown names raise `ParameterError`."""
+        unknown = sorted(set(overrides) - set(self.SPECS))
+        if unknown:
+            raise ParameterError(
+                f"{type(self).__name__} has no parameter(s) {unknown}; valid parameters: {sorted(self.SPECS)}"
+            )
+        return dataclasses.replace(self, **dict(overrides))
+
+    # Lame parameters, shared by the MPM materials -------------------------------------------
+    @property
+    def shear_modulus_pa(self) -> float:
+        """mu = E / (2 (1 + nu)): finite for every nu in [0, 0.5]."""
+        return self.youngs_modulus_pa / (2.0 * (1.0 + self.poissons_ratio))
+
+    def lame_lambda_pa(self, max_poissons_ratio: float) -> float:
+        """lambda = E nu / ((1 + nu)(1 - 2 nu)) with nu capped at `max_poissons_ratio`.
+
+        Linear elasticity's lambda is infinite at nu = 0.5. The volumetric term is a penalty, so
+        the solver evaluates it at min(nu, cap) while the shear modulus keeps the true nu: the
+        material is as incompressible as the cap allows (bulk / shear modulus ratio
+        2 (1 + cap) / (3 (1 - 2 cap)), 49.7 at cap 0.49) and the time step stays finite.
+        """
+        nu = min(self.poissons_ratio, max_poissons_ratio)
+        return self.youngs_modulus_pa * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+
+
+@dataclass(frozen=True)
+class ElasticMaterial(Material):
+    """Hyperelastic solid (fixed-corotated) with optional Kelvin-Voigt viscosity.
+
+    Small strains reproduce linear elasticity with the given E and nu; large rotations cost no
+    energy and inversion is resisted, which is why MPM codes use this model for jelly-like solids.
+    """
+
+    youngs_modulus_pa: float
+    poissons_ratio: float
+    density_kg_m3: float = 1000.0
+    shear_viscosity_pa_s: float = 0.0
+    bulk_viscosity_pa_s: float = 0.0
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {
+        "youngs_modulus_pa": _E,
+        "poissons_ratio": _NU,
+        "density_kg_m3": _RHO,
+        "shear_viscosity_pa_s": _ETA,
+        "bulk_viscosity_pa_s": _ETA,
+    }
+    solver: ClassVar[str] = "mpm"
+    kind: ClassVar[str] = "elastic"
+
+
+@dataclass(frozen=True)
+class ViscousMaterial(Material):
+    """Weakly compressible Newtonian fluid (honey).
+
+    Pressure follows the deformation's volume change J with bulk modulus K derived from E and nu;
+    the deviatoric deformation is forgotten every step (the material flows) and the shear stress
+    is 2 mu dev(D) + zeta tr(D) I from the viscosities.
+    """
+
+    youngs_modulus_pa: float
+    poissons_ratio: float
+    shear_viscosity_pa_s: float
+    density_kg_m3: float = 1400.0
+    bulk_viscosity_pa_s: float = 0.0
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {
+        "youngs_modulus_pa": _E,
+        "poissons_ratio": _NU,
+        "shear_viscosity_pa_s": _ETA,
+        "density_kg_m3": _RHO,
+        "bulk_viscosity_pa_s": _ETA,
+    }
+    solver: ClassVar[str] = "mpm"
+    kind: ClassVar[str] = "viscous"
+
+
+@dataclass(frozen=True)
+class ChunkyMaterial(Material):
+    """Elastoplastic solid (the pancakes): fixed-corotated elasticity on the elastic part of F.
+
+    After each step the singular values of F are clamped to
+    [1 - critical_compression, 1 + critical_stretch]; the excess becomes permanent plastic
+    deformation, so the material dents, sags and breaks into chunks instead of bouncing back.
+    """
+
+    youngs_modulus_pa: float
+    poissons_ratio: float
+    density_kg_m3: float = 600.0
+    critical_compression: float = 0.05
+    critical_stretch: float = 0.02
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {
+        "youngs_modulus_pa": _E,
+        "poissons_ratio": _NU,
+        "density_kg_m3": _RHO,
+        "critical_compression": _STRAIN,
+        "critical_stretch": _STRAIN,
+    }
+    solver: ClassVar[str] = "mpm"
+    kind: ClassVar[str] = "chunky"
+
+
+MATERIAL_TYPES: tuple[type[Material], ...] = (ElasticMaterial, ViscousMaterial, ChunkyMaterial)

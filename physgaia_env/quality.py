@@ -1,0 +1,39 @@
+"""Quality presets: the speed-for-accuracy trade a user picks with ``quality=``.
+
+A preset fixes the grid resolution (cells along the longest axis of the scene's simulation
+domain), the particle density (particles per cell along each axis, so ppc^3 per cell) and the
+CFL number of the adaptive time step. Costs grow roughly as grid_cells^3 * ppc^3 particles times
+grid_cells / cfl substeps; ``benchmarks/bench_scenes.py`` measures seconds per frame for every
+scene and preset and the error each preset makes against ``reference`` (README table).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class QualityPreset:
+    name: str
+    grid_cells: int  # along the longest axis of the simulation domain
+    particles_per_cell_axis: int
+    cfl: float
+    max_substeps_per_frame: int
+    render_radius_factor: float = 0.75  # splat radius / particle spacing
+
+
+PRESETS: dict[str, QualityPreset] = {
+    "draft": QualityPreset("draft", grid_cells=32, particles_per_cell_axis=2, cfl=0.6, max_substeps_per_frame=2000),
+    "default": QualityPreset("default", grid_cells=64, particles_per_cell_axis=2, cfl=0.5, max_substeps_per_frame=4000),
+    "reference": QualityPreset("reference", grid_cells=128, particles_per_cell_axis=2, cfl=0.3, max_substeps_per_frame=16000),
+}
+
+
+def get_preset(quality: str | QualityPreset) -> QualityPreset:
+    """Look up a preset by name (or pass a custom `QualityPreset` through)."""
+    if isinstance(quality, QualityPreset):
+        return quality
+    try:
+        return PRESETS[quality]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown quality {quality!r}; choose one of {sorted(PRESETS)} or pass a QualityPreset") from None

@@ -1,0 +1,73 @@
+"""Draw a `Scene` and a world `Snapshot` through the PhysGaia cameras.
+
+`SceneRenderer` is the bridge between the solver-agnostic scene and the `Renderer`: it turns
+colliders into what the renderer draws (the ground half-space into the checkered ground plane,
+another half-space into a wall, every other collider into a triangle mesh with its colour and
+opacity), assigns body ids (bodies first, in scene order, then colliders) and renders every
+requested camera from one snapshot. Depth for pixels without a surface is reported as 0.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..geometry import HalfSpace
+from ..scene import Scene
+from .camera import Camera
+from .primitives import GroundPlane, Mesh, WallPlane
+from .rasterizer import Renderer
+
+COLLIDER_MESH_RESOLUTION = 48
+
+
+class SceneRenderer:
+    """One `Renderer` per image size, configured from `scene`'s colliders and lights."""
+
+    def __init__(self, scene: Scene, width: int, height: int, max_particles: int):
+        n_bodies = len(scene.bodies)
+        self.body_names = tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders)
+        ground = wall = None
+        meshes = []
+        for index, collider in enumerate(scene.colliders):
+            body_id = n_bodies + index
+            shape = collider.shape
+            if isinstance(shape, HalfSpace) and np.allclose(shape.normal, (0.0, 1.0, 0.0)) and abs(shape.offset) < 1e-9:
+                ground = GroundPlane(body_id, color=collider.color)
+            elif isinstance(shape, HalfSpace):
+                if wall is not None:
+                    raise ValueError(f"scene {scene.name!r}: the renderer draws at most one wall half-space")
+                normal = np.asarray(shape.normal)
+                wall = WallPlane(normal * shape.offset, normal, body_id, color=collider.color)
+            else:
+                vertices, faces = shape.mesh(COLLIDER_MESH_RESOLUTION)
+                meshes.append(Mesh(vertices, faces, collider.color, body_id, opacity=collider.opacity))
+        self.meshes = tuple(meshes)
+        triangles = sum(len(m.faces) for m in meshes)
+        self.renderer = Renderer(
+            width,
+            height,
+            max_particles=max(max_particles, 1),
+            lights=scene.lights,
+            background=scene.background,
+            ground=ground,
+            wall=wall,
+            max_mesh_triangles=max(triangles, 1),
+        )
+
+    def render(self, snapshot, cameras: Mapping[str, Camera], kinds: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
+        """``{kind: {camera: image}}`` for kinds among rgb, depth, mask."""
+        out: dict[str, dict[str, np.ndarray]] = {kind: {} for kind in kinds}
+        for name, camera in cameras.items():
+            image = self.renderer.render(
+                camera, snapshot.positions_m, snapshot.radius_m, snapshot.colors, snapshot.body_id, self.meshes
+            )
+            if "rgb" in out:
+                out["rgb"][name] = image["rgb"]
+            if "depth" in out:
+                depth = image["depth"]
+                out["depth"][name] = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+            if "mask" in out:
+                out["mask"][name] = image["body_id"].astype(np.int32)
+        return out

@@ -1,0 +1,42 @@
+"""One Taichi runtime per process, initialised on first use with the offline kernel cache.
+
+``ti.init`` resets every field in the process, so PhysGaia-Env calls it exactly once. The
+backend comes from the first env's ``arch`` argument, else the ``PHYSGAIA_ARCH`` environment
+variable, else ``cpu`` (the backend on which runs are bit-for-bit reproducible). Compiled
+kernels are cached on disk (Taichi's offline cache, ``PHYSGAIA_KERNEL_CACHE`` to move it), so
+only the first ``gym.make`` of a scene on a machine pays the compile time.
+"""
+
+from __future__ import annotations
+
+import os
+
+_ARCHES = ("cpu", "cuda", "gpu")
+_initialised_arch: str | None = None
+
+
+def ensure_taichi(arch: str | None = None) -> str:
+    """Initialise Taichi once (returns the backend in use); a conflicting request raises."""
+    global _initialised_arch
+    wanted = arch or os.environ.get("PHYSGAIA_ARCH", "cpu")
+    if wanted not in _ARCHES:
+        raise ValueError(f"arch must be one of {_ARCHES}, got {wanted!r}")
+    if _initialised_arch is not None:
+        if arch is not None and arch != _initialised_arch:
+            raise RuntimeError(
+                f"Taichi already runs on {_initialised_arch!r} in this process; an env cannot switch to {arch!r}. "
+                "Start a new process (or set PHYSGAIA_ARCH before the first env)"
+            )
+        return _initialised_arch
+    import taichi as ti
+
+    if ti.lang.impl.get_runtime().prog is not None:  # the application initialised Taichi itself
+        _initialised_arch = "cpu" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "cuda"
+        return _initialised_arch
+    options = {"offline_cache": True, "default_fp": ti.f32, "random_seed": 0, "log_level": ti.WARN}
+    cache = os.environ.get("PHYSGAIA_KERNEL_CACHE")
+    if cache:
+        options["offline_cache_file_path"] = cache
+    ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
+    _initialised_arch = wanted
+    return wanted

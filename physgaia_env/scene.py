@@ -1,0 +1,315 @@
+"""Solver-agnostic, validated description of a PhysGaia scene.
+
+A `Scene` lists what exists and how it starts: deformable `Body`s (a shape placed in the world,
+a named material, an initial velocity and spin, a colour), static `Collider`s (ground, bowl,
+walls) with friction, `Actuator`s (what an action drives), the camera rig, 1-3 point lights,
+frame rate and duration. It knows nothing about grids or kernels: `World` reads it and builds
+only the solvers its materials need (`Scene.solvers`), the renderer reads the same scene to
+draw colliders and colour bodies. Units are SI and appear in field names.
+
+Every value is checked on construction; an invalid one raises `SceneError` (or the
+material's `ParameterError`) naming the field and the valid range. A custom scene is a few
+lines, see ``examples/custom_scene.py``.
+
+How the solvers still to come plug into the same description (written down in
+``docs/architecture.md``): a material's ``solver`` attribute names its solver (``"mpm"`` now;
+``"flip"``, ``"smoke"``, ``"xpbd"`` and ``"rigid"`` later); colliders stay shapes with a signed
+distance, which every grid solver rasterises and MuJoCo turns into geoms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .geometry import Shape
+from .materials import Material, ParameterError
+from .render.camera import CameraRig
+from .render.primitives import PointLight
+
+
+class SceneError(ValueError):
+    """A scene description is inconsistent or has an invalid value."""
+
+
+def _vec3(owner: str, name: str, value: Any) -> tuple[float, float, float]:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (3,) or not np.isfinite(array).all():
+        raise SceneError(f"{owner}.{name} must be 3 finite numbers, got {value!r}")
+    return tuple(float(v) for v in array)
+
+
+def _color(owner: str, value: Any) -> tuple[float, float, float]:
+    rgb = _vec3(owner, "color", value)
+    if not all(0.0 <= c <= 1.0 for c in rgb):
+        raise SceneError(f"{owner}.color components must be in [0, 1], got {value!r}")
+    return rgb
+
+
+def _name(owner: str, value: Any) -> str:
+    if not isinstance(value, str) or not value or not value.replace("_", "").isalnum():
+        raise SceneError(f"{owner}.name must be a non-empty identifier (letters, digits, _), got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Body:
+    """A deformable object: `shape` (in world coordinates) filled with particles of `material`.
+
+    `color_fn` optionally colours particles by rest position (e.g. a Holstein cow's patches);
+    `part_fn` labels rest positions with indices into `part_names` (used by `Muscle`).
+    """
+
+    name: str
+    shape: Shape
+    material: str
+    color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    initial_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    color_fn: Callable[[np.ndarray], np.ndarray] | None = None
+    part_fn: Callable[[np.ndarray], np.ndarray] | None = None
+    part_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        owner = f"Body({self.name!r})"
+        object.__setattr__(self, "name", _name("Body", self.name))
+        if not isinstance(self.shape, Shape):
+            raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(self.shape).__name__}")
+        object.__setattr__(self, "color", _color(owner, self.color))
+        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
+        object.__setattr__(
+            self,
+            "initial_angular_velocity_rad_s",
+            _vec3(owner, "initial_angular_velocity_rad_s", self.initial_angular_velocity_rad_s),
+        )
+        if (self.part_fn is None) != (not self.part_names):
+            raise SceneError(f"{owner}: part_fn and part_names must be given together")
+
+
+@dataclass(frozen=True)
+class Collider:
+    """A static obstacle: particles cannot enter `shape`; Coulomb friction `friction` (0 = slip)."""
+
+    name: str
+    shape: Shape
+    friction: float = 0.5
+    color: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    opacity: float = 1.0
+
+    def __post_init__(self) -> None:
+        owner = f"Collider({self.name!r})"
+        object.__setattr__(self, "name", _name("Collider", self.name))
+        if not isinstance(self.shape, Shape):
+            raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(self.shape).__name__}")
+        if not (math.isfinite(self.friction) and 0.0 <= self.friction <= 10.0):
+            raise SceneError(f"{owner}.friction = {self.friction!r} must be in [0, 10]")
+        if not 0.0 < self.opacity <= 1.0:
+            raise SceneError(f"{owner}.opacity = {self.opacity!r} must be in (0, 1]")
+        object.__setattr__(self, "color", _color(owner, self.color))
+
+
+@dataclass(frozen=True)
+class Sinusoid:
+    """a(t) = offset + amplitude sin(2 pi frequency_hz t + phase_rad): a canonical activation."""
+
+    amplitude: float
+    frequency_hz: float
+    phase_rad: float = 0.0
+    offset: float = 0.0
+
+    def __call__(self, time_s: float) -> float:
+        return self.offset + self.amplitude * math.sin(2.0 * math.pi * self.frequency_hz * time_s + self.phase_rad)
+
+
+@dataclass(frozen=True)
+class BodyForce:
+    """Action = an extra acceleration on every particle of `body`, 3 components in [-1, 1].
+
+    The applied acceleration is action * max_accel_m_s2 (m/s^2, world axes). Zero does nothing.
+    """
+
+    name: str
+    body: str
+    max_accel_m_s2: float = 20.0
+
+    action_size = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "name", _name("BodyForce", self.name))
+        if not (math.isfinite(self.max_accel_m_s2) and 0.0 < self.max_accel_m_s2 <= 1e3):
+            raise SceneError(f"BodyForce({self.name!r}).max_accel_m_s2 = {self.max_accel_m_s2!r} must be in (0, 1000]")
+
+
+@dataclass(frozen=True)
+class Muscle:
+    """Action = activation of an internal active stress in some parts of `body`, in [-1, 1].
+
+    Activation a adds the Kirchhoff stress a * max_stress_pa * (F d)(F d)^T along the rest fibre
+    direction d: positive a pulls material together along d (contraction), negative pushes.
+    The applied activation is clip(canonical(t) + action, -1, 1), so the zero action reproduces
+    the scene's own motion (the Cow's gait) and an agent adds to it.
+    """
+
+    name: str
+    body: str
+    parts: tuple[str, ...]
+    fibre_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    max_stress_pa: float = 1e4
+    canonical: Sinusoid | None = None
+
+    action_size = 1
+
+    def __post_init__(self) -> None:
+        owner = f"Muscle({self.name!r})"
+        object.__setattr__(self, "name", _name("Muscle", self.name))
+        d = np.asarray(_vec3(owner, "fibre_direction", self.fibre_direction))
+        if np.linalg.norm(d) < 1e-9:
+            raise SceneError(f"{owner}.fibre_direction must be non-zero")
+        object.__setattr__(self, "fibre_direction", tuple(float(v) for v in d / np.linalg.norm(d)))
+        if not self.parts:
+            raise SceneError(f"{owner}.parts must name at least one part of body {self.body!r}")
+        if not (math.isfinite(self.max_stress_pa) and 0.0 < self.max_stress_pa <= 1e9):
+            raise SceneError(f"{owner}.max_stress_pa = {self.max_stress_pa!r} must be in (0, 1e9]")
+
+    def canonical_level(self, time_s: float) -> float:
+        return 0.0 if self.canonical is None else self.canonical(time_s)
+
+
+Actuator = BodyForce | Muscle
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene. `domain_*` bound the region the grid solvers simulate.
+
+    Outside the domain the MPM boundary is open: particles leave it ballistically.
+    """
+
+    name: str
+    materials: Mapping[str, Material]
+    bodies: tuple[Body, ...]
+    colliders: tuple[Collider, ...]
+    actuators: tuple[Actuator, ...]
+    camera_rig: CameraRig
+    lights: tuple[PointLight, ...]
+    domain_lo_m: tuple[float, float, float]
+    domain_hi_m: tuple[float, float, float]
+    duration_s: float = 10.0
+    fps: float = 24.0
+    gravity_m_s2: tuple[float, float, float] = (0.0, -9.81, 0.0)
+    background: tuple[float, float, float] = (0.92, 0.93, 0.95)
+    description: str = ""
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        owner = f"Scene({self.name!r})"
+        object.__setattr__(self, "bodies", tuple(self.bodies))
+        object.__setattr__(self, "colliders", tuple(self.colliders))
+        object.__setattr__(self, "actuators", tuple(self.actuators))
+        object.__setattr__(self, "lights", tuple(self.lights))
+        object.__setattr__(self, "materials", dict(self.materials))
+        for key in ("domain_lo_m", "domain_hi_m", "gravity_m_s2"):
+            object.__setattr__(self, key, _vec3(owner, key, getattr(self, key)))
+        object.__setattr__(self, "background", _color(owner, self.background))
+        if not self.bodies:
+            raise SceneError(f"{owner} has no bodies")
+        for name, material in self.materials.items():
+            if not isinstance(material, Material):
+                raise SceneError(f"{owner}.materials[{name!r}] must be a Material, got {type(material).__name__}")
+        names = [b.name for b in self.bodies] + [c.name for c in self.colliders]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise SceneError(f"{owner}: names must be unique across bodies and colliders, repeated: {duplicates}")
+        for body in self.bodies:
+            if body.material not in self.materials:
+                raise SceneError(
+                    f"{owner}: body {body.name!r} uses material {body.material!r}, "
+                    f"not one of the scene's materials {sorted(self.materials)}"
+                )
+        bodies = {b.name: b for b in self.bodies}
+        actuator_names = [a.name for a in self.actuators]
+        if len(set(actuator_names)) != len(actuator_names):
+            raise SceneError(f"{owner}: actuator names must be unique, got {actuator_names}")
+        for actuator in self.actuators:
+            if actuator.body not in bodies:
+                raise SceneError(f"{owner}: actuator {actuator.name!r} drives unknown body {actuator.body!r}; bodies: {sorted(bodies)}")
+            if isinstance(actuator, Muscle):
+                missing = sorted(set(actuator.parts) - set(bodies[actuator.body].part_names))
+                if missing:
+                    raise SceneError(
+                        f"{owner}: muscle {actuator.name!r} names parts {missing} that body {actuator.body!r} "
+                        f"does not have; its parts: {list(bodies[actuator.body].part_names)}"
+                    )
+        if not 1 <= len(self.lights) <= 3:
+            raise SceneError(f"{owner} needs 1 to 3 point lights, got {len(self.lights)}")
+        if not (math.isfinite(self.fps) and 1.0 <= self.fps <= 1000.0):
+            raise SceneError(f"{owner}.fps = {self.fps!r} must be in [1, 1000]")
+        if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
+            raise SceneError(f"{owner}.duration_s = {self.duration_s!r} must be in (0, 3600]")
+        lo, hi = np.asarray(self.domain_lo_m), np.asarray(self.domain_hi_m)
+        if not (hi > lo).all():
+            raise SceneError(f"{owner}: domain_hi_m {self.domain_hi_m} must exceed domain_lo_m {self.domain_lo_m} on every axis")
+        for body in self.bodies:
+            b_lo, b_hi = body.shape.bounds()
+            if (b_lo < lo).any() or (b_hi > hi).any():
+                raise SceneError(
+                    f"{owner}: body {body.name!r} (bounds {np.round(b_lo, 3).tolist()} .. {np.round(b_hi, 3).tolist()}) "
+                    f"starts outside the simulation domain {list(self.domain_lo_m)} .. {list(self.domain_hi_m)}; "
+                    "enlarge the domain or move the body"
+                )
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def solvers(self) -> frozenset[str]:
+        """The solvers this scene needs, derived from the materials its bodies use."""
+        return frozenset(self.materials[b.material].solver for b in self.bodies)
+
+    @property
+    def frame_dt_s(self) -> float:
+        return 1.0 / self.fps
+
+    @property
+    def n_frames(self) -> int:
+        """Frames in an episode (the env truncates after this many steps)."""
+        return int(round(self.duration_s * self.fps))
+
+    @property
+    def action_size(self) -> int:
+        return sum(a.action_size for a in self.actuators)
+
+    def parameters(self) -> dict[str, dict[str, float]]:
+        """Physical parameters by material name, units in the parameter names."""
+        return {name: material.parameters() for name, material in self.materials.items()}
+
+    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]] | None) -> "Scene":
+        """A copy with some material parameters replaced: ``{"jelly": {"youngs_modulus_pa": 2e5}}``."""
+        if not overrides:
+            return self
+        if not isinstance(overrides, Mapping):
+            raise ParameterError(f"params must be a mapping of material name -> {{parameter: value}}, got {type(overrides).__name__}")
+        unknown = sorted(set(overrides) - set(self.materials))
+        if unknown:
+            raise ParameterError(
+                f"scene {self.name!r} has no material(s) {unknown}; its materials: {sorted(self.materials)}"
+            )
+        materials = dict(self.materials)
+        for name, values in overrides.items():
+            if not isinstance(values, Mapping):
+                raise ParameterError(f"params[{name!r}] must be a mapping of parameter -> value, got {values!r}")
+            materials[name] = materials[name].with_overrides(values)
+        return dataclasses.replace(self, materials=materials)
+
+
+def describe_actions(actuators: Sequence[Actuator]) -> list[str]:
+    """Human-readable meaning of each action component, in order."""
+    labels: list[str] = []
+    for actuator in actuators:
+        if isinstance(actuator, BodyForce):
+            labels += [f"{actuator.name}: {axis} acceleration of {actuator.body} / {actuator.max_accel_m_s2:g} m/s^2" for axis in "xyz"]
+        else:
+            labels.append(f"{actuator.name}: extra activation of {actuator.body} parts {list(actuator.parts)}")
+    return labels

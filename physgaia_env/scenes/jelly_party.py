@@ -1,0 +1,77 @@
+"""Jelly party: several elastic jellies (E = 8e4 Pa, nu = 0.45) fall, bounce and pile up.
+
+PhysGaia's ``falling_jelly`` (MPM, 360-degree rig). Jellies alternate between rounded cubes and
+moulded cylinders in fruit colours, released at staggered heights above the floor so that they
+land on each other. Action: an extra acceleration of the first jelly (`BodyForce`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..config import SceneConfig
+from ..geometry import Box, Cylinder, Transformed, rotation_from_euler_deg
+from ..materials import ElasticMaterial
+from ..render.camera import CameraRig
+from ..scene import Body, BodyForce, Scene
+from ._common import ground, three_point_lights
+
+COLORS = (
+    (0.86, 0.12, 0.16),  # strawberry
+    (0.35, 0.78, 0.18),  # lime
+    (0.98, 0.55, 0.10),  # orange
+    (0.50, 0.22, 0.68),  # grape
+    (0.98, 0.85, 0.18),  # lemon
+    (0.15, 0.55, 0.90),  # blueberry
+    (0.95, 0.45, 0.65),  # raspberry
+    (0.20, 0.75, 0.70),  # mint
+)
+
+
+def default_config() -> SceneConfig:
+    return SceneConfig(
+        "JellyParty",
+        n_jellies=6,
+        jelly_size_m=0.14,
+        lowest_drop_height_m=0.15,
+        height_step_m=0.17,
+        spread_radius_m=0.12,
+        duration_s=5.0,
+    )
+
+
+def build(config: SceneConfig) -> Scene:
+    if not 1 <= config.n_jellies <= len(COLORS):
+        raise ValueError(f"JellyParty n_jellies must be in [1, {len(COLORS)}], got {config.n_jellies}")
+    size = config.jelly_size_m
+    bodies = []
+    for i in range(config.n_jellies):
+        angle = 2.0 * math.pi * i * 0.382  # golden-angle spiral: each lands partly on the one below
+        centre = (
+            config.spread_radius_m * math.cos(angle),
+            config.lowest_drop_height_m + i * config.height_step_m + size / 2,
+            config.spread_radius_m * math.sin(angle),
+        )
+        if i % 2 == 0:
+            local = Box((size / 2, size / 2, size / 2), rounding=0.2 * size)
+        else:
+            local = Cylinder(0.5 * size, 0.45 * size, rounding=0.15 * size)
+        rotation = rotation_from_euler_deg(x_deg=17.0 * i, y_deg=29.0 * i, z_deg=11.0 * i)
+        bodies.append(Body(f"jelly_{i}", Transformed(local, centre, rotation), "jelly", color=COLORS[i]))
+    top = config.lowest_drop_height_m + config.n_jellies * config.height_step_m + size
+    target = (0.0, 0.3, 0.0)
+    return Scene(
+        name="JellyParty",
+        materials={
+            "jelly": ElasticMaterial(youngs_modulus_pa=8.0e4, poissons_ratio=0.45, density_kg_m3=1000.0),
+        },
+        bodies=tuple(bodies),
+        colliders=(ground(),),
+        actuators=(BodyForce("push_jelly_0", "jelly_0"),),
+        camera_rig=CameraRig(target=target, radius_m=1.9, height_m=0.8, fov_y_deg=40.0, coverage="360"),
+        lights=three_point_lights(target, 1.8),
+        domain_lo_m=(-0.55, -0.02, -0.55),
+        domain_hi_m=(0.55, max(1.2, top + 0.05), 0.55),
+        duration_s=config.duration_s,
+        description=__doc__.splitlines()[0],
+    )

@@ -1,0 +1,807 @@
+"""3D MLS-MPM / APIC solver in Taichi (struct-of-arrays, compiled once per model).
+
+Equations
+---------
+Particles p carry position x_p, velocity v_p, APIC affine matrix C_p (approximates grad v),
+deformation gradient F_p and a polar-rotation warm start q_p. One substep of length dt
+(Hu et al. 2018, "A moving least squares material point method"):
+
+1. P2G with quadratic B-spline weights w_ip:
+   m_i = sum_p w_ip m_p,
+   (m v)_i = sum_p w_ip [m_p (v_p + dt a_body) + (m_p C_p - dt V_p (4 / dx^2) tau_p)(x_i - x_p)],
+   tau_p the Kirchhoff stress (below), V_p the rest volume.
+2. Grid: v_i = (m v)_i / m_i + dt g; static colliders (signed distance sampled on the nodes)
+   remove the inward normal velocity and apply Coulomb friction to the tangential part.
+3. G2P: v_p = sum_i w_ip v_i, C_p = (4 / dx^2) sum_i w_ip v_i (x_i - x_p)^T, x_p += dt v_p,
+   F_p <- (I + dt C_p) F_p.
+
+Kirchhoff stress tau = P F^T, with mu = E / (2 (1 + nu)), lambda from nu capped at `nu_cap`,
+D = sym(C) the strain rate and J = det F:
+- elastic (fixed corotated, Stomakhin et al. 2012) + Kelvin-Voigt viscosity:
+  tau = 2 mu (F - R) F^T + lambda (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I),
+  R the rotation of F's polar decomposition, tracked per particle with the warm-started
+  iteration of Mueller et al. 2016 (one step a substep; no SVD on the hot path).
+- viscous (honey): tau = K (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I), K = lambda + 2 mu / 3;
+  F is reset to J^(1/3) I after each step (no shear memory: the material flows).
+- chunky (pancakes): elastic law on the elastic part of F; after each step F's singular values
+  are clamped to [1 - theta_c, 1 + theta_s] (SVD), the excess is plastic.
+- muscle actuation (the cow): tau += a s (F d)(F d)^T with activation a in [-1, 1], peak stress s
+  and fibre direction d of the particle's actuator group.
+
+Time-step rule (CFL)
+--------------------
+dt <= cfl * dx / (c + |v|_max), c = sqrt((lambda + 2 mu) / rho) the P-wave speed (sqrt(K / rho)
+for fluids), and dt <= cfl * rho dx^2 / (6 (eta + zeta)) for explicit viscosity. The substep
+count of a frame is fixed at the frame's start from the current |v|_max plus the speed gravity
+and actuation can add during the frame; the realised max CFL number dt |v| / dx (and with the
+wave speed) is reported. A frame that needs more than `max_substeps_per_frame` raises
+`SubstepLimitError` instead of running for hours.
+
+Limits
+------
+- nu = 0.5 exactly (the bouncing balls): the volumetric penalty uses nu_cap (0.49 by default),
+  so such a material is nearly incompressible (bulk/shear ratio 50), not exactly.
+- Open boundaries: the grid covers the scene's domain only. A particle whose stencil leaves the
+  grid moves ballistically (gravity + body force, no stress, no contact) and is never indexed
+  out of bounds, however far it flies; it rejoins the grid if it comes back.
+- Explicit integration: stiff or very viscous materials cost substeps in proportion to
+  sqrt(E) and eta; the step limit turns an impractical run into a clear error.
+- Determinism: on the CPU the P2G scatter is privatised per thread (no float atomics) and
+  particles are counting-sorted by cell at every frame (in canonical id order within a cell), so
+  a run is bit-for-bit reproducible on one machine. On CUDA, P2G uses float atomics, whose order
+  varies: runs agree statistically, not bitwise.
+"""
+
+# No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+KIND_ELASTIC = 0
+KIND_VISCOUS = 1
+KIND_CHUNKY = 2
+
+#: Cap on nu in the volumetric (lambda) term; see `Material.lame_lambda_pa`.
+NU_CAP = 0.49
+#: Per-thread scatter grids are used on the CPU backend with at most this many threads.
+MAX_PRIVATE_GRIDS = 8
+#: Taichi's CPU backend gives each thread-pool task at least 512 loop iterations, so a loop over
+#: a handful of chunks would run on one thread. Chunk loops therefore iterate over
+#: CHUNK_STRIDE * n_chunks lanes and let only every CHUNK_STRIDE-th lane work: one chunk a task.
+CHUNK_STRIDE = 512
+
+
+class SolverError(RuntimeError):
+    """Base class of solver failures that the world reports with scene and frame context."""
+
+
+class DivergenceError(SolverError):
+    """The state became non-finite or physically implausible."""
+
+
+class SubstepLimitError(SolverError):
+    """The CFL rule asks for more substeps per frame than allowed."""
+
+
+@dataclass(frozen=True)
+class MPMMaterialTable:
+    """Per-material constants, indexed by the particles' material id."""
+
+    kind: np.ndarray  # (M,) int32, KIND_*
+    mu_pa: np.ndarray  # (M,) shear modulus
+    lambda_pa: np.ndarray  # (M,) first Lame parameter, nu capped (bulk modulus K for viscous fluids, whose mu is 0)
+    shear_viscosity_pa_s: np.ndarray
+    bulk_viscosity_pa_s: np.ndarray
+    density_kg_m3: np.ndarray
+    critical_compression: np.ndarray
+    critical_stretch: np.ndarray
+
+    def wave_speed_m_s(self) -> np.ndarray:
+        """P-wave speed per material (bulk sound speed for fluids)."""
+        fluid = self.kind == KIND_VISCOUS
+        modulus = np.where(fluid, self.lambda_pa + 2.0 * self.mu_pa / 3.0, self.lambda_pa + 2.0 * self.mu_pa)
+        return np.sqrt(modulus / self.density_kg_m3)
+
+
+@dataclass(frozen=True)
+class MPMModel:
+    """Everything that does not change during a run: grid, particles at rest, materials, colliders.
+
+    Arrays are numpy, in canonical particle order (the order `positions()` reports).
+    """
+
+    grid_origin_m: np.ndarray  # (3,) world position of node (0, 0, 0)
+    dx_m: float
+    grid_shape: tuple[int, int, int]
+    particle_volume_m3: float
+    positions_m: np.ndarray  # (N, 3) float32, initial
+    velocities_m_s: np.ndarray  # (N, 3) float32, initial
+    material_id: np.ndarray  # (N,) int32 index into `materials`
+    body_id: np.ndarray  # (N,) int32
+    actuator_id: np.ndarray  # (N,) int32, -1 for passive particles
+    materials: MPMMaterialTable
+    n_bodies: int
+    actuator_fibre: np.ndarray  # (A, 3) unit fibre directions (rest configuration)
+    actuator_max_stress_pa: np.ndarray  # (A,)
+    collider_sdf_m: np.ndarray | None  # grid_shape float32: signed distance to static colliders
+    collider_normal: np.ndarray | None  # grid_shape + (3,) float32: outward unit normal
+    collider_friction: np.ndarray | None  # grid_shape float32: Coulomb coefficient of the nearest collider
+    gravity_m_s2: np.ndarray = field(default_factory=lambda: np.array([0.0, -9.81, 0.0]))
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.positions_m.shape[0])
+
+    @property
+    def n_actuators(self) -> int:
+        return int(self.actuator_fibre.shape[0])
+
+    @property
+    def particle_mass_kg(self) -> np.ndarray:
+        return (self.materials.density_kg_m3[self.material_id] * self.particle_volume_m3).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class FrameStats:
+    """Telemetry of one `MPMSolver.advance` call (one frame)."""
+
+    substeps: int
+    dt_s: float
+    max_cfl: float  # max over substeps of dt (c + |v|_max) / dx, wave speed included
+    max_speed_m_s: float
+    kinetic_energy_j: float
+    momentum_kg_m_s: tuple[float, float, float]
+    mass_kg: float
+    min_jacobian: float
+    max_jacobian: float
+    particles_outside_grid: int
+
+
+@ti.func
+def _quat_to_matrix(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ti.Matrix(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@ti.func
+def _update_rotation(A, q):
+    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A.
+
+    omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the rotation that reduces the misfit; for the
+    small per-substep increments the quaternion update q <- normalize(q + (0, omega / 2) q) is
+    the exponential map to first order. The fixed point (omega = 0, R = polar rotation of A) does
+    not depend on that approximation, and warm starting keeps one step per substep accurate.
+    """
+    R = _quat_to_matrix(q)
+    omega = ti.Vector([0.0, 0.0, 0.0])
+    dot = 0.0
+    for c in ti.static(range(3)):
+        rc = ti.Vector([R[0, c], R[1, c], R[2, c]])
+        ac = ti.Vector([A[0, c], A[1, c], A[2, c]])
+        omega += rc.cross(ac)
+        dot += rc.dot(ac)
+    h = 0.5 * omega / (ti.abs(dot) + 1e-9)
+    q_new = ti.Vector(
+        [
+            q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
+            q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
+            q[2] - h[0] * q[3] + h[1] * q[0] + h[2] * q[1],
+            q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
+        ]
+    )
+    return q_new.normalized()
+
+
+def default_private_grids() -> int:
+    """Number of per-thread scatter grids on the CPU backend (0 means: use atomics)."""
+    if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64):
+        return 0
+    return max(1, min(os.cpu_count() or 1, MAX_PRIVATE_GRIDS))
+
+
+@ti.data_oriented
+class MPMSolver:
+    """MLS-MPM state on Taichi fields and the kernels that advance it (see module docstring).
+
+    Build once per model (kernels compile on first use and are cached on disk by Taichi's
+    offline cache); `reset` reloads the initial state without recompiling.
+    """
+
+    def __init__(self, model: MPMModel, *, cfl: float = 0.5, max_substeps_per_frame: int = 4000):
+        if not 0.0 < cfl <= 1.0:
+            raise ValueError(f"cfl must be in (0, 1], got {cfl}")
+        self.model = model
+        self.cfl = float(cfl)
+        self.max_substeps_per_frame = int(max_substeps_per_frame)
+        self.n = model.n_particles
+        self.n_chunks = default_private_grids()
+        self.private = self.n_chunks > 0
+        chunks = max(self.n_chunks, 1)
+        nx, ny, nz = model.grid_shape
+        self.grid_shape = (nx, ny, nz)
+        n, n_mat = self.n, len(model.materials.kind)
+        n_act = max(model.n_actuators, 1)
+
+        # Particles (struct of arrays) and sort scratch.
+        self.x = ti.Vector.field(3, ti.f32, n)
+        self.v = ti.Vector.field(3, ti.f32, n)
+        self.C = ti.Matrix.field(3, 3, ti.f32, n)
+        self.F = ti.Matrix.field(3, 3, ti.f32, n)
+        self.q = ti.Vector.field(4, ti.f32, n)
+        self.mat = ti.field(ti.i32, n)
+        self.body = ti.field(ti.i32, n)
+        self.act = ti.field(ti.i32, n)
+        self.pid = ti.field(ti.i32, n)  # canonical id of the particle in this slot
+        self.slot = ti.field(ti.i32, n)  # slot of canonical id
+        self.key = ti.field(ti.i32, n)
+        self.dest = ti.field(ti.i32, n)
+        self.tmp_v3 = ti.Vector.field(3, ti.f32, n)
+        self.tmp_m3 = ti.Matrix.field(3, 3, ti.f32, n)
+        self.tmp_v4 = ti.Vector.field(4, ti.f32, n)
+        self.tmp_i = ti.field(ti.i32, n)
+        self.out_v3 = ti.Vector.field(3, ti.f32, n)
+        n_cells = nx * ny * nz
+        self.cell_start = ti.field(ti.i32, n_cells + 1)
+
+        # Grid: per-chunk scatter targets (momentum, mass) and the resolved velocity.
+        self.grid_mv = ti.Vector.field(4, ti.f32, (chunks, nx, ny, nz))
+        self.grid_v = ti.Vector.field(3, ti.f32, (nx, ny, nz))
+        self.col_sdf = ti.field(ti.f32, (nx, ny, nz))
+        self.col_n = ti.Vector.field(3, ti.f32, (nx, ny, nz))
+        self.col_mu = ti.field(ti.f32, (nx, ny, nz))
+
+        # Active node box (union over chunks) and per-chunk reductions.
+        self.chunk_lo = ti.Vector.field(3, ti.i32, chunks)
+        self.chunk_hi = ti.Vector.field(3, ti.i32, chunks)
+        self.chunk_vmax = ti.field(ti.f32, chunks)
+        self.box_lo = ti.Vector.field(3, ti.i32, ())
+        self.box_size = ti.Vector.field(3, ti.i32, ())
+        self.frame_vmax = ti.field(ti.f32, ())
+        self.diag = ti.field(ti.f64, (chunks, 10))
+
+        # Materials, actuators, scalars.
+        self.m_kind = ti.field(ti.i32, n_mat)
+        self.m_mu = ti.field(ti.f32, n_mat)
+        self.m_lam = ti.field(ti.f32, n_mat)
+        self.m_eta = ti.field(ti.f32, n_mat)
+        self.m_zeta = ti.field(ti.f32, n_mat)
+        self.m_rho = ti.field(ti.f32, n_mat)
+        self.m_crit_c = ti.field(ti.f32, n_mat)
+        self.m_crit_s = ti.field(ti.f32, n_mat)
+        self.a_fibre = ti.Vector.field(3, ti.f32, n_act)
+        self.a_stress = ti.field(ti.f32, n_act)
+        self.a_level = ti.field(ti.f32, n_act)
+        self.body_accel = ti.Vector.field(3, ti.f32, max(model.n_bodies, 1))
+        self.origin = ti.Vector.field(3, ti.f32, ())
+        self.gravity = ti.Vector.field(3, ti.f32, ())
+        self.dx = model.dx_m
+        self.p_vol = model.particle_volume_m3
+        self._upload_static()
+        self.reset()
+
+    # ------------------------------------------------------------------ host-side API
+    def _upload_static(self) -> None:
+        m = self.model
+        self.origin.from_numpy(np.asarray(m.grid_origin_m, np.float32))
+        self.gravity.from_numpy(np.asarray(m.gravity_m_s2, np.float32))
+        nx, ny, nz = self.grid_shape
+        if m.collider_sdf_m is None:
+            self.col_sdf.fill(1e6)
+        else:
+            self.col_sdf.from_numpy(np.ascontiguousarray(m.collider_sdf_m, np.float32))
+            self.col_n.from_numpy(np.ascontiguousarray(m.collider_normal, np.float32))
+            self.col_mu.from_numpy(np.ascontiguousarray(m.collider_friction, np.float32))
+        self.set_materials(m.materials)
+        if m.n_actuators:
+            self.a_fibre.from_numpy(np.asarray(m.actuator_fibre, np.float32))
+            self.a_stress.from_numpy(np.asarray(m.actuator_max_stress_pa, np.float32))
+
+    def set_materials(self, table: MPMMaterialTable) -> None:
+        """Replace material constants (same count); used for parameter overrides at reset."""
+        self.materials = table
+        for dst, src, dtype in (
+            (self.m_kind, table.kind, np.int32),
+            (self.m_mu, table.mu_pa, np.float32),
+            (self.m_lam, table.lambda_pa, np.float32),
+            (self.m_eta, table.shear_viscosity_pa_s, np.float32),
+            (self.m_zeta, table.bulk_viscosity_pa_s, np.float32),
+            (self.m_rho, table.density_kg_m3, np.float32),
+            (self.m_crit_c, table.critical_compression, np.float32),
+            (self.m_crit_s, table.critical_stretch, np.float32),
+        ):
+            dst.from_numpy(np.asarray(src, dtype))
+        present = np.unique(self.model.material_id)
+        self._wave_speed = float(table.wave_speed_m_s()[present].max())
+        viscosity = (table.shear_viscosity_pa_s + table.bulk_viscosity_pa_s)[present]
+        rho = table.density_kg_m3[present]
+        self._viscous_dt = float(np.min(np.where(viscosity > 0, rho * self.dx**2 / (6.0 * np.maximum(viscosity, 1e-30)), np.inf)))
+
+    def reset(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> None:
+        """Load the model's initial state (or the given positions/velocities, canonical order)."""
+        m = self.model
+        x0 = m.positions_m if positions is None else positions
+        v0 = m.velocities_m_s if velocities is None else velocities
+        self.x.from_numpy(np.ascontiguousarray(x0, np.float32))
+        self.v.from_numpy(np.ascontiguousarray(v0, np.float32))
+        self.mat.from_numpy(m.material_id.astype(np.int32))
+        self.body.from_numpy(m.body_id.astype(np.int32))
+        self.act.from_numpy(m.actuator_id.astype(np.int32))
+        self._init_particles()
+        self.set_actuation(np.zeros(max(m.n_actuators, 1)), np.zeros((max(m.n_bodies, 1), 3)))
+        self._sort_and_box()
+
+    def set_actuation(self, muscle_levels: np.ndarray, body_accel_m_s2: np.ndarray) -> None:
+        """Muscle activations in [-1, 1] per actuator and an extra acceleration per body."""
+        self.a_level.from_numpy(np.asarray(muscle_levels, np.float32).reshape(-1)[: self.a_level.shape[0]])
+        self.body_accel.from_numpy(np.asarray(body_accel_m_s2, np.float32).reshape(-1, 3))
+
+    def substeps_for_frame(self, frame_dt: float, extra_speed_m_s: float = 0.0) -> int:
+        """Substeps the CFL rule asks for this frame (raises SubstepLimitError past the cap)."""
+        self._reduce_vmax()
+        vmax = float(self.frame_vmax[None])
+        if not math.isfinite(vmax):
+            raise DivergenceError("particle velocities are not finite")
+        gain = float(np.linalg.norm(self.model.gravity_m_s2)) * frame_dt + extra_speed_m_s
+        dt_cfl = self.cfl * self.dx / (self._wave_speed + vmax + gain)
+        dt = min(dt_cfl, self.cfl * self._viscous_dt)
+        n = max(1, math.ceil(frame_dt / dt - 1e-9))
+        if n > self.max_substeps_per_frame:
+            raise SubstepLimitError(
+                f"the CFL rule needs {n} substeps per frame (wave speed {self._wave_speed:.3g} m/s, "
+                f"max speed {vmax:.3g} m/s, dx {self.dx:.3g} m, viscous step limit {self._viscous_dt:.3g} s), "
+                f"more than max_substeps_per_frame={self.max_substeps_per_frame}"
+            )
+        return n
+
+    def advance(self, frame_dt: float, extra_speed_m_s: float = 0.0) -> FrameStats:
+        """Advance one frame of length `frame_dt` in CFL-sized equal substeps."""
+        n_sub = self.substeps_for_frame(frame_dt, extra_speed_m_s)
+        dt = frame_dt / n_sub
+        if self.private:
+            self._sort_and_box()
+        self.frame_vmax[None] = 0.0
+        for _ in range(n_sub):
+            self._substep(dt)
+        return self._stats(n_sub, dt)
+
+    def run_substeps(self, dt: float, count: int) -> None:
+        """Run `count` substeps of a fixed dt (benchmarks and tests; no CFL adaptation)."""
+        if self.private:
+            self._sort_and_box()
+        for _ in range(count):
+            self._substep(dt)
+
+    def positions(self) -> np.ndarray:
+        """Particle positions (N, 3) float32 in canonical order."""
+        self._gather_canonical(self.x)
+        return self.out_v3.to_numpy()
+
+    def velocities(self) -> np.ndarray:
+        """Particle velocities (N, 3) float32 in canonical order."""
+        self._gather_canonical(self.v)
+        return self.out_v3.to_numpy()
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """A copy of the dynamic state in canonical order (for checkpoints and counterfactuals)."""
+        order = self.slot.to_numpy()
+        return {
+            "x": self.x.to_numpy()[order],
+            "v": self.v.to_numpy()[order],
+            "C": self.C.to_numpy()[order],
+            "F": self.F.to_numpy()[order],
+            "q": self.q.to_numpy()[order],
+        }
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a `get_state` copy; continuing from it reproduces the original run bitwise."""
+        self.reset(state["x"], state["v"])
+        self.C.from_numpy(np.ascontiguousarray(state["C"], np.float32))
+        self.F.from_numpy(np.ascontiguousarray(state["F"], np.float32))
+        self.q.from_numpy(np.ascontiguousarray(state["q"], np.float32))
+        self._sort_and_box()
+
+    def _substep(self, dt: float) -> None:
+        self._p2g(dt)
+        self._grid_update(dt)
+        self._g2p(dt)
+        self._union_box()
+
+    def _sort_and_box(self) -> None:
+        if self.private:
+            self._sort_keys()
+            self._sort_scatter()
+            self._permute()
+        self._chunk_boxes()
+        self._union_box()
+
+    def _stats(self, n_sub: int, dt: float) -> FrameStats:
+        self._diagnostics()
+        rows = self.diag.to_numpy()
+        d = rows.sum(axis=0)
+        nonfinite = int(d[9])
+        vmax_frame = float(self.frame_vmax[None])
+        if nonfinite:
+            raise DivergenceError(f"{nonfinite} particles have non-finite position, velocity or deformation")
+        return FrameStats(
+            substeps=n_sub,
+            dt_s=dt,
+            max_cfl=dt * (self._wave_speed + vmax_frame) / self.dx,
+            max_speed_m_s=float(rows[:, 6].max()),
+            kinetic_energy_j=float(d[0]),
+            momentum_kg_m_s=(float(d[1]), float(d[2]), float(d[3])),
+            mass_kg=float(d[4]),
+            min_jacobian=float(rows[:, 7].min()),
+            max_jacobian=float(rows[:, 8].max()),
+            particles_outside_grid=int(d[5]),
+        )
+
+    # ------------------------------------------------------------------ kernels
+    @ti.kernel
+    def _init_particles(self):
+        for p in self.x:
+            self.C[p] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.F[p] = ti.Matrix.identity(ti.f32, 3)
+            self.q[p] = ti.Vector([1.0, 0.0, 0.0, 0.0])
+            self.pid[p] = p
+            self.slot[p] = p
+
+    @ti.func
+    def _cell_of(self, xp):
+        """(inside, base node) for a particle; inside means its 3x3x3 stencil is on the grid."""
+        g = (xp - self.origin[None]) / self.dx - 0.5
+        nx, ny, nz = ti.static(self.grid_shape)
+        inside = (g[0] >= 0.0) and (g[1] >= 0.0) and (g[2] >= 0.0)
+        inside = inside and (g[0] < nx - 3) and (g[1] < ny - 3) and (g[2] < nz - 3)
+        base = ti.Vector([0, 0, 0])
+        if inside:
+            base = ti.cast(g, ti.i32)
+        return inside, base
+
+    @ti.kernel
+    def _sort_keys(self):
+        nx, ny, nz = ti.static(self.grid_shape)
+        for c in self.cell_start:
+            self.cell_start[c] = 0
+        for p in self.x:
+            inside, base = self._cell_of(self.x[p])
+            k = nx * ny * nz  # outside particles go last
+            if inside:
+                k = (base[0] * ny + base[1]) * nz + base[2]
+            self.key[p] = k
+            ti.atomic_add(self.cell_start[k], 1)
+
+    @ti.kernel
+    def _sort_scatter(self):
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            running = 0
+            for c in range(self.cell_start.shape[0]):
+                count = self.cell_start[c]
+                self.cell_start[c] = running
+                running += count
+            for i in range(self.n):  # canonical order within each cell
+                p = self.slot[i]
+                k = self.key[p]
+                self.dest[p] = self.cell_start[k]
+                self.cell_start[k] += 1
+
+    def _permute(self) -> None:
+        """Move every per-particle field to its sorted slot (`dest`)."""
+        for src, tmp in (
+            (self.x, self.tmp_v3), (self.v, self.tmp_v3), (self.C, self.tmp_m3), (self.F, self.tmp_m3),
+            (self.q, self.tmp_v4), (self.mat, self.tmp_i), (self.body, self.tmp_i), (self.act, self.tmp_i),
+            (self.pid, self.tmp_i),
+        ):
+            self._permute_field(src, tmp)
+        self._update_slots()
+
+    @ti.kernel
+    def _permute_field(self, src: ti.template(), tmp: ti.template()):
+        for p in range(self.n):
+            tmp[self.dest[p]] = src[p]
+        for p in range(self.n):
+            src[p] = tmp[p]
+
+    @ti.kernel
+    def _update_slots(self):
+        for p in range(self.n):
+            self.slot[self.pid[p]] = p
+
+    @ti.func
+    def _chunk_range(self, t):
+        chunks = ti.static(max(self.n_chunks, 1))
+        return (self.n * t) // chunks, (self.n * (t + 1)) // chunks
+
+    @ti.kernel
+    def _chunk_boxes(self):
+        for lane in range(CHUNK_STRIDE * max(self.n_chunks, 1)):
+            if lane % CHUNK_STRIDE != 0:
+                continue
+            t = lane // CHUNK_STRIDE
+            lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+            hi = ti.Vector([-1, -1, -1])
+            start, end = self._chunk_range(t)
+            for p in range(start, end):
+                inside, base = self._cell_of(self.x[p])
+                if inside:
+                    lo = ti.min(lo, base)
+                    hi = ti.max(hi, base)
+            self.chunk_lo[t] = lo
+            self.chunk_hi[t] = hi
+
+    @ti.kernel
+    def _union_box(self):
+        for _ in range(1):
+            lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+            hi = ti.Vector([-1, -1, -1])
+            for c in range(max(self.n_chunks, 1)):
+                lo = ti.min(lo, self.chunk_lo[c])
+                hi = ti.max(hi, self.chunk_hi[c])
+            if hi[0] < 0:
+                lo = ti.Vector([0, 0, 0])
+                hi = ti.Vector([-3, -3, -3])
+            self.box_lo[None] = lo
+            self.box_size[None] = hi + 3 - lo  # stencil nodes base .. base + 2
+
+    @ti.func
+    def _box_node(self, flat):
+        s = self.box_size[None]
+        k = flat % s[2]
+        j = (flat // s[2]) % s[1]
+        i = flat // (s[1] * s[2])
+        return self.box_lo[None] + ti.Vector([i, j, k])
+
+    @ti.func
+    def _kirchhoff(self, p, C):
+        m = self.mat[p]
+        F = self.F[p]
+        J = F.determinant()
+        D = 0.5 * (C + C.transpose())
+        trD = D.trace()
+        eye = ti.Matrix.identity(ti.f32, 3)
+        tau = J * (2.0 * self.m_eta[m] * (D - trD / 3.0 * eye) + self.m_zeta[m] * trD * eye)
+        if self.m_kind[m] == KIND_VISCOUS:
+            bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
+            tau += bulk * (J - 1.0) * J * eye
+        else:
+            R = _quat_to_matrix(self.q[p])
+            tau += 2.0 * self.m_mu[m] * (F - R) @ F.transpose() + self.m_lam[m] * (J - 1.0) * J * eye
+        a = self.act[p]
+        if a >= 0:
+            fibre = F @ self.a_fibre[a]
+            tau += self.a_level[a] * self.a_stress[a] * fibre.outer_product(fibre)
+        return tau
+
+    @ti.func
+    def _scatter(self, p, t, dt):
+        xp = self.x[p]
+        inside, base = self._cell_of(xp)
+        if inside:
+            inv_dx = 1.0 / self.dx
+            fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
+            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            m = self.m_rho[self.mat[p]] * self.p_vol
+            C = self.C[p]
+            affine = (-dt * self.p_vol * 4.0 * inv_dx * inv_dx) * self._kirchhoff(p, C) + m * C
+            mom = m * (self.v[p] + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
+            a0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0]]) * self.dx
+            a1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1]]) * self.dx
+            a2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2]]) * self.dx
+            for i in ti.static(range(3)):
+                mom_i = mom + i * a0
+                for j in ti.static(range(3)):
+                    mom_ij = mom_i + j * a1
+                    w_ij = w[i][0] * w[j][1]
+                    for k in ti.static(range(3)):
+                        weight = w_ij * w[k][2]
+                        mv = weight * (mom_ij + k * a2)
+                        contribution = ti.Vector([mv[0], mv[1], mv[2], weight * m])
+                        node = base + ti.Vector([i, j, k])
+                        if ti.static(self.private):
+                            self.grid_mv[t, node] = self.grid_mv[t, node] + contribution
+                        else:
+                            self.grid_mv[0, node] += contribution
+
+    @ti.kernel
+    def _p2g(self, dt: ti.f32):
+        zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
+        if ti.static(self.private):
+            for lane in range(CHUNK_STRIDE * self.n_chunks):
+                if lane % CHUNK_STRIDE != 0:
+                    continue
+                t = lane // CHUNK_STRIDE
+                for flat in range(n_box):
+                    self.grid_mv[t, self._box_node(flat)] = zero
+                start, end = self._chunk_range(t)
+                for p in range(start, end):
+                    self._scatter(p, t, dt)
+        else:
+            for flat in range(n_box):
+                self.grid_mv[0, self._box_node(flat)] = zero
+            for p in range(self.n):
+                self._scatter(p, 0, dt)
+
+    @ti.kernel
+    def _grid_update(self, dt: ti.f32):
+        n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
+        for flat in range(n_box):
+            node = self._box_node(flat)
+            acc = self.grid_mv[0, node]
+            for t in ti.static(range(1, max(self.n_chunks, 1))):
+                acc += self.grid_mv[t, node]
+            vel = ti.Vector([0.0, 0.0, 0.0])
+            if acc[3] > 0.0:
+                vel = ti.Vector([acc[0], acc[1], acc[2]]) / acc[3] + dt * self.gravity[None]
+                if self.col_sdf[node] < 0.0:
+                    n = self.col_n[node]
+                    vn = vel.dot(n)
+                    if vn < 0.0:
+                        vt = vel - vn * n
+                        vt_norm = vt.norm()
+                        scale = 0.0
+                        if vt_norm > 1e-12:
+                            scale = ti.max(0.0, 1.0 + self.col_mu[node] * vn / vt_norm)
+                        vel = vt * scale
+            self.grid_v[node] = vel
+
+    @ti.func
+    def _gather(self, p, dt):
+        """G2P for one particle; returns (speed, inside, base) for the reductions."""
+        xp = self.x[p]
+        inside, base = self._cell_of(xp)
+        speed = 0.0
+        if inside:
+            inv_dx = 1.0 / self.dx
+            fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
+            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            v_new = ti.Vector([0.0, 0.0, 0.0])
+            s0 = ti.Vector([0.0, 0.0, 0.0])
+            s1 = ti.Vector([0.0, 0.0, 0.0])
+            s2 = ti.Vector([0.0, 0.0, 0.0])
+            for i in ti.static(range(3)):
+                for j in ti.static(range(3)):
+                    w_ij = w[i][0] * w[j][1]
+                    for k in ti.static(range(3)):
+                        wg = (w_ij * w[k][2]) * self.grid_v[base + ti.Vector([i, j, k])]
+                        v_new += wg
+                        if ti.static(i > 0):
+                            s0 += i * wg
+                        if ti.static(j > 0):
+                            s1 += j * wg
+                        if ti.static(k > 0):
+                            s2 += k * wg
+            S = ti.Matrix.cols([s0, s1, s2])
+            C = 4.0 * inv_dx * (S - v_new.outer_product(fx))
+            self.v[p] = v_new
+            self.C[p] = C
+            self.x[p] = xp + dt * v_new
+            F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ self.F[p]
+            m = self.mat[p]
+            kind = self.m_kind[m]
+            if kind == KIND_VISCOUS:
+                J = ti.max(F.determinant(), 1e-6)
+                F = ti.Matrix.identity(ti.f32, 3) * ti.pow(J, 1.0 / 3.0)
+            elif kind == KIND_CHUNKY:
+                U, sig, V = ti.svd(F)
+                for d in ti.static(range(3)):
+                    sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
+                F = U @ sig @ V.transpose()
+            self.F[p] = F
+            if kind != KIND_VISCOUS:
+                self.q[p] = _update_rotation(F, self.q[p])
+            speed = v_new.norm()
+        else:  # ballistic outside the grid (open boundary)
+            v_new = self.v[p] + dt * (self.gravity[None] + self.body_accel[self.body[p]])
+            self.v[p] = v_new
+            self.x[p] = xp + dt * v_new
+            speed = v_new.norm()
+        inside_after, base_after = self._cell_of(self.x[p])
+        return speed, inside_after, base_after
+
+    @ti.kernel
+    def _g2p(self, dt: ti.f32):
+        if ti.static(self.private):
+            for lane in range(CHUNK_STRIDE * self.n_chunks):
+                if lane % CHUNK_STRIDE != 0:
+                    continue
+                t = lane // CHUNK_STRIDE
+                lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+                hi = ti.Vector([-1, -1, -1])
+                vmax = 0.0
+                start, end = self._chunk_range(t)
+                for p in range(start, end):
+                    speed, inside, base = self._gather(p, dt)
+                    vmax = ti.max(vmax, speed)
+                    if inside:
+                        lo = ti.min(lo, base)
+                        hi = ti.max(hi, base)
+                self.chunk_lo[t] = lo
+                self.chunk_hi[t] = hi
+                self.chunk_vmax[t] = vmax
+            for _ in range(1):
+                for t in range(self.n_chunks):
+                    self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
+        else:
+            self.chunk_lo[0] = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+            self.chunk_hi[0] = ti.Vector([-1, -1, -1])
+            for p in range(self.n):
+                speed, inside, base = self._gather(p, dt)
+                ti.atomic_max(self.frame_vmax[None], speed)
+                if inside:
+                    ti.atomic_min(self.chunk_lo[0], base)
+                    ti.atomic_max(self.chunk_hi[0], base)
+
+    @ti.kernel
+    def _reduce_vmax(self):
+        self.frame_vmax[None] = 0.0
+        for p in range(self.n):
+            ti.atomic_max(self.frame_vmax[None], self.v[p].norm())
+
+    @ti.kernel
+    def _gather_canonical(self, src: ti.template()):
+        for p in range(self.n):
+            self.out_v3[self.pid[p]] = src[p]
+
+    @ti.kernel
+    def _diagnostics(self):
+        """Per-chunk sums: 0 KE, 1-3 momentum, 4 mass, 5 outside, 6 max speed, 7 min J, 8 max J, 9 non-finite."""
+        chunks = ti.static(max(self.n_chunks, 1))
+        for lane in range(CHUNK_STRIDE * chunks):
+            if lane % CHUNK_STRIDE != 0:
+                continue
+            t = lane // CHUNK_STRIDE
+            ke = ti.f64(0.0)
+            px = ti.f64(0.0)
+            py = ti.f64(0.0)
+            pz = ti.f64(0.0)
+            mass = ti.f64(0.0)
+            outside = ti.f64(0.0)
+            vmax = ti.f64(0.0)
+            jmin = ti.f64(1e30)
+            jmax = ti.f64(-1e30)
+            bad = ti.f64(0.0)
+            start, end = (self.n * t) // chunks, (self.n * (t + 1)) // chunks
+            for p in range(start, end):
+                m = ti.cast(self.m_rho[self.mat[p]] * self.p_vol, ti.f64)
+                v = self.v[p]
+                J = self.F[p].determinant()
+                finite = True
+                for d in ti.static(range(3)):
+                    finite = finite and not ti.math.isnan(self.x[p][d]) and not ti.math.isinf(self.x[p][d])
+                    finite = finite and not ti.math.isnan(v[d]) and not ti.math.isinf(v[d])
+                finite = finite and not ti.math.isnan(J) and not ti.math.isinf(J)
+                if finite:
+                    v64 = ti.cast(v, ti.f64)
+                    ke += 0.5 * m * v64.dot(v64)
+                    px += m * v64[0]
+                    py += m * v64[1]
+                    pz += m * v64[2]
+                    vmax = ti.max(vmax, ti.cast(v.norm(), ti.f64))
+                    jmin = ti.min(jmin, ti.cast(J, ti.f64))
+                    jmax = ti.max(jmax, ti.cast(J, ti.f64))
+                else:
+                    bad += 1.0
+                mass += m
+                inside, base = self._cell_of(self.x[p])
+                if not inside:
+                    outside += 1.0
+            self.diag[t, 0] = ke
+            self.diag[t, 1] = px
+            self.diag[t, 2] = py
+            self.diag[t, 3] = pz
+            self.diag[t, 4] = mass
+            self.diag[t, 5] = outside
+            self.diag[t, 6] = vmax
+            self.diag[t, 7] = jmin
+            self.diag[t, 8] = jmax
+            self.diag[t, 9] = bad

@@ -1,0 +1,177 @@
+"""Turn the MPM part of a `Scene` into an `MPMModel`: grid, particles, materials, colliders.
+
+Particles fill each body on a lattice of spacing dx / particles_per_cell_axis. Which lattice
+points belong to a body is decided before jitter, so the particle count depends only on the
+scene and the quality preset; the seed then jitters every point by up to a quarter spacing per
+axis. Two seeds give two independent particle samplings of the same bodies (the oracle of the
+forecasting metrics) with identical array shapes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import grid_sdf, sample_volume
+from ..materials import ChunkyMaterial, ElasticMaterial, Material, ViscousMaterial
+from ..quality import QualityPreset
+from ..scene import Muscle, Scene
+from .mpm import KIND_CHUNKY, KIND_ELASTIC, KIND_VISCOUS, NU_CAP, MPMMaterialTable, MPMModel
+
+_KINDS = {ElasticMaterial: KIND_ELASTIC, ViscousMaterial: KIND_VISCOUS, ChunkyMaterial: KIND_CHUNKY}
+#: Grid margin (cells) around the scene's domain, so a particle at the domain edge keeps its stencil.
+GRID_MARGIN_CELLS = 3
+JITTER_FRACTION = 0.5  # of the spacing, peak to peak
+
+
+@dataclass(frozen=True)
+class ParticleLayout:
+    """Seed-independent facts about the particles: counts, ids, colours, rest lattice."""
+
+    lattice_m: np.ndarray  # (N, 3) un-jittered rest positions
+    body_id: np.ndarray  # (N,) int32
+    material_id: np.ndarray  # (N,) int32
+    actuator_id: np.ndarray  # (N,) int32, -1 passive
+    colors: np.ndarray  # (N, 3) float32
+    spacing_m: float
+    body_slices: tuple[slice, ...]
+
+
+def material_table(scene: Scene) -> tuple[list[str], MPMMaterialTable]:
+    """Material names (index = material id) and their MPM constants."""
+    names = sorted(scene.materials)
+    mats: list[Material] = [scene.materials[n] for n in names]
+
+    def col(fn) -> np.ndarray:
+        return np.array([fn(m) for m in mats], dtype=np.float64)
+
+    table = MPMMaterialTable(
+        kind=np.array([_KINDS[type(m)] for m in mats], dtype=np.int32),
+        mu_pa=col(lambda m: 0.0 if isinstance(m, ViscousMaterial) else m.shear_modulus_pa),
+        lambda_pa=col(lambda m: _bulk_lambda(m)),
+        shear_viscosity_pa_s=col(lambda m: getattr(m, "shear_viscosity_pa_s", 0.0)),
+        bulk_viscosity_pa_s=col(lambda m: getattr(m, "bulk_viscosity_pa_s", 0.0)),
+        density_kg_m3=col(lambda m: m.density_kg_m3),
+        critical_compression=col(lambda m: getattr(m, "critical_compression", 0.0)),
+        critical_stretch=col(lambda m: getattr(m, "critical_stretch", 0.0)),
+    )
+    return names, table
+
+
+def _bulk_lambda(material: Material) -> float:
+    """lambda for solids; for the viscous fluid, its bulk modulus K (the solver uses lambda + 2 mu / 3, mu = 0)."""
+    if isinstance(material, ViscousMaterial):
+        nu = min(material.poissons_ratio, NU_CAP)
+        return material.youngs_modulus_pa / (3.0 * (1.0 - 2.0 * nu))
+    return material.lame_lambda_pa(NU_CAP)
+
+
+def grid_geometry(scene: Scene, preset: QualityPreset) -> tuple[np.ndarray, float, tuple[int, int, int]]:
+    """Grid origin, dx and node counts covering the scene's domain plus a margin."""
+    lo = np.asarray(scene.domain_lo_m)
+    hi = np.asarray(scene.domain_hi_m)
+    dx = float((hi - lo).max() / preset.grid_cells)
+    cells = np.ceil((hi - lo) / dx - 1e-9).astype(int) + 2 * GRID_MARGIN_CELLS
+    origin = lo - GRID_MARGIN_CELLS * dx
+    return origin, dx, tuple(int(c) + 1 for c in cells)
+
+
+def particle_layout(scene: Scene, preset: QualityPreset) -> ParticleLayout:
+    """Sample every body on the rest lattice and label particles (done once per env)."""
+    _, dx, _ = grid_geometry(scene, preset)
+    spacing = dx / preset.particles_per_cell_axis
+    names = sorted(scene.materials)
+    actuated: dict[str, list[tuple[int, Muscle]]] = {}
+    muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
+    for index, muscle in enumerate(muscles):
+        actuated.setdefault(muscle.body, []).append((index, muscle))
+    pieces, bodies, mats, acts, colors, slices = [], [], [], [], [], []
+    start = 0
+    for body_index, body in enumerate(scene.bodies):
+        points = sample_volume(body.shape, spacing, np.random.default_rng(0), jitter=0.0).astype(np.float64)
+        n = len(points)
+        act = np.full(n, -1, np.int32)
+        if body.name in actuated:
+            labels = np.asarray(body.part_fn(points))
+            for index, muscle in actuated[body.name]:
+                wanted = [body.part_names.index(p) for p in muscle.parts]
+                act[np.isin(labels, wanted)] = index
+        rgb = np.broadcast_to(np.asarray(body.color, np.float32), (n, 3))
+        if body.color_fn is not None:
+            rgb = np.asarray(body.color_fn(points), np.float32)
+        pieces.append(points)
+        bodies.append(np.full(n, body_index, np.int32))
+        mats.append(np.full(n, names.index(body.material), np.int32))
+        acts.append(act)
+        colors.append(rgb)
+        slices.append(slice(start, start + n))
+        start += n
+    layout = ParticleLayout(
+        lattice_m=np.concatenate(pieces),
+        body_id=np.concatenate(bodies),
+        material_id=np.concatenate(mats),
+        actuator_id=np.concatenate(acts),
+        colors=np.ascontiguousarray(np.concatenate(colors), np.float32),
+        spacing_m=spacing,
+        body_slices=tuple(slices),
+    )
+    for array in (layout.lattice_m, layout.body_id, layout.material_id, layout.actuator_id, layout.colors):
+        array.setflags(write=False)  # shared with every info dict: read-only
+    return layout
+
+
+def initial_state(scene: Scene, layout: ParticleLayout, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Jittered rest positions and initial velocities (v0 + omega x (x - centroid)) for a seed."""
+    rng = np.random.default_rng(seed)
+    jitter = (rng.random(layout.lattice_m.shape) - 0.5) * (JITTER_FRACTION * layout.spacing_m)
+    x = layout.lattice_m + jitter
+    v = np.zeros_like(x)
+    for body, part in zip(scene.bodies, layout.body_slices):
+        centroid = layout.lattice_m[part].mean(axis=0)
+        v[part] = np.asarray(body.initial_velocity_m_s) + np.cross(np.asarray(body.initial_angular_velocity_rad_s), x[part] - centroid)
+    return x.astype(np.float32), v.astype(np.float32)
+
+
+def collider_fields(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
+    """Nearest-collider signed distance, normal and friction on the grid nodes (None without colliders)."""
+    if not scene.colliders:
+        return None, None, None
+    best_sdf = np.full(shape, np.inf, np.float32)
+    best_normal = np.zeros(shape + (3,), np.float32)
+    friction = np.zeros(shape, np.float32)
+    for collider in scene.colliders:
+        sdf, normal = grid_sdf(collider.shape, origin, dx, shape)
+        closer = sdf < best_sdf
+        best_sdf[closer] = sdf[closer]
+        best_normal[closer] = normal[closer]
+        friction[closer] = collider.friction
+    return best_sdf, best_normal, friction
+
+
+def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout, seed: int | None) -> MPMModel:
+    """The static MPM model of `scene` at `preset`, with initial particles jittered by `seed`."""
+    origin, dx, shape = grid_geometry(scene, preset)
+    _, table = material_table(scene)
+    sdf, normal, friction = collider_fields(scene, origin, dx, shape)
+    muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
+    x, v = initial_state(scene, layout, seed)
+    return MPMModel(
+        grid_origin_m=origin,
+        dx_m=dx,
+        grid_shape=shape,
+        particle_volume_m3=layout.spacing_m**3,
+        positions_m=x,
+        velocities_m_s=v,
+        material_id=layout.material_id,
+        body_id=layout.body_id,
+        actuator_id=layout.actuator_id,
+        materials=table,
+        n_bodies=len(scene.bodies),
+        actuator_fibre=np.array([m.fibre_direction for m in muscles], np.float64).reshape(-1, 3),
+        actuator_max_stress_pa=np.array([m.max_stress_pa for m in muscles], np.float64),
+        collider_sdf_m=sdf,
+        collider_normal=normal,
+        collider_friction=friction,
+        gravity_m_s2=np.asarray(scene.gravity_m_s2, np.float64),
+    )
