@@ -82,8 +82,8 @@ class PhysGaiaEnv(gym.Env):
         unknown = sorted(set(observations) - set(OBSERVATION_KINDS))
         if unknown or not observations:
             raise ValueError(f"observations must be a non-empty subset of {OBSERVATION_KINDS}, got {tuple(observations)}")
-        self.base_scene = base
-        self.scene = base.with_parameters(params)
+        self.base_scene = base.with_parameters(params)  # make-time params persist across resets
+        self.scene = self.base_scene
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         rig_names = base.camera_rig.camera_names

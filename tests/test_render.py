@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-import taichi as ti
 
 from physgaia_env.render import (
     CAMERA_CONVENTION,
@@ -17,6 +16,7 @@ from physgaia_env.render import (
     WallPlane,
     look_at,
 )
+from physgaia_env.runtime import ensure_taichi
 
 WIDTH, HEIGHT = 64, 72
 GROUND_ID, BALL_ID, PANEL_ID, WALL_ID = 0, 7, 9, 4
@@ -24,14 +24,14 @@ BALL_CENTRE = np.array([0.0, 0.5, 0.0])
 BALL_RADIUS = 0.3
 
 
-@pytest.fixture(scope="module", autouse=True)
-def taichi_cpu():
-    if ti.lang.impl.get_runtime().prog is None:
-        ti.init(arch=ti.cpu, offline_cache=True)
+@pytest.fixture(scope="module")
+def taichi_runtime():
+    """The process-wide Taichi CPU runtime (initialised once, whoever asks first)."""
+    ensure_taichi("cpu")
 
 
 @pytest.fixture(scope="module")
-def renderer(taichi_cpu):
+def renderer(taichi_runtime):
     lights = [PointLight((0.0, 3.0, 0.0), intensity=9.0), PointLight((2.0, 2.0, 3.0), intensity=4.0)]
     return Renderer(WIDTH, HEIGHT, max_particles=2000, lights=lights, ground=GroundPlane(GROUND_ID), max_mesh_triangles=64)
 
@@ -262,7 +262,7 @@ def test_stray_particles_are_skipped_safely(renderer):
     assert out["body_id"][0, 0] == -1
 
 
-def test_wall_plane_is_drawn_with_its_body_id(taichi_cpu):
+def test_wall_plane_is_drawn_with_its_body_id(taichi_runtime):
     wall = WallPlane(point=(0.0, 0.0, -1.0), normal=(0.0, 0.0, 1.0), body_id=WALL_ID)
     wall_renderer = Renderer(
         WIDTH, HEIGHT, 1, [PointLight((0.0, 2.0, 2.0), intensity=6.0)], ground=GroundPlane(GROUND_ID), wall=wall
@@ -306,7 +306,7 @@ def test_render_rejects_wrong_camera_size_and_too_many_triangles(renderer):
 
 
 @pytest.mark.parametrize("light_count", [0, 4])
-def test_renderer_needs_one_to_three_lights(taichi_cpu, light_count):
+def test_renderer_needs_one_to_three_lights(taichi_runtime, light_count):
     with pytest.raises(ValueError, match="lights"):
         Renderer(WIDTH, HEIGHT, 10, [PointLight((0.0, 2.0, 0.0))] * light_count)
 

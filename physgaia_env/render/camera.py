@@ -48,8 +48,9 @@ with sweep s:
   and F + 60 (120 degrees apart).
 
 The rig checks that every test camera stays at least
-``MIN_TEST_CLEARANCE_DEG`` away, in azimuth, from every training arc, so a
-test view never coincides with a training view.
+``MIN_TEST_CLEARANCE_DEG`` (10) degrees away, in azimuth, from every
+training arc, so a test view never coincides with a training view: the
+sweep may be at most 70 degrees for "360" and 45 degrees for "180".
 
 Cost: building the cameras of one frame is a few microseconds of numpy work.
 """

@@ -34,15 +34,19 @@ What is drawn
   shadows on everything opaque, themselves included.
 * Translucent meshes (``Mesh.opacity < 1``, e.g. a glass fish bowl): every
   fragment in front of the opaque surface is blended over the opaque image
-  with weighted order-independent blending (alpha grows towards grazing
-  angles, like glass) plus an additive specular highlight.  They change
-  ``rgb`` only: ``depth`` and ``body_id`` report the opaque surfaces.
+  with weighted order-independent blending; alpha grows towards grazing
+  angles (Fresnel, like glass) and sharp specular glints are added.  They
+  change ``rgb`` only: ``depth`` and ``body_id`` report the opaque surfaces
+  behind them.  They cast no shadow.
+* Colours are display values in [0, 1]; shaded values above ``TONE_KNEE``
+  roll off smoothly towards white instead of clipping.
 
 Outputs of ``render``
 ---------------------
-``rgb`` (H, W, 3) uint8; ``depth`` (H, W) float32, camera z in metres of the
-nearest opaque surface (``np.inf`` for background); ``body_id`` (H, W)
-int32, the body id of that surface (-1 for background).
+``rgb`` (H, W, 3) uint8; ``depth`` (H, W) float32, camera z in metres (not
+the distance along the ray) of the nearest opaque surface, ``np.inf`` for
+background; ``body_id`` (H, W) int32, the body id of that surface (the
+particle's, the opaque mesh's, or the ground's / wall's), -1 for background.
 
 Determinism
 -----------
@@ -52,12 +56,28 @@ go to the lowest index, independent of thread order.  Translucent layers are
 accumulated with integer (fixed-point) atomic adds, which are associative.
 Same inputs give the same image bit for bit.
 
-Cost per view (measured: 2 CPU cores shared, Taichi 1.7.4 CPU backend, after
-the first call, which compiles the kernels)
---------------------------------------------------------------------------
-See ``MEASURED_TIMINGS`` below; the scene was a 100,000-particle blob pair
-(radius 8 mm, about 2-3 px on screen) on the ground, with a 2,000-triangle
-translucent bowl, three lights and a 1024^2 shadow map.
+Cost per view
+-------------
+Measured on 2 CPU cores (shared machine, quiet at the time), Taichi 1.7.4
+CPU backend, median over the 6 rig views, after the first call.  Scene: two
+particle blobs (100,391 particles) in a 2,000-triangle fish bowl, on the
+ground, three lights, default shadow map (360^2 at 640x720, 128^2 at
+160x180):
+
+==========  ===============================  =========  ========
+view        particles on screen              bowl       time
+==========  ===============================  =========  ========
+640x720     radius 2.4 mm, about 1.3 px      glass      55 ms
+640x720     radius 2.4 mm, about 1.3 px      opaque     35 ms
+640x720     radius 6.1 mm, about 3.3 px      glass      80 ms
+160x180     radius 2.4 mm                    glass      14 ms
+160x180     radius 2.4 mm                    opaque     11 ms
+==========  ===============================  =========  ========
+
+The cost grows with the number of covered pixels (particles x their pixel
+area, in the view and in the shadow map) and with translucent coverage.
+The first ``render`` of a new Renderer compiles its kernels: about 3 s
+(with Taichi's offline cache warm), once per Renderer.
 """
 
 
@@ -89,7 +109,7 @@ HIT_NONE, HIT_PARTICLE, HIT_TRIANGLE, HIT_GROUND, HIT_WALL = 0, 1, 2, 3, 4
 @ti.func
 def _depth_key(depth, index):
     """64-bit z-buffer key: positive float bits order like the floats, index breaks ties."""
-    return (ti.cast(ti.bit_cast(depth, ti.i32), ti.i64) << 32) | ti.cast(index, ti.i64)
+    return (ti.cast(ti.bit_cast(ti.cast(depth, ti.f32), ti.i32), ti.i64) << 32) | ti.cast(index, ti.i64)
 
 
 @ti.func
@@ -263,11 +283,19 @@ class _PinholeView:
 
 @ti.data_oriented
 class Renderer:
-    """Headless multi-primitive renderer for one image size (see module docstring).
+    """Headless renderer for one image size (see the module docstring).
 
-    Kernels compile once per Renderer on the first ``render``; fields are
-    allocated here for ``max_particles`` particles and ``max_mesh_triangles``
-    triangles.  Build one Renderer per image size and reuse it for all views.
+    ``width`` x ``height`` pixels; fields for ``max_particles`` particles
+    and ``max_mesh_triangles`` triangles (all meshes of a call together)
+    are allocated here.  ``lights``: 1 to 3 :class:`PointLight`, fixed for
+    the Renderer; the first one casts shadows.  ``background``: RGB in
+    [0, 1] for pixels that hit nothing.  ``ground`` / ``wall``: optional
+    analytic planes with their own body ids.  ``ambient``: strength of the
+    ambient term.  ``shadow_map_size``: side of the square shadow map
+    (default: half the larger image side, clamped to [128, 1024]).
+
+    Kernels compile once per Renderer on the first ``render``: build one per
+    image size and reuse it for every view and frame.
     """
 
     def __init__(
@@ -720,8 +748,7 @@ class Renderer:
                 specular_strength = PLANE_SPECULAR
                 if kind == HIT_PARTICLE:
                     centre = view.to_camera(self.particle_position[index])
-                    hit = _ray_sphere_depth(ray, centre, self.particle_radius[index]) * ray
-                    normal = view.to_world_direction((hit - centre).normalized())
+                    normal = view.to_world_direction((depth * ray - centre).normalized())
                     albedo = self.particle_color[index]
                     body = self.particle_body[index]
                     specular_strength = PARTICLE_SPECULAR

@@ -1,0 +1,269 @@
+"""`generate`: record many episodes of a scene, in parallel, resumably.
+
+Episode ``i`` of a run uses reset seed ``seed + i`` and is written to
+``<out>/<Scene>_<quality>_seed<seed+i:06d>.h5`` by `physgaia_env.wrappers.RecordEpisode`, so
+every file appears only when complete. Before starting, files that already exist are opened:
+an episode recorded with the same settings is skipped (which makes a rerun of an interrupted
+command resume where it stopped), one recorded with other settings is an error, an unreadable
+one is recorded again.
+
+Executors: ``"process"`` runs episodes in a pool of spawned worker processes (``workers=0``
+runs them in this process); each worker builds its env once and reuses it for all its
+episodes, so Taichi compiles once per worker. ``"ray"`` submits one task per episode to a Ray
+cluster (``ray.init()`` joins the cluster named by ``RAY_ADDRESS``, else starts a local one);
+the output folder must then be on storage all nodes share. Ray is an optional extra.
+
+Interrupting (Ctrl-C, or SIGTERM on the command line) stops the workers: the episodes they
+were recording are discarded, finished files stay, and the same command resumes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .episode import Episode, EpisodeFormatError
+
+EXECUTORS = ("process", "ray")
+POLICIES = ("zero", "random")
+RAY_MISSING = 'the ray executor needs Ray, an optional dependency: pip install "physgaia-env[ray]"'
+
+
+class GenerationError(RuntimeError):
+    """Some episodes could not be generated, or the output folder holds conflicting files."""
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to record; everything but `path` is stored in the file as its generator settings."""
+
+    scene: str
+    seed: int
+    quality: str
+    width: int
+    height: int
+    cameras: tuple[str, ...] | None
+    observations: tuple[str, ...]
+    frames: int | None  # recorded frames (frame 0 included); None: the whole episode
+    policy: str
+    path: str
+
+    def settings(self) -> dict:
+        settings = asdict(self)
+        del settings["path"]
+        settings["cameras"] = None if self.cameras is None else list(self.cameras)
+        settings["observations"] = list(self.observations)
+        return settings
+
+    @property
+    def env_key(self) -> tuple:
+        return (self.scene, self.quality, self.width, self.height, self.cameras, self.observations)
+
+
+def episode_file_name(scene: str, quality: str, seed: int) -> str:
+    return f"{scene}_{quality}_seed{seed:06d}.h5"
+
+
+# ---------------------------------------------------------------------------------- worker side
+_ENVS: dict[tuple, object] = {}
+
+
+def _env_for(task: EpisodeTask):
+    """This process's env for the task's scene and render settings (built once, then reused)."""
+    if task.env_key not in _ENVS:
+        from ..env import PhysGaiaEnv
+
+        _ENVS[task.env_key] = PhysGaiaEnv(
+            task.scene, quality=task.quality, width=task.width, height=task.height, cameras=task.cameras, observations=task.observations
+        )
+    return _ENVS[task.env_key]
+
+
+def record_episode(task: EpisodeTask) -> str:
+    """Record one episode (in whatever process runs this) and return its path."""
+    from ..wrappers.recording import RecordEpisode
+
+    path = Path(task.path)
+    recorder = RecordEpisode(_env_for(task), path.parent, name=path.name, metadata={"generator": task.settings()})
+    rng = np.random.default_rng(task.seed)
+    shape = recorder.action_space.shape
+    try:
+        recorder.reset(seed=task.seed)
+        steps = recorder.unwrapped.scene.n_frames if task.frames is None else task.frames - 1
+        for _ in range(steps):
+            action = np.zeros(shape, np.float32) if task.policy == "zero" else rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+            recorder.step(action)
+        recorder.finish()
+    except BaseException:
+        recorder.discard()
+        raise
+    return str(path)
+
+
+def _raise_keyboard_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def install_termination_handler() -> None:
+    """Treat SIGTERM like Ctrl-C, so that schedulers stopping a job leave no partial episode."""
+    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+
+
+# ---------------------------------------------------------------------------------- planning
+def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.PathLike, width: int, height: int,
+         cameras: Sequence[str] | None, observations: Sequence[str], frames: int | None, policy: str) -> list[EpisodeTask]:
+    """The tasks of a run; checks the arguments against the scene (no Taichi needed)."""
+    from ..quality import get_preset
+    from ..scenes import load_scene
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    get_preset(quality)
+    n_frames = load_scene(scene).n_frames
+    if frames is not None and not 1 <= frames <= n_frames + 1:
+        raise ValueError(f"frames must be in [1, {n_frames + 1}] for {scene} (reset plus {n_frames} steps), got {frames}")
+    out = Path(out)
+    return [
+        EpisodeTask(
+            scene, seed + i, quality, width, height, None if cameras is None else tuple(cameras), tuple(observations), frames, policy,
+            str(out / episode_file_name(scene, quality, seed + i)),
+        )
+        for i in range(episodes)
+    ]
+
+
+def is_done(task: EpisodeTask) -> bool:
+    """True if the task's file exists with the same settings; raises if it holds another configuration."""
+    path = Path(task.path)
+    if not path.exists():
+        return False
+    try:
+        with Episode(path) as episode:
+            recorded = episode.metadata.get("generator")
+    except EpisodeFormatError as error:
+        print(f"physgaia generate: recording {path.name} again: {error}", file=sys.stderr)
+        return False
+    if recorded != task.settings():
+        raise GenerationError(
+            f"{path} was generated with other settings ({recorded}) than this run ({task.settings()}); "
+            "use another output folder or delete the file"
+        )
+    return True
+
+
+# ---------------------------------------------------------------------------------- executors
+def _run_in_process(tasks, on_done) -> None:
+    for task in tasks:
+        try:
+            record_episode(task)
+        except Exception as error:  # a failed episode does not stop the others
+            on_done(task, error)
+        else:
+            on_done(task, None)
+
+
+def _run_process_pool(tasks, on_done, workers: int) -> None:
+    context = multiprocessing.get_context("spawn")  # Taichi's runtime does not survive a fork
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=install_termination_handler)
+    try:
+        futures = {pool.submit(record_episode, task): task for task in tasks}
+        for future in as_completed(futures):
+            on_done(futures[future], future.exception())
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise GenerationError(RAY_MISSING) from None
+    return ray
+
+
+def _run_ray(tasks, on_done) -> None:
+    ray = _import_ray()
+    if not ray.is_initialized():
+        ray.init()
+    remote = ray.remote(num_cpus=1)(record_episode)
+    pending = {remote.remote(task): task for task in tasks}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            task = pending.pop(done[0])
+            try:
+                ray.get(done[0])
+            except ray.exceptions.RayError as error:
+                on_done(task, error)
+            else:
+                on_done(task, None)
+    finally:
+        for ref in pending:
+            ray.cancel(ref)  # raises KeyboardInterrupt in the task, which discards its partial file
+
+
+# ---------------------------------------------------------------------------------- entry point
+def generate(
+    scene: str,
+    *,
+    episodes: int,
+    out: str | os.PathLike,
+    seed: int = 0,
+    quality: str = "default",
+    width: int = 640,
+    height: int = 720,
+    cameras: Sequence[str] | None = None,
+    observations: Sequence[str] = ("rgb",),
+    frames: int | None = None,
+    policy: str = "zero",
+    executor: str = "process",
+    workers: int | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Record `episodes` episodes of `scene` into `out` and return every episode path, in seed order.
+
+    `policy` "zero" replays the canonical scene; "random" draws actions uniformly in [-1, 1]
+    from the episode seed. `workers` (process executor): worker processes, default
+    ``min(episodes, cpu count)``; 0 runs in this process. Raises `GenerationError` after the
+    run if some episodes failed (the others are kept).
+    """
+    from tqdm import tqdm
+
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if executor == "ray":
+        _import_ray()  # fail before any work when the extra is missing
+    tasks = plan(scene, episodes=episodes, seed=seed, quality=quality, out=out, width=width, height=height,
+                 cameras=cameras, observations=observations, frames=frames, policy=policy)
+    todo = [task for task in tasks if not is_done(task)]
+    Path(out).mkdir(parents=True, exist_ok=True)
+    failures: list[str] = []
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=scene, unit="episode", disable=not progress, file=sys.stderr)
+
+    def on_done(task: EpisodeTask, error: BaseException | None) -> None:
+        if error is not None:
+            failures.append(f"seed {task.seed}: {type(error).__name__}: {error}")
+            bar.write(f"physgaia generate: episode with seed {task.seed} failed: {error}", file=sys.stderr)
+            return
+        bar.update(1)
+
+    with bar:
+        if todo and executor == "ray":
+            _run_ray(todo, on_done)
+        elif todo and workers == 0:
+            _run_in_process(todo, on_done)
+        elif todo:
+            _run_process_pool(todo, on_done, workers or min(len(todo), os.cpu_count() or 1))
+    if failures:
+        raise GenerationError(f"{len(failures)} of {len(tasks)} episodes failed:\n" + "\n".join(failures))
+    return [Path(task.path) for task in tasks]

@@ -1,0 +1,382 @@
+"""Convert episodes to and from the public PhysGaia release layout.
+
+`export_release` writes a scene folder that the 4D Gaussian Splatting loaders of the PhysGaia
+repository read unchanged::
+
+    render/train/{cam}_{frame:03d}.png     training cameras (0; 0, 3; 0, 3, 4, 5)
+    render/test/{cam}_{frame:03d}.png      test cameras 1 and 2
+    camera_info_train_mono.json            camera 0
+    camera_info_train.json                 cameras 0 and 3 (2-camera setting)
+    camera_info_train_multi.json           every training camera
+    camera_info_test.json                  cameras 1 and 2
+    particles/<body>/particles_frame_{frame:04d}.json   [{"id": int, "position": [x, y, z]}, ...]
+    point_cloud.ply                        frame-0 particles with colours, for Gaussian initialisation
+    physgaia_env.json                      what the release lacks: scene, seed, fps, parameters
+
+Release quirks kept on purpose: ``camera_angle_x`` holds the *vertical* field of view (the
+loaders compute fx = fy = 0.5 H / tan(angle / 2)); ``transform_matrix`` is camera-to-world in
+OpenGL axes; ``file_path`` has no extension and is relative to ``render/``; ``time`` is the
+frame's position in the episode, in [0, 1]. Release frame numbers start at 1: episode frame t
+is release frame t + 1. Particle ids are our canonical particle indices.
+
+`import_release` reads such a folder (one of ours or a real PhysGaia scene) into an episode
+file, so every reader and metric works on real PhysGaia data: cameras ``train_<k>`` /
+``test_<k>``, particles grouped per object folder in order of first appearance (smoke tracers
+that appear later get later rows), no physical parameters unless ``physgaia_env.json`` is there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..render.camera import OPENCV_TO_OPENGL_AXES, Camera, intrinsics_from_fov
+from .episode import Episode
+from .writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
+
+#: camera JSON -> the training or test camera ids it lists (None: every training camera)
+CAMERA_FILES = {
+    "camera_info_train_mono.json": ("train", (0,)),
+    "camera_info_train.json": ("train", (0, 3)),
+    "camera_info_train_multi.json": ("train", None),
+    "camera_info_test.json": ("test", (1, 2)),
+}
+REQUIRED_CAMERAS = ("train_0", "test_1", "test_2")
+SIDECAR = "physgaia_env.json"
+POINT_CLOUD = "point_cloud.ply"
+DEFAULT_RELEASE_FPS = 24.0  # PhysGaia renders at 24 fps; the release stores no frame rate
+MAX_POSE_ERROR = 1e-4  # largest |R R^T - I| entry accepted for an imported camera pose
+_IMAGE_NAME = re.compile(r"(\d+)_(\d+)\Z")
+_PARTICLE_FILE = "particles_frame_{frame:04d}.json"
+
+
+class ReleaseFormatError(ValueError):
+    """A folder is not in the PhysGaia release layout, or an episode cannot be exported to it."""
+
+
+def _camera_id(name: str) -> tuple[str, int]:
+    split, _, number = name.partition("_")
+    if split not in ("train", "test") or not number.isdigit():
+        raise ReleaseFormatError(f"camera {name!r} is not a PhysGaia rig camera (train_<k> or test_<k>)")
+    return split, int(number)
+
+
+def _write_json(path: Path, value) -> None:
+    path.write_text(json.dumps(value, indent=1), encoding="utf-8")
+
+
+def _png(path: Path, image: np.ndarray) -> None:
+    import imageio.v3 as iio
+
+    iio.imwrite(path, image, extension=".png")
+
+
+# ---------------------------------------------------------------------------------- export
+def export_release(episode: Episode | str | os.PathLike, out_dir: str | os.PathLike, *, max_points: int = 100_000,
+                   overwrite: bool = False) -> Path:
+    """Write `episode` as a PhysGaia release scene folder at `out_dir` (see the module docstring).
+
+    The folder is assembled under a temporary name and renamed into place when complete.
+    `max_points` caps the initial point cloud (a fixed random subset, seed 0).
+    """
+    episode = episode if isinstance(episode, Episode) else Episode(episode)
+    out_dir = Path(out_dir)
+    cameras = episode.image_cameras("rgb")
+    missing = [name for name in REQUIRED_CAMERAS if name not in cameras]
+    if missing:
+        raise ReleaseFormatError(
+            f"{episode.path}: the release layout needs RGB images of {list(REQUIRED_CAMERAS)} (mono training camera and both "
+            f"test cameras); this episode has RGB for {list(cameras)}. Record the whole rig (cameras=None)"
+        )
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--overwrite) to replace it")
+    partial = out_dir.with_name(f".{out_dir.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        _export_into(episode, partial, cameras, max_points)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(partial, out_dir)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _export_into(episode: Episode, folder: Path, cameras: tuple[str, ...], max_points: int) -> None:
+    n_frames = len(episode)
+    by_split: dict[str, list[tuple[int, str]]] = {"train": [], "test": []}
+    for name in cameras:
+        split, number = _camera_id(name)
+        by_split[split].append((number, name))
+    for split, members in by_split.items():
+        (folder / "render" / split).mkdir(parents=True, exist_ok=True)
+        for number, name in members:
+            for frame in range(n_frames):
+                _png(folder / "render" / split / f"{number}_{frame + 1:03d}.png", episode.rgb(name, frame))
+    for file_name, (split, wanted) in CAMERA_FILES.items():
+        available = dict(sorted(by_split[split]))
+        numbers = sorted(available) if wanted is None else list(wanted)
+        if all(number in available for number in numbers):
+            _write_json(folder / file_name, _camera_json(episode, split, [available[n] for n in numbers]))
+    _export_particles(episode, folder / "particles")
+    write_ply(folder / POINT_CLOUD, *_initial_point_cloud(episode, max_points))
+    _write_json(
+        folder / SIDECAR,
+        {
+            "written_by": "physgaia-env",
+            "schema_version": episode.schema_version,
+            "scene": episode.scene,
+            "seed": episode.seed,
+            "quality": episode.quality,
+            "source": episode.source,
+            "fps_hz": episode.fps_hz,
+            "n_frames": n_frames,
+            "parameters": episode.parameters,
+            "first_frame_number": 1,
+        },
+    )
+
+
+def _camera_json(episode: Episode, split: str, names: list[str]) -> dict:
+    n_frames = len(episode)
+    frames, fovs = [], []
+    for name in names:
+        number = _camera_id(name)[1]
+        for frame in range(n_frames):
+            camera = episode.camera(name, frame)
+            fovs.append(camera.fov_y_rad)
+            frames.append(
+                {
+                    "file_path": f"./{split}/{number}_{frame + 1:03d}",
+                    "rotation": 0.0,
+                    "time": frame / (n_frames - 1) if n_frames > 1 else 0.0,
+                    "transform_matrix": camera.camera_to_world_opengl.tolist(),
+                }
+            )
+    if max(fovs) - min(fovs) > 1e-9:
+        raise ReleaseFormatError(f"cameras {names} change their field of view; a release camera file holds one camera_angle_x")
+    return {"camera_angle_x": fovs[0], "frames": frames}
+
+
+def _export_particles(episode: Episode, folder: Path) -> None:
+    body_id, ids = episode.body_id, episode.particle_ids
+    for index, body in enumerate(episode.body_names):
+        rows = np.flatnonzero(body_id == index)
+        if rows.size == 0:
+            continue  # colliders have no particles
+        (folder / body).mkdir(parents=True)
+        for frame in range(len(episode)):
+            positions = episode.positions(frame)
+            present = rows[rows < len(positions)]
+            present = present[np.isfinite(positions[present]).all(axis=1)]
+            points = [{"id": int(i), "position": p} for i, p in zip(ids[present].tolist(), positions[present].astype(np.float64).tolist())]
+            (folder / body / _PARTICLE_FILE.format(frame=frame + 1)).write_text(json.dumps(points), encoding="utf-8")
+
+
+def _initial_point_cloud(episode: Episode, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frame-0 particles (at most `max_points`) and their colours as uint8 RGB."""
+    positions = episode.positions(0)
+    rows = np.flatnonzero(np.isfinite(positions).all(axis=1))
+    if len(rows) > max_points:
+        rows = np.sort(np.random.default_rng(0).choice(rows, max_points, replace=False))
+    colors = episode.particle_color
+    if colors is None:
+        colors = np.full((episode.n_particles, 3), 0.5, np.float32)
+        for index, body in enumerate(episode.body_names):
+            base = episode.body(body).get("color")
+            if base is not None:
+                colors[episode.body_id == index] = base
+    return positions[rows], np.clip(np.round(colors[rows] * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
+    """Binary little-endian PLY with x y z, zero normals nx ny nz and red green blue (the 3DGS layout)."""
+    vertex = np.zeros(len(points), dtype=[(c, "<f4") for c in ("x", "y", "z", "nx", "ny", "nz")] + [(c, "u1") for c in ("red", "green", "blue")])
+    for axis, key in enumerate("xyz"):
+        vertex[key] = points[:, axis]
+    for axis, key in enumerate(("red", "green", "blue")):
+        vertex[key] = colors[:, axis]
+    header = "\n".join(
+        ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
+        + [f"property float {c}" for c in ("x", "y", "z", "nx", "ny", "nz")]
+        + [f"property uchar {c}" for c in ("red", "green", "blue")]
+        + ["end_header"]
+    )
+    path.write_bytes(header.encode("ascii") + b"\n" + vertex.tobytes())
+
+
+# ---------------------------------------------------------------------------------- import
+def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, scene: str | None = None,
+                   fps_hz: float | None = None) -> Path:
+    """Convert a release scene folder into an episode file at `out_path` (see the module docstring).
+
+    `scene` defaults to the sidecar's scene or the folder name; `fps_hz` to the sidecar's, else
+    `DEFAULT_RELEASE_FPS`.
+    """
+    folder = Path(folder)
+    if not (folder / "render").is_dir() or not any((folder / name).is_file() for name in CAMERA_FILES):
+        raise ReleaseFormatError(f"{folder}: not a PhysGaia release scene folder (needs render/ and camera_info_*.json files)")
+    sidecar = json.loads((folder / SIDECAR).read_text(encoding="utf-8")) if (folder / SIDECAR).is_file() else {}
+    fps_hz = float(fps_hz or sidecar.get("fps_hz") or DEFAULT_RELEASE_FPS)
+    poses, frame_numbers = _read_camera_files(folder)
+    objects = _read_particles(folder, frame_numbers)
+    header = EpisodeHeader(
+        scene=scene or sidecar.get("scene") or folder.name,
+        source="physgaia_release",
+        seed=sidecar.get("seed"),
+        quality=sidecar.get("quality") or "release",
+        fps_hz=fps_hz,
+        body_names=tuple(objects.names),
+        parameters=sidecar.get("parameters") or {},
+        metadata={"release": {"folder": folder.name, "camera_files": sorted(n for n in CAMERA_FILES if (folder / n).is_file()),
+                              "frame_numbers": [frame_numbers[0], frame_numbers[-1]], "sidecar": sidecar}},
+        bodies=tuple(BodyRecord(name, "body") for name in objects.names),
+    )
+    with EpisodeWriter(out_path, header) as writer:
+        for t, number in enumerate(frame_numbers):
+            images = {name: _read_png(folder / "render" / split / f"{pose.number}_{number:03d}.png") for name, (split, pose) in poses.items()}
+            height, width = next(iter(images.values())).shape[:2]
+            cameras = {name: pose.camera(name, number, width, height) for name, (split, pose) in poses.items()}
+            positions, body_id, ids = objects.frame(t)
+            writer.add_frame(
+                FrameData(
+                    index=number - 1,
+                    time_s=(number - 1) / fps_hz,
+                    cameras=cameras,
+                    images={"rgb": images},
+                    positions=positions,
+                    body_id=body_id,
+                    material_id=np.full(len(positions), -1, np.int32),
+                    particle_id=ids,
+                )
+            )
+        return writer.close("imported")
+
+
+class _CameraTrack:
+    """One release camera: its vertical fov and camera-to-world (OpenGL) pose per frame number."""
+
+    def __init__(self, number: int, fov_y_rad: float):
+        self.number, self.fov_y_rad = number, fov_y_rad
+        self.poses: dict[int, np.ndarray] = {}
+
+    def camera(self, name: str, frame_number: int, width: int, height: int) -> Camera:
+        world_to_camera = np.linalg.inv(self.poses[frame_number] @ OPENCV_TO_OPENGL_AXES)
+        rotation = world_to_camera[:3, :3]
+        if np.abs(rotation @ rotation.T - np.eye(3)).max() > MAX_POSE_ERROR:
+            raise ReleaseFormatError(f"camera {name} frame {frame_number}: transform_matrix is not a rigid camera pose")
+        u, _, vt = np.linalg.svd(rotation)
+        world_to_camera[:3, :3] = u @ vt  # remove rounding from the JSON's decimal digits
+        return Camera(name, width, height, intrinsics_from_fov(self.fov_y_rad, width, height), world_to_camera)
+
+
+def _read_camera_files(folder: Path) -> tuple[dict[str, tuple[str, _CameraTrack]], list[int]]:
+    tracks: dict[str, tuple[str, _CameraTrack]] = {}
+    for file_name, (split, _) in CAMERA_FILES.items():
+        path = folder / file_name
+        if not path.is_file():
+            continue
+        content = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            fov, frames = float(content["camera_angle_x"]), content["frames"]
+        except (KeyError, TypeError, ValueError):
+            raise ReleaseFormatError(f"{path}: needs camera_angle_x and frames") from None
+        for entry in frames:
+            match = _IMAGE_NAME.match(Path(entry["file_path"]).name)
+            if match is None:
+                raise ReleaseFormatError(f"{path}: file_path {entry['file_path']!r} is not ./{split}/<camera>_<frame>")
+            number, frame_number = int(match.group(1)), int(match.group(2))
+            name = f"{split}_{number}"
+            _, track = tracks.setdefault(name, (split, _CameraTrack(number, fov)))
+            track.poses.setdefault(frame_number, np.asarray(entry["transform_matrix"], np.float64))
+    if not tracks:
+        raise ReleaseFormatError(f"{folder}: the camera files list no frames")
+    tracks = dict(sorted(tracks.items(), key=lambda item: item[1][1].number))  # rig order: train_0, test_1, test_2, train_3, ...
+    frame_sets = {name: sorted(track.poses) for name, (_, track) in tracks.items()}
+    frame_numbers = sorted(set().union(*frame_sets.values()))
+    incomplete = {name: sorted(set(frame_numbers) - set(frames)) for name, frames in frame_sets.items() if frames != frame_numbers}
+    if incomplete:
+        raise ReleaseFormatError(f"{folder}: cameras lack poses for some frames: {incomplete}")
+    if frame_numbers[0] < 1:
+        raise ReleaseFormatError(f"{folder}: release frame numbers start at 1, found {frame_numbers[0]}")
+    return tracks, frame_numbers
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import imageio.v3 as iio
+
+    if not path.is_file():
+        raise ReleaseFormatError(f"missing image {path}")
+    image = iio.imread(path)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise ReleaseFormatError(f"{path}: expected an RGB or RGBA image, got shape {image.shape}")
+    return np.ascontiguousarray(image[..., :3].astype(np.uint8))  # alpha, if any, is dropped
+
+
+class _ReleaseParticles:
+    """Particles of all object folders, with rows in order of first appearance.
+
+    Row key: (first frame the entry exists, object, index in the object's list); entries are
+    identified by their list index, which is stable for smoke tracers and for our exports.
+    """
+
+    def __init__(self, names: list[str], per_object: list[list[tuple[np.ndarray, np.ndarray]]]):
+        self.names = names
+        self.per_object = per_object  # [object][frame] -> (ids (n,), positions (n, 3))
+        keys = []
+        for o, frames in enumerate(per_object):
+            sizes = np.array([len(ids) for ids, _ in frames])
+            first = np.array([np.argmax(sizes > j) for j in range(sizes.max(initial=0))], np.int64)
+            keys += [(int(f), o, j) for j, f in enumerate(first)]
+        keys.sort()
+        self.first_frame = np.array([k[0] for k in keys], np.int64)
+        self.body_id = np.array([k[1] for k in keys], np.int32)
+        self.ids = np.array([per_object[o][f][0][j] for f, o, j in keys], np.int64)
+        self.rows = [np.zeros(0, np.int64) for _ in per_object]  # [object][list index] -> row
+        for o in range(len(per_object)):
+            mine = np.flatnonzero(self.body_id == o)
+            order = np.array([keys[r][2] for r in mine], np.int64)
+            self.rows[o] = mine[np.argsort(order)]
+
+    def frame(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions (n, 3) with NaN for dropped entries, body ids (n,), ids (n,)) of the rows existing at frame t."""
+        n = int(np.searchsorted(self.first_frame, t, side="right"))
+        positions = np.full((n, 3), np.nan, np.float32)
+        for o, frames in enumerate(self.per_object):
+            frame_positions = frames[t][1]
+            positions[self.rows[o][: len(frame_positions)]] = frame_positions
+        return positions, self.body_id[:n], self.ids[:n]
+
+
+def _read_particles(folder: Path, frame_numbers: list[int]) -> _ReleaseParticles:
+    root = folder / "particles"
+    objects = sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    loaded = []
+    for path in objects:
+        frames = []
+        for number in frame_numbers:
+            file = path / _PARTICLE_FILE.format(frame=number)
+            if not file.is_file():
+                raise ReleaseFormatError(f"missing particle file {file} (images exist for frame {number})")
+            entries = json.loads(file.read_text(encoding="utf-8"))
+            ids = np.array([entry["id"] for entry in entries], np.int64)
+            positions = np.array([entry["position"] for entry in entries], np.float32).reshape(-1, 3)
+            frames.append((ids, positions))
+        loaded.append((path.name, frames))
+    # objects in order of their smallest id at first appearance (our exports: canonical body order), then name
+    loaded.sort(key=lambda item: (_first_id(item[1]), item[0]))
+    return _ReleaseParticles([name for name, _ in loaded], [frames for _, frames in loaded])
+
+
+def _first_id(frames: list[tuple[np.ndarray, np.ndarray]]) -> float:
+    for ids, _ in frames:
+        if len(ids):
+            return float(ids.min())
+    return math.inf

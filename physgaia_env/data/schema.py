@@ -1,0 +1,215 @@
+"""The PhysGaia-Env episode file: one HDF5 file per episode, schema version `SCHEMA_VERSION`.
+
+`FIELDS` is the single definition of the layout: every attribute and dataset with its dtype,
+shape (in the symbols of `DIMENSIONS`), unit and meaning. The writer stamps each dataset's
+``unit`` attribute from it, `validate` checks files against it and ``docs/dataset.md`` is its
+human-readable form (a test keeps the two in step).
+
+Paths may hold placeholders, each standing for exactly one HDF5 name: ``{camera}`` (rig camera
+names: ``train_0``, ``test_1`` ...), ``{kind}`` (``rgb``, ``depth``, ``mask``), ``{body}``
+(entries of ``body_names``), ``{material}`` (entries of ``material_names``), ``{key}``
+(telemetry quantity or solver setting) and ``{parameter}`` (material parameter, unit in its
+name). A path ending in ``@name`` is an attribute of the object before the ``@``.
+
+Versioning: ``MAJOR.MINOR``. A reader accepts any file of its major version; a minor bump only
+adds optional fields.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+FORMAT_NAME = "physgaia-env-episode"
+SCHEMA_VERSION = "1.0"
+CAMERA_CONVENTION = "opencv_world_to_camera"
+SOURCES = ("simulation", "physgaia_release")
+IMAGE_KINDS = ("rgb", "depth", "mask")
+
+#: Dimension symbols used in `Field.shape`.
+DIMENSIONS = {
+    "T": "recorded frames (frame 0 is the state after reset)",
+    "S": "solver steps, T - 1 (step s produced frame s + 1)",
+    "N": "particle rows: every particle that exists at some frame, in order of first appearance",
+    "H": "image height in pixels",
+    "W": "image width in pixels",
+    "A": "action components",
+    "K": "components of a vector-valued telemetry quantity",
+    "V": "mesh vertices",
+    "F": "mesh triangles",
+}
+
+
+@dataclass(frozen=True)
+class Field:
+    """One attribute (path contains ``@``) or dataset of the episode file."""
+
+    path: str
+    dtype: str  # numpy dtype name, or "str", "bool", "json" (a JSON document in a str), "str[]"
+    shape: tuple[str, ...] | None  # datasets only; symbols of DIMENSIONS or literal sizes
+    unit: str  # "1" for dimensionless numbers and counts, "" where a unit makes no sense
+    required: bool
+    description: str
+
+    @property
+    def is_attribute(self) -> bool:
+        return "@" in self.path
+
+
+def _attr(path, dtype, unit, required, description):
+    return Field(path, dtype, None, unit, required, description)
+
+
+def _data(path, dtype, shape, unit, required, description):
+    return Field(path, dtype, tuple(shape), unit, required, description)
+
+
+FIELDS: tuple[Field, ...] = (
+    # ---------------------------------------------------------------- root attributes
+    _attr("/@format", "str", "", True, f'always "{FORMAT_NAME}": tells an episode from a foreign HDF5 file'),
+    _attr("/@schema_version", "str", "", True, f"schema version MAJOR.MINOR of this file (this library writes {SCHEMA_VERSION})"),
+    _attr("/@complete", "bool", "", True, "true once every frame is written; set just before the file is renamed into place"),
+    _attr("/@source", "str", "", True, '"simulation" (recorded from an env) or "physgaia_release" (imported release folder)'),
+    _attr("/@scene", "str", "", True, "scene name (JellyParty, ...) or the release folder name"),
+    _attr("/@seed", "int64", "1", True, "reset seed of the episode, -1 when none was given or unknown"),
+    _attr("/@quality", "str", "", True, 'quality preset (draft, default, reference); "release" for imported data'),
+    _attr("/@fps_hz", "float64", "Hz", True, "frame rate: frame t is at time t / fps_hz"),
+    _attr("/@n_frames", "int64", "1", True, "T, the number of recorded frames"),
+    _attr("/@n_particles", "int64", "1", True, "N, the number of particle rows"),
+    _attr("/@end_reason", "str", "", True, "terminated, truncated (the scene's duration), stopped (the recorder was finished early) or imported"),
+    _attr("/@created_utc", "str", "", True, "ISO 8601 time the file was completed"),
+    _attr("/@software_version", "str", "", True, "physgaia-env version that wrote the file"),
+    _attr("/@description", "str", "", False, "one-line description of the scene"),
+    _attr("/@body_names", "str[]", "", True, "names of bodies then colliders; body ids and mask values index this list"),
+    _attr("/@material_names", "str[]", "", True, "material names; material ids index this list (empty when unknown)"),
+    _attr("/@action_labels", "str[]", "", True, "meaning of each action component (empty when no actions were recorded)"),
+    _attr("/@parameters_json", "json", "", True, "physical parameters {material: {parameter_with_unit: value}} ({} when unknown)"),
+    _attr("/@solver_settings_json", "json", "", True, "solver settings {setting: value}, the same as the attributes of /solver"),
+    _attr("/@metadata_json", "json", "", True, "free-form provenance, e.g. the generator's settings under \"generator\""),
+    # ---------------------------------------------------------------- parameters and solver
+    _attr("/parameters/{material}@kind", "str", "", False, "material model: elastic, viscous, chunky"),
+    _attr("/parameters/{material}@units_json", "json", "", False, "{parameter: unit} spelled out, e.g. {\"youngs_modulus_pa\": \"Pa\"}"),
+    _attr("/parameters/{material}@{parameter}", "float64", "unit in the name", False,
+          "one physical parameter of a material, e.g. youngs_modulus_pa (Pa), density_kg_m3 (kg/m^3)"),
+    _attr("/solver@{key}", "any", "unit in the name", False,
+          "one solver setting: quality preset fields (grid_cells, particles_per_cell_axis, cfl, max_substeps_per_frame, "
+          "render_radius_factor), grid_dx_m (m), solvers, gravity_m_s2 (m/s^2), domain_lo_m / domain_hi_m (m)"),
+    # ---------------------------------------------------------------- time
+    _data("/frames/index", "int32", ("T",), "1", True, "the env's frame counter of each recorded frame"),
+    _data("/frames/time_s", "float64", ("T",), "s", True, "simulation time of each recorded frame"),
+    # ---------------------------------------------------------------- cameras
+    _attr("/cameras/{camera}@convention", "str", "", True,
+          f'"{CAMERA_CONVENTION}": world_to_camera maps world points (right-handed, y up, metres) to OpenCV camera '
+          "axes (x right, y down, z forward); the OpenGL camera-to-world pose is inv(world_to_camera) @ diag(1, -1, -1, 1)"),
+    _attr("/cameras/{camera}@width", "int64", "px", True, "image width W of this camera"),
+    _attr("/cameras/{camera}@height", "int64", "px", True, "image height H of this camera"),
+    _attr("/cameras/{camera}@split", "str", "", True, "train or test: which PhysGaia split the camera belongs to"),
+    _data("/cameras/{camera}/intrinsics", "float64", ("T", 3, 3), "px", True,
+          "K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] per frame; pixel centres at (j + 0.5, i + 0.5)"),
+    _data("/cameras/{camera}/world_to_camera", "float64", ("T", 4, 4), "m", True,
+          "world-to-camera extrinsics per frame (OpenCV axes, see @convention); the translation column is in metres"),
+    # ---------------------------------------------------------------- images
+    _data("/images/rgb/{camera}", "uint8", ("T", "H", "W", 3), "1", False, "colour image per frame, chunked per frame, gzip"),
+    _data("/images/depth/{camera}", "float32", ("T", "H", "W"), "m", False, "camera z of the visible surface per pixel, 0 where there is none"),
+    _data("/images/mask/{camera}", "int32", ("T", "H", "W"), "1", False, "id of the visible body per pixel (index into body_names), -1 for background"),
+    # ---------------------------------------------------------------- particles
+    _data("/particles/count", "int32", ("T",), "1", True,
+          "rows that exist at each frame: rows [0, count[t]) have appeared by frame t (non-decreasing; constant for MPM scenes)"),
+    _data("/particles/positions", "float32", ("T", "N", 3), "m", True,
+          "particle positions in world coordinates; NaN for rows that do not exist at that frame "
+          "(rows >= count[t], or particles an imported release dropped)"),
+    _data("/particles/velocities", "float32", ("T", "N", 3), "m/s", False, "particle velocities from the solver; NaN where positions are NaN"),
+    _data("/particles/body_id", "int32", ("N",), "1", True, "body of each particle row (index into body_names)"),
+    _data("/particles/material_id", "int32", ("N",), "1", True, "material of each particle row (index into material_names), -1 when unknown"),
+    _data("/particles/id", "int64", ("N",), "1", True,
+          "particle identity: the canonical particle index for simulations, the release's id at first appearance for imports"),
+    _data("/particles/color", "float32", ("N", 3), "1", False, "albedo in [0, 1] the renderer used for each particle (initial point cloud colours)"),
+    # ---------------------------------------------------------------- bodies, colliders, meshes
+    _attr("/bodies/{body}@body_id", "int64", "1", True, "index of this entry in body_names"),
+    _attr("/bodies/{body}@kind", "str", "", True, "body (deformable, made of particles) or collider (static)"),
+    _attr("/bodies/{body}@shape", "str", "", False, "geometry type of the body's shape (Transformed, HalfSpace, ...)"),
+    _attr("/bodies/{body}@color", "float64", "1", False, "base colour (3,) in [0, 1]"),
+    _attr("/bodies/{body}@material", "str", "", False, "material name of a body"),
+    _attr("/bodies/{body}@friction", "float64", "1", False, "Coulomb friction coefficient of a collider"),
+    _attr("/bodies/{body}@plane_normal", "float64", "1", False, "unit normal (3,) of a half-space collider (solid where n . x < offset)"),
+    _attr("/bodies/{body}@plane_offset_m", "float64", "m", False, "offset of a half-space collider"),
+    _data("/bodies/{body}/mesh_vertices", "float32", ("V", 3), "m", False,
+          "surface mesh vertices in world coordinates: a collider's static surface, or a body's rest surface at frame 0"),
+    _data("/bodies/{body}/mesh_faces", "int32", ("F", 3), "1", False, "triangles as vertex indices, counter-clockwise seen from outside"),
+    # ---------------------------------------------------------------- telemetry and actions
+    _attr("/telemetry@first_frame", "int64", "1", True, "row s of every telemetry dataset describes the step that produced frame s + first_frame"),
+    _data("/telemetry/{key}", "int64|float64", ("S", "..."), "unit in the name", False,
+          "per-step solver telemetry (shape (S,) or (S, K)): substeps, dt_s, max_cfl, max_speed_m_s, kinetic_energy_j, "
+          "momentum_kg_m_s, mass_kg, min_jacobian, max_jacobian, particles_outside_grid; the unit attribute spells it out"),
+    _data("/actions", "float32", ("S", "A"), "1", False, "action in [-1, 1] applied at each step (see action_labels)"),
+)
+
+#: Attributes every dataset carries.
+DATASET_ATTRIBUTES = {
+    "sha256": "SHA-256 (hex) of the dataset's C-order little-endian bytes, for particle frame datasets of rows [0, count[t]) of each frame",
+    "unit": "unit of the values (from this table; telemetry from the quantity's name)",
+}
+
+_PLACEHOLDER = re.compile(r"\{[a-z]+\}")
+
+#: Unit suffixes of quantity names, longest first (``kinetic_energy_j`` -> J).
+UNIT_SUFFIXES = (
+    ("_kg_m_s", "kg m/s"),
+    ("_kg_m3", "kg/m^3"),
+    ("_m_s2", "m/s^2"),
+    ("_pa_s", "Pa s"),
+    ("_m_s", "m/s"),
+    ("_pa", "Pa"),
+    ("_kg", "kg"),
+    ("_hz", "Hz"),
+    ("_rad", "rad"),
+    ("_deg", "deg"),
+    ("_j", "J"),
+    ("_m", "m"),
+    ("_s", "s"),
+)
+
+
+def unit_of(name: str) -> str:
+    """The unit a quantity name carries in its suffix (``dt_s`` -> s), "1" when it has none."""
+    for suffix, unit in UNIT_SUFFIXES:
+        if name.endswith(suffix):
+            return unit
+    return "1"
+
+
+def _pattern(path: str) -> re.Pattern:
+    parts = _PLACEHOLDER.split(path)
+    return re.compile("[^/@]+".join(re.escape(part) for part in parts) + r"\Z")
+
+
+_PATTERNS = tuple((_pattern(f.path), f) for f in FIELDS)
+
+
+def field_for(path: str) -> Field | None:
+    """The schema entry a concrete path (``/images/rgb/train_0``, ``/@scene``) belongs to, if any."""
+    for pattern, entry in _PATTERNS:
+        if pattern.match(path):
+            return entry
+    return None
+
+
+def camera_split(camera: str) -> str:
+    """train or test, from a rig camera name (``train_3`` -> train)."""
+    split = camera.split("_", 1)[0]
+    if split not in ("train", "test"):
+        raise ValueError(f"camera name {camera!r} must start with train_ or test_ (PhysGaia rig names)")
+    return split
+
+
+def markdown_table() -> str:
+    """The schema as a Markdown table (the body of docs/dataset.md's reference section)."""
+    lines = ["| path | dtype | shape | unit | required | meaning |", "|---|---|---|---|---|---|"]
+    for f in FIELDS:
+        shape = "attribute" if f.shape is None else "(" + ", ".join(str(s) for s in f.shape) + ")"
+        lines.append(f"| `{f.path}` | {f.dtype} | {shape} | {f.unit or '-'} | {'yes' if f.required else 'no'} | {f.description} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

@@ -1,0 +1,409 @@
+"""`EpisodeWriter`: write one episode file (schema in `physgaia_env.data.schema`) frame by frame.
+
+The file is written as ``.<name>.partial`` next to its final path and renamed into place by
+`EpisodeWriter.close` once every frame, checksum and the ``complete`` flag are on disk, so an
+interrupted run never leaves a file under the final name; `abort` (or leaving the ``with``
+block on an exception) deletes the partial file. A partial file left by a killed process is
+overwritten by the next writer of the same episode.
+
+Frame-wise datasets grow along their first axis with one chunk per frame (images gzip
+compressed, particle arrays shuffled and compressed), and every dataset's SHA-256 is computed
+from the bytes as they are appended. Particle rows may be added over time (emitted tracers):
+the particle datasets then also grow along their second axis, earlier frames read as NaN there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import h5py
+import numpy as np
+
+from ..render.camera import Camera
+from . import schema
+from .checksums import StreamHash
+
+IMAGE_DTYPES = {"rgb": np.uint8, "depth": np.float32, "mask": np.int32}
+MAX_PARTICLE_CHUNK_ROWS = 87_381  # (1, rows, 3) float32 chunks of at most 1 MiB
+CAMERA_CHUNK_FRAMES = 256
+
+
+def partial_path(path: Path) -> Path:
+    """Where the episode destined for `path` is written until it is complete."""
+    return path.with_name(f".{path.name}.partial")
+
+
+@dataclass(frozen=True)
+class BodyRecord:
+    """A body or collider: attributes of ``/bodies/<name>`` and an optional surface mesh."""
+
+    name: str
+    kind: str  # "body" or "collider"
+    attributes: Mapping[str, Any] = field(default_factory=dict)
+    mesh_vertices: np.ndarray | None = None
+    mesh_faces: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class EpisodeHeader:
+    """Everything about an episode that is fixed before its first frame."""
+
+    scene: str
+    source: str
+    seed: int | None
+    quality: str
+    fps_hz: float
+    body_names: Sequence[str]
+    material_names: Sequence[str] = ()
+    action_labels: Sequence[str] = ()
+    parameters: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    material_info: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # {material: {"kind", "units"}}
+    solver_settings: Mapping[str, Any] = field(default_factory=dict)
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    bodies: Sequence[BodyRecord] = ()
+    particle_color: np.ndarray | None = None  # (N, 3) float32 in [0, 1]
+
+
+@dataclass(frozen=True)
+class FrameData:
+    """One recorded frame. `telemetry` and `action` describe the step that produced it (None at frame 0)."""
+
+    index: int
+    time_s: float
+    cameras: Mapping[str, Camera]
+    images: Mapping[str, Mapping[str, np.ndarray]]  # {kind: {camera: image}}
+    positions: np.ndarray  # (n, 3), n = rows existing at this frame
+    body_id: np.ndarray  # (n,)
+    material_id: np.ndarray  # (n,)
+    particle_id: np.ndarray | None = None  # (n,), default: the row index
+    velocities: np.ndarray | None = None  # (n, 3)
+    telemetry: Mapping[str, Any] | None = None  # ignored at the first frame
+    action: np.ndarray | None = None  # ignored at the first frame
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=lambda v: v.tolist() if isinstance(v, np.ndarray) else str(v))
+
+
+def _attribute_value(value: Any):
+    """h5py-storable form of a setting: strings, numbers, bools and numeric tuples pass through."""
+    if isinstance(value, (str, bool, int, float, np.number)):
+        return value
+    array = np.asarray(value)
+    if array.dtype.kind in "biuf":
+        return array
+    return _json(value)
+
+
+class EpisodeWriter:
+    """Write one episode: ``EpisodeWriter(path, header)``, `add_frame` per frame, then `close`.
+
+    Used as a context manager, a clean exit closes (end reason "stopped" unless `close` was
+    called) and an exception aborts.
+    """
+
+    def __init__(self, path: str | os.PathLike, header: EpisodeHeader, *, compression: str = "gzip", compression_level: int | None = 4):
+        if header.source not in schema.SOURCES:
+            raise ValueError(f"header.source must be one of {schema.SOURCES}, got {header.source!r}")
+        self.path = Path(path)
+        self.partial = partial_path(self.path)
+        self.header = header
+        self._compression = {"compression": compression, "compression_opts": compression_level if compression == "gzip" else None}
+        self._hashes: dict[str, StreamHash] = {}
+        self._frames = 0
+        self._rows = 0
+        self._row_labels = {"body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64)}
+        self._layout: dict | None = None  # fixed by the first frame: cameras, image kinds, optional datasets
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: h5py.File | None = h5py.File(self.partial, "w")
+        try:
+            self._write_header()
+        except BaseException:
+            self.abort()
+            raise
+
+    # ------------------------------------------------------------------ header
+    def _write_header(self) -> None:
+        h, f = self.header, self._file
+        f.attrs.update(
+            {
+                "format": schema.FORMAT_NAME,
+                "schema_version": schema.SCHEMA_VERSION,
+                "complete": False,
+                "source": h.source,
+                "scene": h.scene,
+                "seed": -1 if h.seed is None else int(h.seed),
+                "quality": h.quality,
+                "fps_hz": float(h.fps_hz),
+                "description": h.description,
+                "body_names": list(h.body_names) or np.zeros(0, h5py.string_dtype()),
+                "material_names": list(h.material_names) or np.zeros(0, h5py.string_dtype()),
+                "action_labels": list(h.action_labels) or np.zeros(0, h5py.string_dtype()),
+                "parameters_json": _json(h.parameters),
+                "solver_settings_json": _json(h.solver_settings),
+                "metadata_json": _json(h.metadata),
+            }
+        )
+        for material, values in h.parameters.items():
+            group = f.create_group(f"parameters/{material}")
+            group.attrs.update({name: float(value) for name, value in values.items()})
+            info = h.material_info.get(material, {})
+            if "kind" in info:
+                group.attrs["kind"] = info["kind"]
+            if "units" in info:
+                group.attrs["units_json"] = _json(info["units"])
+        solver = f.create_group("solver")
+        solver.attrs.update({key: _attribute_value(value) for key, value in h.solver_settings.items()})
+        for body_id, record in enumerate(h.bodies):
+            if record.name != h.body_names[body_id]:
+                raise ValueError(f"header.bodies[{body_id}] is {record.name!r} but body_names[{body_id}] is {h.body_names[body_id]!r}")
+            group = f.create_group(f"bodies/{record.name}")
+            group.attrs.update({"body_id": body_id, "kind": record.kind})
+            group.attrs.update({key: _attribute_value(value) for key, value in record.attributes.items()})
+            if record.mesh_vertices is not None:
+                self._static(f"bodies/{record.name}/mesh_vertices", np.asarray(record.mesh_vertices, np.float32), compress=True)
+                self._static(f"bodies/{record.name}/mesh_faces", np.asarray(record.mesh_faces, np.int32), compress=True)
+        f.create_group("telemetry").attrs["first_frame"] = 1
+
+    def _static(self, path: str, array: np.ndarray, *, compress: bool = False, unit: str | None = None) -> None:
+        options = self._compression if compress and array.size else {}
+        dataset = self._file.create_dataset(path, data=array, **options)
+        digest = StreamHash()
+        digest.update(array)
+        dataset.attrs["sha256"] = digest.hexdigest()
+        dataset.attrs["unit"] = unit if unit is not None else schema.field_for("/" + path).unit
+
+    def _growing(self, path: str, row_shape: tuple, dtype, *, chunk_rows: int = 1, compress: bool = False,
+                 unit: str | None = None, fill=None, grow_axis1: bool = False) -> None:
+        """An empty dataset that grows by rows along axis 0 (and along axis 1 if `grow_axis1`)."""
+        maxshape = (None, None, *row_shape[1:]) if grow_axis1 else (None, *row_shape)
+        chunk_row_shape = (min(max(row_shape[0], 1024), MAX_PARTICLE_CHUNK_ROWS), *row_shape[1:]) if grow_axis1 else row_shape
+        options = dict(self._compression, shuffle=np.dtype(dtype).itemsize > 1) if compress else {}
+        dataset = self._file.create_dataset(
+            path, shape=(0, *row_shape), maxshape=maxshape, dtype=dtype, chunks=(chunk_rows, *chunk_row_shape), fillvalue=fill, **options
+        )
+        dataset.attrs["unit"] = unit if unit is not None else schema.field_for("/" + path).unit
+        self._hashes[path] = StreamHash()
+
+    def _append(self, path: str, rows: np.ndarray) -> None:
+        dataset = self._file[path]
+        rows = np.asarray(rows, dtype=dataset.dtype)
+        start = dataset.shape[0]
+        grows_rows = dataset.ndim >= 2 and dataset.maxshape[1] is None
+        if grows_rows and rows.shape[1] > dataset.shape[1]:
+            dataset.resize(rows.shape[1], axis=1)
+        dataset.resize(start + len(rows), axis=0)
+        if grows_rows and rows.size:
+            dataset[start : start + len(rows), : rows.shape[1]] = rows
+        elif rows.size:
+            dataset[start : start + len(rows)] = rows
+        self._hashes[path].update(rows)
+
+    # ------------------------------------------------------------------ frames
+    def _create_frame_datasets(self, frame: FrameData, n: int) -> None:
+        cameras = dict(frame.cameras)
+        kinds = {kind: tuple(images) for kind, images in frame.images.items() if images}
+        for kind, names in kinds.items():
+            if kind not in IMAGE_DTYPES:
+                raise ValueError(f"image kind {kind!r} is not one of {schema.IMAGE_KINDS}")
+            missing = sorted(set(names) - set(cameras))
+            if missing:
+                raise ValueError(f"{kind} images for cameras {missing} that have no camera pose in the frame")
+        self._layout = {
+            "cameras": tuple(cameras),
+            "kinds": kinds,
+            "velocities": frame.velocities is not None,
+            "telemetry": None,
+            "action": None,
+        }
+        self._growing("frames/index", (), np.int32, chunk_rows=1024)
+        self._growing("frames/time_s", (), np.float64, chunk_rows=1024)
+        self._file.create_group("cameras", track_order=True)  # list cameras in rig order, not alphabetically
+        for kind in kinds:
+            self._file.create_group(f"images/{kind}", track_order=True)
+        for name, camera in cameras.items():
+            group = self._file.create_group(f"cameras/{name}")
+            group.attrs.update(
+                {"convention": schema.CAMERA_CONVENTION, "width": camera.width, "height": camera.height, "split": schema.camera_split(name)}
+            )
+            self._growing(f"cameras/{name}/intrinsics", (3, 3), np.float64, chunk_rows=CAMERA_CHUNK_FRAMES)
+            self._growing(f"cameras/{name}/world_to_camera", (4, 4), np.float64, chunk_rows=CAMERA_CHUNK_FRAMES)
+        for kind, names in kinds.items():
+            for name in names:
+                image = np.asarray(frame.images[kind][name])
+                self._growing(f"images/{kind}/{name}", image.shape, IMAGE_DTYPES[kind], compress=True)
+        self._growing("particles/count", (), np.int32, chunk_rows=1024)
+        self._growing("particles/positions", (n, 3), np.float32, compress=True, fill=np.nan, grow_axis1=True)
+        if frame.velocities is not None:
+            self._growing("particles/velocities", (n, 3), np.float32, compress=True, fill=np.nan, grow_axis1=True)
+
+    def _check_frame(self, frame: FrameData, n: int) -> None:
+        layout = self._layout
+        if tuple(frame.cameras) != layout["cameras"]:
+            raise ValueError(f"frame {frame.index}: cameras {list(frame.cameras)} differ from the first frame's {list(layout['cameras'])}")
+        kinds = {kind: tuple(images) for kind, images in frame.images.items() if images}
+        if kinds != layout["kinds"]:
+            raise ValueError(f"frame {frame.index}: images {kinds} differ from the first frame's {layout['kinds']}")
+        if (frame.velocities is not None) != layout["velocities"]:
+            raise ValueError(f"frame {frame.index}: velocities must be given in every frame or in none")
+        if n < self._rows:
+            raise ValueError(
+                f"frame {frame.index}: {n} particle rows but {self._rows} existed before; rows never disappear "
+                "(pass NaN rows for particles that are gone)"
+            )
+
+    def _check_particles(self, frame: FrameData) -> tuple[np.ndarray, dict]:
+        positions = np.asarray(frame.positions, np.float32)
+        n = len(positions)
+        if positions.shape != (n, 3):
+            raise ValueError(f"frame {frame.index}: positions must have shape (n, 3), got {positions.shape}")
+        if self.header.source == "simulation" and not np.isfinite(positions).all():
+            raise ValueError(f"frame {frame.index}: simulated positions contain NaN or inf")
+        if frame.velocities is not None and np.shape(frame.velocities) != (n, 3):
+            raise ValueError(f"frame {frame.index}: velocities must have shape ({n}, 3), got {np.shape(frame.velocities)}")
+        labels = {
+            "body_id": np.asarray(frame.body_id, np.int32),
+            "material_id": np.asarray(frame.material_id, np.int32),
+            "id": np.arange(n, dtype=np.int64) if frame.particle_id is None else np.asarray(frame.particle_id, np.int64),
+        }
+        for key, values in labels.items():
+            if values.shape != (n,):
+                raise ValueError(f"frame {frame.index}: {key} must have shape ({n},), got {values.shape}")
+            if not np.array_equal(values[: self._rows], self._row_labels[key][: min(self._rows, n)]):
+                raise ValueError(f"frame {frame.index}: {key} of existing particle rows changed")
+        return positions, labels
+
+    def _append_stepwise(self, frame: FrameData) -> None:
+        """Telemetry and action rows: one per frame after the first (frame 0 is produced by no step)."""
+        if self._frames == 0:
+            return
+        layout = self._layout
+        for name, value in (("telemetry", frame.telemetry), ("action", frame.action)):
+            given = value is not None
+            if layout[name] is None:  # the first step decides
+                layout[name] = given
+                if given and name == "telemetry":
+                    self._create_telemetry(value)
+                if given and name == "action":
+                    self._growing("actions", np.shape(value), np.float32, chunk_rows=1024)
+            elif layout[name] != given:
+                raise ValueError(f"frame {frame.index}: {name} must be given for every frame after the first or for none")
+        if layout["telemetry"]:
+            if set(frame.telemetry) != set(layout["telemetry_keys"]):
+                raise ValueError(f"frame {frame.index}: telemetry keys {sorted(frame.telemetry)} differ from {sorted(layout['telemetry_keys'])}")
+            for key in layout["telemetry_keys"]:
+                self._append(f"telemetry/{key}", np.asarray(frame.telemetry[key])[None])
+        if layout["action"]:
+            self._append("actions", np.asarray(frame.action, np.float32)[None])
+
+    def _create_telemetry(self, telemetry: Mapping[str, Any]) -> None:
+        self._layout["telemetry_keys"] = tuple(telemetry)
+        for key, value in telemetry.items():
+            array = np.asarray(value)
+            if array.dtype.kind not in "biuf":
+                raise ValueError(f"telemetry {key!r} must be numeric, got {value!r}")
+            dtype = np.int64 if array.dtype.kind in "biu" else np.float64
+            self._growing(f"telemetry/{key}", array.shape, dtype, chunk_rows=1024, unit=schema.unit_of(key))
+
+    def add_frame(self, frame: FrameData) -> None:
+        """Append one frame (images, cameras, particles, and the step's telemetry and action)."""
+        if self._file is None:
+            raise RuntimeError("the writer is closed")
+        try:
+            positions, labels = self._check_particles(frame)
+            n = len(positions)
+            if self._layout is None:
+                self._create_frame_datasets(frame, n)
+            else:
+                self._check_frame(frame, n)
+            self._append("frames/index", np.array([frame.index]))
+            self._append("frames/time_s", np.array([frame.time_s]))
+            for name in self._layout["cameras"]:
+                camera = frame.cameras[name]
+                self._append(f"cameras/{name}/intrinsics", camera.intrinsics[None])
+                self._append(f"cameras/{name}/world_to_camera", camera.world_to_camera[None])
+            for kind, names in self._layout["kinds"].items():
+                for name in names:
+                    self._append(f"images/{kind}/{name}", np.asarray(frame.images[kind][name])[None])
+            self._append("particles/count", np.array([n]))
+            self._append("particles/positions", positions[None])
+            if frame.velocities is not None:
+                self._append("particles/velocities", np.asarray(frame.velocities, np.float32)[None])
+            self._append_stepwise(frame)
+        except BaseException:
+            self.abort()
+            raise
+        self._row_labels = labels if n > self._rows else self._row_labels
+        self._rows = max(self._rows, n)
+        self._frames += 1
+
+    # ------------------------------------------------------------------ finish
+    def close(self, end_reason: str = "stopped") -> Path:
+        """Write the per-particle arrays, checksums and ``complete``, then rename into place."""
+        if self._file is None:
+            raise RuntimeError("the writer is already closed")
+        if self._frames == 0:
+            self.abort()
+            raise ValueError(f"{self.path}: no frame was added; nothing to write")
+        try:
+            f = self._file
+            for key, values in self._row_labels.items():
+                self._static(f"particles/{key}", values)
+            if self.header.particle_color is not None:
+                color = np.asarray(self.header.particle_color, np.float32)
+                if color.shape != (self._rows, 3):
+                    raise ValueError(f"header.particle_color must have shape ({self._rows}, 3), got {color.shape}")
+                self._static("particles/color", color, compress=True)
+            for path, digest in self._hashes.items():
+                f[path].attrs["sha256"] = digest.hexdigest()
+            f.attrs.update(
+                {
+                    "n_frames": self._frames,
+                    "n_particles": self._rows,
+                    "end_reason": end_reason,
+                    "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                    "software_version": _software_version(),
+                    "complete": True,
+                }
+            )
+            f.close()
+            self._file = None
+            os.replace(self.partial, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        return self.path
+
+    def abort(self) -> None:
+        """Discard the episode: close and delete the partial file (safe to call twice)."""
+        if self._file is not None:
+            try:
+                self._file.close()
+            finally:
+                self._file = None
+        self.partial.unlink(missing_ok=True)
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def __enter__(self) -> "EpisodeWriter":
+        return self
+
+    def __exit__(self, kind, error, traceback) -> None:
+        if kind is not None:
+            self.abort()
+        elif not self.closed:
+            self.close()
+
+
+def _software_version() -> str:
+    from .. import __version__
+
+    return __version__

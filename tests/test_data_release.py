@@ -1,0 +1,170 @@
+"""PhysGaia release layout: export with the release's quirks, import, and the round trip."""
+
+from __future__ import annotations
+
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from physgaia_env.data import Episode, export_release, import_release, validate
+from physgaia_env.data.release import ReleaseFormatError
+from physgaia_env.env import PhysGaiaEnv
+from physgaia_env.wrappers.recording import RecordEpisode
+
+WIDTH, HEIGHT, STEPS = 32, 36, 2
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    env = PhysGaiaEnv("JellyParty", quality="draft", width=WIDTH, height=HEIGHT)
+    recorder = RecordEpisode(env, tmp_path_factory.mktemp("episode"))
+    recorder.reset(seed=1)
+    for _ in range(STEPS):
+        recorder.step(np.zeros(recorder.action_space.shape))
+    return Episode(recorder.finish())
+
+
+@pytest.fixture(scope="module")
+def release(episode, tmp_path_factory):
+    return export_release(episode, tmp_path_factory.mktemp("release") / "falling_jelly")
+
+
+def _ply(path):
+    data = path.read_bytes()
+    header, body = data.split(b"end_header\n", 1)
+    count = int(header.split(b"element vertex ")[1].split(b"\n")[0])
+    names = [line.split()[-1].decode() for line in header.splitlines() if line.startswith(b"property")]
+    dtype = [(n, "<f4") for n in names[:6]] + [(n, "u1") for n in names[6:]]
+    return names, np.frombuffer(body, dtype=dtype, count=count)
+
+
+def test_export_writes_the_release_layout(episode, release):
+    n_frames = len(episode)
+    files = {p.relative_to(release).as_posix() for p in release.rglob("*") if p.is_file()}
+    for camera in (0, 3, 4, 5):
+        assert {f"render/train/{camera}_{f:03d}.png" for f in range(1, n_frames + 1)} <= files
+    for camera in (1, 2):
+        assert {f"render/test/{camera}_{f:03d}.png" for f in range(1, n_frames + 1)} <= files
+    for name in ("camera_info_train_mono.json", "camera_info_train.json", "camera_info_train_multi.json", "camera_info_test.json"):
+        assert name in files
+    assert "particles/jelly_0/particles_frame_0001.json" in files and "point_cloud.ply" in files
+    cameras_in = lambda name: sorted({int(f["file_path"].split("/")[-1].split("_")[0]) for f in json.loads((release / name).read_text())["frames"]})  # noqa: E731
+    assert cameras_in("camera_info_train_mono.json") == [0]
+    assert cameras_in("camera_info_train.json") == [0, 3]
+    assert cameras_in("camera_info_train_multi.json") == [0, 3, 4, 5]
+    assert cameras_in("camera_info_test.json") == [1, 2]
+    image = iio.imread(release / "render/test/2_003.png")
+    np.testing.assert_array_equal(image, episode.rgb("test_2", 2))
+
+
+def test_release_quirks_are_what_the_loaders_expect(episode, release):
+    """Recompute the cameras the way the PhysGaia loaders do and compare with ours."""
+    meta = json.loads((release / "camera_info_train_multi.json").read_text())
+    for entry in meta["frames"]:
+        number, frame = (int(v) for v in entry["file_path"].split("/")[-1].split("_"))
+        assert entry["file_path"].startswith("./train/")
+        image = iio.imread(release / "render" / (entry["file_path"][2:] + ".png"))
+        height, width = image.shape[:2]
+        focal = 0.5 * height / np.tan(0.5 * meta["camera_angle_x"])  # camera_angle_x is the vertical fov
+        ours = episode.camera(f"train_{number}", frame - 1)
+        np.testing.assert_allclose(ours.intrinsics, [[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]])
+        c2w_opencv = np.array(entry["transform_matrix"]) @ np.diag([1, -1, -1, 1])  # OpenGL -> OpenCV axes
+        np.testing.assert_allclose(np.linalg.inv(c2w_opencv), ours.world_to_camera, atol=1e-12)
+        assert entry["time"] == pytest.approx((frame - 1) / (len(episode) - 1))
+
+
+def test_particles_and_point_cloud(episode, release):
+    entries = json.loads((release / "particles/jelly_1/particles_frame_0002.json").read_text())
+    rows = np.flatnonzero(episode.body_id == episode.body_names.index("jelly_1"))
+    assert [e["id"] for e in entries] == rows.tolist()  # ids are canonical particle indices
+    np.testing.assert_array_equal(np.array([e["position"] for e in entries], np.float32), episode.positions(1)[rows])
+    names, vertices = _ply(release / "point_cloud.ply")
+    assert names == ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue"]
+    assert len(vertices) == episode.n_particles
+    np.testing.assert_array_equal(vertices["x"], episode.positions(0)[:, 0])
+    assert vertices["red"].max() > vertices["red"].min()  # coloured, not a constant
+
+
+def test_export_import_round_trip(episode, release, tmp_path):
+    imported = Episode(import_release(release, tmp_path / "imported.h5"))
+    assert validate(imported.path).ok, validate(imported.path).summary()
+    assert imported.source == "physgaia_release" and imported.scene == episode.scene and imported.seed == episode.seed
+    assert imported.parameters == episode.parameters and imported.fps_hz == episode.fps_hz
+    assert imported.camera_names == episode.image_cameras("rgb")
+    assert imported.body_names == tuple(n for n in episode.body_names if n != "ground")
+    np.testing.assert_array_equal(imported.time_s, episode.time_s)
+    np.testing.assert_array_equal(imported.particle_ids, episode.particle_ids)
+    np.testing.assert_array_equal(imported.body_id, episode.body_id)
+    for frame in range(len(episode)):
+        np.testing.assert_array_equal(imported.positions(frame), episode.positions(frame))
+        for name in imported.camera_names:
+            np.testing.assert_array_equal(imported.rgb(name, frame), episode.rgb(name, frame))
+            ours, theirs = episode.camera(name, frame), imported.camera(name, frame)
+            np.testing.assert_allclose(theirs.world_to_camera, ours.world_to_camera, atol=1e-12)
+            np.testing.assert_allclose(theirs.intrinsics, ours.intrinsics, rtol=1e-12)
+
+
+def _write_release(folder, counts_by_object, n_frames=3, size=(8, 6)):
+    """A minimal hand-made release folder: cameras 0 (train), 1 and 2 (test), particles per object."""
+    width, height = size
+    for split, cameras in (("train", (0,)), ("test", (1, 2))):
+        (folder / "render" / split).mkdir(parents=True)
+        frames = []
+        for camera in cameras:
+            for frame in range(1, n_frames + 1):
+                iio.imwrite(folder / "render" / split / f"{camera}_{frame:03d}.png", np.full((height, width, 4), 40 * frame, np.uint8))
+                pose = np.eye(4)
+                pose[:3, 3] = (camera, 1.0, 4.0)
+                frames.append({"file_path": f"./{split}/{camera}_{frame:03d}", "rotation": 0.0, "time": 0.0, "transform_matrix": pose.tolist()})
+        name = "camera_info_train_mono.json" if split == "train" else "camera_info_test.json"
+        (folder / name).write_text(json.dumps({"camera_angle_x": 0.7, "frames": frames}))
+    for obj, counts in counts_by_object.items():
+        (folder / "particles" / obj).mkdir(parents=True)
+        for frame, count in enumerate(counts, start=1):
+            points = [{"id": i, "position": [float(i), float(frame), 0.0]} for i in range(count)]
+            (folder / "particles" / obj / f"particles_frame_{frame:04d}.json").write_text(json.dumps(points))
+
+
+def test_import_real_layout_with_emitted_smoke_tracers(tmp_path):
+    folder = tmp_path / "smoke_box"
+    _write_release(folder, {"smoke": (2, 4, 6), "box": (3, 3, 3)})
+    episode = Episode(import_release(folder, tmp_path / "smoke_box.h5"))
+    assert validate(episode.path).ok, validate(episode.path).summary()
+    assert episode.scene == "smoke_box" and episode.parameters == {} and episode.fps_hz == 24.0 and episode.quality == "release"
+    assert episode.body_names == ("box", "smoke") and episode.camera_names == ("train_0", "test_1", "test_2")
+    np.testing.assert_array_equal(episode.particle_counts, (5, 7, 9))
+    np.testing.assert_array_equal(episode.body_id, [0, 0, 0, 1, 1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(episode.particle_ids, [0, 1, 2, 0, 1, 2, 3, 4, 5])
+    last = episode.positions(2)
+    np.testing.assert_array_equal(last[:, 0], [0, 1, 2, 0, 1, 2, 3, 4, 5])
+    assert episode.positions(0).shape == (5, 3) and np.isnan(episode.positions()[0, 5:]).all()
+    assert episode.rgb("test_2", 1).shape == (6, 8, 3) and episode.rgb("test_2", 1)[0, 0, 0] == 80  # alpha dropped
+    camera = episode.camera("test_1", 0)
+    assert camera.fov_y_rad == pytest.approx(0.7) and np.allclose(camera.position, (1.0, 1.0, 4.0))
+
+
+def test_conversion_errors_are_clear(tmp_path, episode):
+    with pytest.raises(ReleaseFormatError, match="not a PhysGaia release scene folder"):
+        import_release(tmp_path, tmp_path / "x.h5")
+    folder = tmp_path / "incomplete"
+    _write_release(folder, {"smoke": (1, 1, 1)})
+    (folder / "particles/smoke/particles_frame_0002.json").unlink()
+    with pytest.raises(ReleaseFormatError, match="missing particle file"):
+        import_release(folder, tmp_path / "x.h5")
+    assert not (tmp_path / "x.h5").exists()
+    (tmp_path / "occupied").mkdir()
+    (tmp_path / "occupied" / "file").write_text("x")
+    with pytest.raises(FileExistsError, match="overwrite"):
+        export_release(episode, tmp_path / "occupied")
+
+
+def test_export_needs_the_mono_and_test_cameras(tmp_path):
+    env = PhysGaiaEnv("JellyParty", quality="draft", width=WIDTH, height=HEIGHT, cameras=("train_0", "train_3"))
+    recorder = RecordEpisode(env, tmp_path)
+    recorder.reset(seed=0)
+    path = recorder.finish()
+    with pytest.raises(ReleaseFormatError, match="test_1"):
+        export_release(path, tmp_path / "release")
+    assert not (tmp_path / "release").exists()

@@ -1,0 +1,123 @@
+"""MPM against analytic expectations: conservation, free flight, static equilibrium, CFL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from physgaia_env.quality import PRESETS
+from physgaia_env.world import World
+
+from conftest import block_scene
+
+DRAFT = PRESETS["draft"]
+NO_ACTION = np.zeros(3)
+
+
+def total_momentum(world: World) -> np.ndarray:
+    stats = world.last_stats
+    return np.array(stats.momentum_kg_m_s)
+
+
+def test_free_flight_conserves_mass_and_momentum_without_gravity():
+    scene = block_scene(ground=False, gravity=(0.0, 0.0, 0.0), velocity=(0.3, 0.1, -0.2), spin=(0.0, 4.0, 2.0), centre=(0.0, 0.25, 0.0))
+    world = World(scene, DRAFT)
+    world.reset(scene, seed=1)
+    world.advance(NO_ACTION)
+    mass0, p0 = world.last_stats.mass_kg, total_momentum(world)
+    expected_mass = scene.materials["block"].density_kg_m3 * world.layout.spacing_m**3 * world.n_particles
+    assert mass0 == pytest.approx(expected_mass, rel=1e-6)
+    # the spin adds omega x (x - centroid), which sums to ~0 (jitter moves the centroid slightly)
+    np.testing.assert_allclose(p0, mass0 * np.array([0.3, 0.1, -0.2]), rtol=1e-3)
+    for _ in range(10):
+        world.advance(NO_ACTION)
+    assert world.last_stats.mass_kg == pytest.approx(mass0, rel=1e-12)
+    # APIC transfers conserve linear momentum exactly up to float32 round-off.
+    np.testing.assert_allclose(total_momentum(world), p0, rtol=2e-4, atol=1e-6 * mass0)
+
+
+def test_free_fall_follows_the_parabola_and_leaves_the_open_boundary():
+    v0 = np.array([2.5, 1.0, 0.0])
+    scene = block_scene(ground=False, velocity=tuple(v0), half_extent_m=0.05, centre=(0.0, 0.25, 0.0))
+    world = World(scene, DRAFT)
+    world.reset(scene, seed=0)
+    x0 = world.snapshot().positions_m.astype(np.float64).mean(axis=0)
+    g = np.array(scene.gravity_m_s2)
+    frames = 12  # 0.5 s: the block crosses the domain's +x face after ~0.1 s
+    dt_max = 0.0
+    for _ in range(frames):
+        dt_max = max(dt_max, world.advance(NO_ACTION).dt_s)
+    t = frames * scene.frame_dt_s
+    com = world.snapshot().positions_m.astype(np.float64).mean(axis=0)
+    expected = x0 + v0 * t + 0.5 * g * t * t
+    # symplectic Euler lags the exact parabola by at most g t dt / 2
+    assert np.abs(com - expected).max() <= 9.81 * t * dt_max + 1e-4
+    assert world.last_stats.particles_outside_grid == world.n_particles
+
+
+def test_gravity_changes_momentum_by_m_g_t():
+    scene = block_scene(ground=False, velocity=(0.0, 0.5, 0.0), centre=(0.0, 0.25, 0.0))
+    world = World(scene, DRAFT)
+    world.reset(scene, seed=0)
+    world.advance(NO_ACTION)
+    p1 = total_momentum(world)
+    world.advance(NO_ACTION)
+    p2 = total_momentum(world)
+    mass = world.last_stats.mass_kg
+    np.testing.assert_allclose(p2 - p1, mass * np.array(scene.gravity_m_s2) * scene.frame_dt_s, rtol=1e-3, atol=1e-7)
+
+
+def settled_height(world: World, scene, seconds: float) -> tuple[float, float]:
+    """Run `seconds`; return (mean top-to-bottom height over the last quarter, final KE).
+
+    The height is measured between the particles of the top and bottom rest-lattice layers,
+    the same material points whatever the deformation.
+    """
+    rest_y = world.layout.lattice_m[:, 1]
+    top, bottom = rest_y > rest_y.max() - 1e-6, rest_y < rest_y.min() + 1e-6
+    frames = int(seconds * scene.fps)
+    heights = []
+    for frame in range(frames):
+        world.advance(NO_ACTION)
+        if frame >= frames * 3 // 4:
+            y = world.snapshot().positions_m[:, 1].astype(np.float64)
+            heights.append(y[top].mean() - y[bottom].mean())
+    return float(np.mean(heights)), world.last_stats.kinetic_energy_j
+
+
+@pytest.mark.slow
+def test_elastic_block_settles_to_the_analytic_static_compression():
+    """A nu = 0 block on a frictionless floor compresses uniaxially under its own weight.
+
+    Stress at rest height Y is rho g (h - Y), so the column shortens by rho g h^2 / (2 E).
+    The difference between a soft and a 100x stiffer block isolates the elastic part from the
+    grid's contact layer; Kelvin-Voigt viscosity damps the bounce without changing the statics.
+    """
+    rho, g = 1000.0, 9.81
+    heights = {}
+    for e in (2e4, 2e6):
+        scene = block_scene(youngs_modulus_pa=e, poissons_ratio=0.0, shear_viscosity_pa_s=20.0, centre=(0.0, 0.105, 0.0))
+        world = World(scene, DRAFT)
+        world.reset(scene, seed=0)
+        heights[e], ke = settled_height(world, scene, 2.0)
+        potential_scale = world.last_stats.mass_kg * g * 0.2
+        assert ke < 1e-3 * potential_scale, f"E={e}: block did not come to rest (KE {ke:.3g} J)"
+    rest_y = world.layout.lattice_m[:, 1]
+    h = rest_y.max() - rest_y.min()
+    measured = heights[2e6] - heights[2e4]
+    analytic = rho * g * h * h / 2.0 * (1.0 / 2e4 - 1.0 / 2e6)
+    assert measured == pytest.approx(analytic, rel=0.12)
+
+
+def test_substeps_follow_the_cfl_rule():
+    soft = block_scene(youngs_modulus_pa=1e4)
+    stiff = block_scene(youngs_modulus_pa=1e6)
+    counts = {}
+    for name, scene in (("soft", soft), ("stiff", stiff)):
+        world = World(scene, DRAFT)
+        world.reset(scene, seed=0)
+        stats = world.advance(NO_ACTION)
+        assert stats.max_cfl <= DRAFT.cfl * 1.05
+        counts[name] = stats.substeps
+    # wave speed ~ sqrt(E): 100x stiffer -> about 10x the substeps
+    assert 7 <= counts["stiff"] / counts["soft"] <= 11
