@@ -47,7 +47,7 @@ def test_interrupted_generation_leaves_only_complete_files(tmp_path):
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
     output = process.communicate(timeout=120)[0].decode()
     assert process.returncode == 130, output
-    assert "Traceback" not in output, output
+    assert output.rstrip().endswith("generate: interrupted"), output
     finished = sorted(tmp_path.glob("*.h5"))
     assert 1 <= len(finished) < 4
     assert all(validate(path).ok for path in finished)

@@ -108,34 +108,39 @@ class Episode:
         return self._file.attrs[name]
 
     def __len__(self) -> int:
+        return self.n_frames
+
+    # root attributes never change in a complete file, so they are read once
+    @cached_property
+    def n_frames(self) -> int:
         return int(self._attr("n_frames"))
 
-    @property
+    @cached_property
     def scene(self) -> str:
         return str(self._attr("scene"))
 
-    @property
+    @cached_property
     def source(self) -> str:
         return str(self._attr("source"))
 
-    @property
+    @cached_property
     def seed(self) -> int | None:
         seed = int(self._attr("seed"))
         return None if seed < 0 else seed
 
-    @property
+    @cached_property
     def quality(self) -> str:
         return str(self._attr("quality"))
 
-    @property
+    @cached_property
     def fps_hz(self) -> float:
         return float(self._attr("fps_hz"))
 
-    @property
+    @cached_property
     def schema_version(self) -> str:
         return str(self._attr("schema_version"))
 
-    @property
+    @cached_property
     def n_particles(self) -> int:
         return int(self._attr("n_particles"))
 

@@ -207,7 +207,8 @@ def markdown_table() -> str:
     lines = ["| path | dtype | shape | unit | required | meaning |", "|---|---|---|---|---|---|"]
     for f in FIELDS:
         shape = "attribute" if f.shape is None else "(" + ", ".join(str(s) for s in f.shape) + ")"
-        lines.append(f"| `{f.path}` | {f.dtype} | {shape} | {f.unit or '-'} | {'yes' if f.required else 'no'} | {f.description} |")
+        cells = (f"`{f.path}`", f.dtype, shape, f.unit or "-", "yes" if f.required else "no", f.description)
+        lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     return "\n".join(lines)
 
 

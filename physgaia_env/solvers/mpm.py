@@ -328,15 +328,21 @@ class MPMSolver:
     def reset(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> None:
         """Load the model's initial state (or the given positions/velocities, canonical order)."""
         m = self.model
-        x0 = m.positions_m if positions is None else positions
-        v0 = m.velocities_m_s if velocities is None else velocities
-        self.x.from_numpy(np.ascontiguousarray(x0, np.float32))
-        self.v.from_numpy(np.ascontiguousarray(v0, np.float32))
+        self._load(m.positions_m if positions is None else positions, m.velocities_m_s if velocities is None else velocities)
+        self.set_actuation(np.zeros(max(m.n_actuators, 1)), np.zeros((max(m.n_bodies, 1), 3)))
+
+    def _load(self, x, v, C=None, F=None, q=None) -> None:
+        """Write a canonical-order state into the slots, then sort (canonical order within cells)."""
+        m = self.model
+        self.x.from_numpy(np.ascontiguousarray(x, np.float32))
+        self.v.from_numpy(np.ascontiguousarray(v, np.float32))
         self.mat.from_numpy(m.material_id.astype(np.int32))
         self.body.from_numpy(m.body_id.astype(np.int32))
         self.act.from_numpy(m.actuator_id.astype(np.int32))
         self._init_particles()
-        self.set_actuation(np.zeros(max(m.n_actuators, 1)), np.zeros((max(m.n_bodies, 1), 3)))
+        for field, value in ((self.C, C), (self.F, F), (self.q, q)):
+            if value is not None:
+                field.from_numpy(np.ascontiguousarray(value, np.float32))
         self._sort_and_box()
 
     def set_actuation(self, muscle_levels: np.ndarray, body_accel_m_s2: np.ndarray) -> None:
@@ -403,11 +409,7 @@ class MPMSolver:
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore a `get_state` copy; continuing from it reproduces the original run bitwise."""
-        self.reset(state["x"], state["v"])
-        self.C.from_numpy(np.ascontiguousarray(state["C"], np.float32))
-        self.F.from_numpy(np.ascontiguousarray(state["F"], np.float32))
-        self.q.from_numpy(np.ascontiguousarray(state["q"], np.float32))
-        self._sort_and_box()
+        self._load(state["x"], state["v"], state["C"], state["F"], state["q"])
 
     def _substep(self, dt: float) -> None:
         self._p2g(dt)
