@@ -66,7 +66,7 @@ KIND_CHUNKY = 2
 
 #: Cap on nu in the volumetric (lambda) term; see `Material.lame_lambda_pa`.
 NU_CAP = 0.49
-#: Per-thread scatter grids are used on the CPU backend with at most this many threads.
+#: At most this many per-chunk scatter grids on the CPU backend (memory: one grid each).
 MAX_PRIVATE_GRIDS = 8
 #: Taichi's CPU backend gives each thread-pool task at least 512 loop iterations, so a loop over
 #: a handful of chunks would run on one thread. Chunk loops therefore iterate over
@@ -202,10 +202,14 @@ def _update_rotation(A, q):
 
 
 def default_private_grids() -> int:
-    """Number of per-thread scatter grids on the CPU backend (0 means: use atomics)."""
+    """Number of scatter grids (particle chunks) on the CPU backend; 0 means atomics (GPU).
+
+    Two chunks per core let the thread pool balance load when a core is busy with other work;
+    chunks are spatial slabs (particles are sorted), so each writes and clears only its box.
+    """
     if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64):
         return 0
-    return max(1, min(os.cpu_count() or 1, MAX_PRIVATE_GRIDS))
+    return max(1, min(2 * (os.cpu_count() or 1), MAX_PRIVATE_GRIDS))
 
 
 @ti.data_oriented
@@ -375,16 +379,14 @@ class MPMSolver:
         if self.private:
             self._sort_and_box()
         self.frame_vmax[None] = 0.0
-        for _ in range(n_sub):
-            self._substep(dt)
+        self._run(dt, n_sub)
         return self._stats(n_sub, dt)
 
     def run_substeps(self, dt: float, count: int) -> None:
         """Run `count` substeps of a fixed dt (benchmarks and tests; no CFL adaptation)."""
         if self.private:
             self._sort_and_box()
-        for _ in range(count):
-            self._substep(dt)
+        self._run(dt, count)
 
     def positions(self) -> np.ndarray:
         """Particle positions (N, 3) float32 in canonical order."""
@@ -411,11 +413,17 @@ class MPMSolver:
         """Restore a `get_state` copy; continuing from it reproduces the original run bitwise."""
         self._load(state["x"], state["v"], state["C"], state["F"], state["q"])
 
-    def _substep(self, dt: float) -> None:
+    def _run(self, dt: float, count: int) -> None:
+        """`count` substeps: P2G once, then (grid update, fused G2P + next P2G) per substep.
+
+        The last scatter of the run prepares a substep that never comes; the next run starts
+        from a fresh P2G because sorting reassigns particles to scatter grids.
+        """
         self._p2g(dt)
-        self._grid_update(dt)
-        self._g2p(dt)
-        self._union_box()
+        for _ in range(count):
+            self._grid_update(dt)
+            self._g2p_p2g(dt)
+            self._union_box()
 
     def _sort_and_box(self) -> None:
         if self.private:
@@ -563,9 +571,9 @@ class MPMSolver:
         return self.box_lo[None] + ti.Vector([i, j, k])
 
     @ti.func
-    def _kirchhoff(self, p, C):
+    def _kirchhoff(self, p, C, F, q):
+        """Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation q."""
         m = self.mat[p]
-        F = self.F[p]
         J = F.determinant()
         D = 0.5 * (C + C.transpose())
         trD = D.trace()
@@ -575,7 +583,7 @@ class MPMSolver:
             bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
             tau += bulk * (J - 1.0) * J * eye
         else:
-            R = _quat_to_matrix(self.q[p])
+            R = _quat_to_matrix(q)
             tau += 2.0 * self.m_mu[m] * (F - R) @ F.transpose() + self.m_lam[m] * (J - 1.0) * J * eye
         a = self.act[p]
         if a >= 0:
@@ -584,63 +592,75 @@ class MPMSolver:
         return tau
 
     @ti.func
-    def _scatter(self, p, t, dt):
-        xp = self.x[p]
-        inside, base = self._cell_of(xp)
-        if inside:
-            inv_dx = 1.0 / self.dx
-            fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
-            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
-            m = self.m_rho[self.mat[p]] * self.p_vol
-            C = self.C[p]
-            affine = (-dt * self.p_vol * 4.0 * inv_dx * inv_dx) * self._kirchhoff(p, C) + m * C
-            mom = m * (self.v[p] + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
-            a0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0]]) * self.dx
-            a1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1]]) * self.dx
-            a2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2]]) * self.dx
-            for i in ti.static(range(3)):
-                mom_i = mom + i * a0
-                for j in ti.static(range(3)):
-                    mom_ij = mom_i + j * a1
-                    w_ij = w[i][0] * w[j][1]
-                    for k in ti.static(range(3)):
-                        weight = w_ij * w[k][2]
-                        mv = weight * (mom_ij + k * a2)
-                        contribution = ti.Vector([mv[0], mv[1], mv[2], weight * m])
-                        node = base + ti.Vector([i, j, k])
-                        if ti.static(self.private):
-                            self.grid_mv[t, node] = self.grid_mv[t, node] + contribution
-                        else:
-                            self.grid_mv[0, node] += contribution
+    def _scatter(self, p, t, dt, xp, vp, C, F, q, base):
+        """P2G of one particle (state passed in) into scatter grid t (atomics on the GPU path)."""
+        inv_dx = 1.0 / self.dx
+        fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
+        w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+        m = self.m_rho[self.mat[p]] * self.p_vol
+        affine = (-dt * self.p_vol * 4.0 * inv_dx * inv_dx) * self._kirchhoff(p, C, F, q) + m * C
+        mom = m * (vp + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
+        a0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0]]) * self.dx
+        a1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1]]) * self.dx
+        a2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2]]) * self.dx
+        for i in ti.static(range(3)):
+            mom_i = mom + i * a0
+            for j in ti.static(range(3)):
+                mom_ij = mom_i + j * a1
+                w_ij = w[i][0] * w[j][1]
+                for k in ti.static(range(3)):
+                    weight = w_ij * w[k][2]
+                    mv = weight * (mom_ij + k * a2)
+                    contribution = ti.Vector([mv[0], mv[1], mv[2], weight * m])
+                    node = base + ti.Vector([i, j, k])
+                    if ti.static(self.private):
+                        self.grid_mv[t, node] = self.grid_mv[t, node] + contribution
+                    else:
+                        self.grid_mv[0, node] += contribution
+
+    @ti.func
+    def _clear_scatter_grid(self, t, margin):
+        """Zero scatter grid t over its chunk's stencil box grown by `margin` nodes (clamped)."""
+        nx, ny, nz = ti.static(self.grid_shape)
+        lo = ti.max(self.chunk_lo[t] - margin, 0)
+        hi = ti.min(self.chunk_hi[t] + 3 + margin, ti.Vector([nx, ny, nz]))
+        size = ti.max(hi - lo, 0)
+        for flat in range(size[0] * size[1] * size[2]):
+            k = flat % size[2]
+            j = (flat // size[2]) % size[1]
+            i = flat // (size[1] * size[2])
+            self.grid_mv[t, lo + ti.Vector([i, j, k])] = ti.Vector([0.0, 0.0, 0.0, 0.0])
 
     @ti.kernel
     def _p2g(self, dt: ti.f32):
-        zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
-        n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
+        """Standalone P2G from the stored state (first substep of a frame, after sorting)."""
         if ti.static(self.private):
             for lane in range(CHUNK_STRIDE * self.n_chunks):
                 if lane % CHUNK_STRIDE != 0:
                     continue
                 t = lane // CHUNK_STRIDE
-                for flat in range(n_box):
-                    self.grid_mv[t, self._box_node(flat)] = zero
+                self._clear_scatter_grid(t, 0)
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
-                    self._scatter(p, t, dt)
+                    inside, base = self._cell_of(self.x[p])
+                    if inside:
+                        self._scatter(p, t, dt, self.x[p], self.v[p], self.C[p], self.F[p], self.q[p], base)
         else:
-            for flat in range(n_box):
-                self.grid_mv[0, self._box_node(flat)] = zero
+            self._clear_scatter_grid(0, 0)
             for p in range(self.n):
-                self._scatter(p, 0, dt)
+                inside, base = self._cell_of(self.x[p])
+                if inside:
+                    self._scatter(p, 0, dt, self.x[p], self.v[p], self.C[p], self.F[p], self.q[p], base)
 
     @ti.kernel
     def _grid_update(self, dt: ti.f32):
         n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
         for flat in range(n_box):
             node = self._box_node(flat)
-            acc = self.grid_mv[0, node]
-            for t in ti.static(range(1, max(self.n_chunks, 1))):
-                acc += self.grid_mv[t, node]
+            acc = ti.Vector([0.0, 0.0, 0.0, 0.0])
+            for t in ti.static(range(max(self.n_chunks, 1))):  # only chunks whose stencils reach the node
+                if all(node >= self.chunk_lo[t]) and all(node <= self.chunk_hi[t] + 2):
+                    acc += self.grid_mv[t, node]
             vel = ti.Vector([0.0, 0.0, 0.0])
             if acc[3] > 0.0:
                 vel = ti.Vector([acc[0], acc[1], acc[2]]) / acc[3] + dt * self.gravity[None]
@@ -658,15 +678,18 @@ class MPMSolver:
 
     @ti.func
     def _gather(self, p, dt):
-        """G2P for one particle; returns (speed, inside, base) for the reductions."""
+        """G2P for one particle: stores and returns its new (x, v, C, F, q)."""
         xp = self.x[p]
+        vp = self.v[p]
+        C = self.C[p]
+        F = self.F[p]
+        q = self.q[p]
         inside, base = self._cell_of(xp)
-        speed = 0.0
         if inside:
             inv_dx = 1.0 / self.dx
             fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
-            v_new = ti.Vector([0.0, 0.0, 0.0])
+            vp = ti.Vector([0.0, 0.0, 0.0])
             s0 = ti.Vector([0.0, 0.0, 0.0])
             s1 = ti.Vector([0.0, 0.0, 0.0])
             s2 = ti.Vector([0.0, 0.0, 0.0])
@@ -675,19 +698,16 @@ class MPMSolver:
                     w_ij = w[i][0] * w[j][1]
                     for k in ti.static(range(3)):
                         wg = (w_ij * w[k][2]) * self.grid_v[base + ti.Vector([i, j, k])]
-                        v_new += wg
+                        vp += wg
                         if ti.static(i > 0):
                             s0 += i * wg
                         if ti.static(j > 0):
                             s1 += j * wg
                         if ti.static(k > 0):
                             s2 += k * wg
-            S = ti.Matrix.cols([s0, s1, s2])
-            C = 4.0 * inv_dx * (S - v_new.outer_product(fx))
-            self.v[p] = v_new
-            self.C[p] = C
-            self.x[p] = xp + dt * v_new
-            F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ self.F[p]
+            C = 4.0 * inv_dx * (ti.Matrix.cols([s0, s1, s2]) - vp.outer_product(fx))
+            xp = xp + dt * vp
+            F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ F
             m = self.mat[p]
             kind = self.m_kind[m]
             if kind == KIND_VISCOUS:
@@ -698,35 +718,44 @@ class MPMSolver:
                 for d in ti.static(range(3)):
                     sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
                 F = U @ sig @ V.transpose()
-            self.F[p] = F
             if kind != KIND_VISCOUS:
-                self.q[p] = _update_rotation(F, self.q[p])
-            speed = v_new.norm()
+                q = _update_rotation(F, q)
+            self.C[p] = C
+            self.F[p] = F
+            self.q[p] = q
         else:  # ballistic outside the grid (open boundary)
-            v_new = self.v[p] + dt * (self.gravity[None] + self.body_accel[self.body[p]])
-            self.v[p] = v_new
-            self.x[p] = xp + dt * v_new
-            speed = v_new.norm()
-        inside_after, base_after = self._cell_of(self.x[p])
-        return speed, inside_after, base_after
+            vp = vp + dt * (self.gravity[None] + self.body_accel[self.body[p]])
+            xp = xp + dt * vp
+        self.x[p] = xp
+        self.v[p] = vp
+        return xp, vp, C, F, q
 
     @ti.kernel
-    def _g2p(self, dt: ti.f32):
+    def _g2p_p2g(self, dt: ti.f32):
+        """G2P of this substep fused with P2G of the next one (one pass over the particles).
+
+        Each chunk's scatter grid is cleared over its previous stencil box grown by one node: with
+        the CFL number below 1 no particle's stencil moves further (a realised CFL above 1 is
+        reported as divergence), and the grid update reads each chunk only inside its new box.
+        """
         if ti.static(self.private):
             for lane in range(CHUNK_STRIDE * self.n_chunks):
                 if lane % CHUNK_STRIDE != 0:
                     continue
                 t = lane // CHUNK_STRIDE
+                self._clear_scatter_grid(t, 1)
                 lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
                 hi = ti.Vector([-1, -1, -1])
                 vmax = 0.0
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
-                    speed, inside, base = self._gather(p, dt)
-                    vmax = ti.max(vmax, speed)
+                    xp, vp, C, F, q = self._gather(p, dt)
+                    vmax = ti.max(vmax, vp.norm())
+                    inside, base = self._cell_of(xp)
                     if inside:
                         lo = ti.min(lo, base)
                         hi = ti.max(hi, base)
+                        self._scatter(p, t, dt, xp, vp, C, F, q, base)
                 self.chunk_lo[t] = lo
                 self.chunk_hi[t] = hi
                 self.chunk_vmax[t] = vmax
@@ -734,14 +763,17 @@ class MPMSolver:
                 for t in range(self.n_chunks):
                     self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
         else:
+            self._clear_scatter_grid(0, 1)
             self.chunk_lo[0] = ti.Vector([1 << 30, 1 << 30, 1 << 30])
             self.chunk_hi[0] = ti.Vector([-1, -1, -1])
             for p in range(self.n):
-                speed, inside, base = self._gather(p, dt)
-                ti.atomic_max(self.frame_vmax[None], speed)
+                xp, vp, C, F, q = self._gather(p, dt)
+                ti.atomic_max(self.frame_vmax[None], vp.norm())
+                inside, base = self._cell_of(xp)
                 if inside:
                     ti.atomic_min(self.chunk_lo[0], base)
                     ti.atomic_max(self.chunk_hi[0], base)
+                    self._scatter(p, 0, dt, xp, vp, C, F, q, base)
 
     @ti.kernel
     def _reduce_vmax(self):
