@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 
@@ -54,6 +55,56 @@ def test_interrupted_generation_leaves_only_complete_files(tmp_path):
     assert [p.name for p in tmp_path.iterdir() if p.suffix != ".h5"] == []  # no partial file left behind
 
 
+class _FakeRay(types.ModuleType):
+    """Just enough of Ray's task API to run the ray executor's control flow in this process."""
+
+    class exceptions:  # noqa: N801 (mirrors ray.exceptions)
+        class RayError(Exception):
+            pass
+
+    def __init__(self):
+        super().__init__("ray")
+        self.started = False
+
+    def is_initialized(self):
+        return self.started
+
+    def init(self):
+        self.started = True
+
+    def remote(self, **options):
+        def decorate(function):
+            def submit(*args):
+                try:
+                    return ("ok", function(*args))
+                except Exception as error:
+                    return ("error", error)
+
+            return types.SimpleNamespace(remote=submit)
+
+        return decorate
+
+    def wait(self, refs, num_returns):
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        status, value = ref
+        if status == "error":
+            raise self.exceptions.RayError(value)
+        return value
+
+    def cancel(self, ref):
+        pass
+
+
+def test_ray_executor_runs_one_task_per_episode(tmp_path, monkeypatch):
+    fake = _FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    options = dict(observations=("rgb", "depth", "mask"), policy="random", **SETTINGS)
+    paths = generate("JellyParty", episodes=2, out=tmp_path, executor="ray", **options)
+    assert fake.started and all(validate(path).ok for path in paths)
+
+
 def test_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(GenerationError, match=r'pip install "physgaia-env\[ray\]"'):
@@ -68,8 +119,8 @@ def test_cli_subcommands(tmp_path, capsys):
     assert main(["generate", "NoSuchScene", "--episodes", "1", "--out", str(tmp_path)]) == 2
     assert main(["generate", "JellyParty", "--episodes", "1", "--frames", "9999", "--out", str(tmp_path)]) == 2
     assert "frames must be in" in capsys.readouterr().err
-    assert main(["generate", "JellyParty", "--episodes", "1", "--frames", "2", "--quality", "draft", "--width", "32",
-                 "--height", "36", "--workers", "0", "--quiet", "--out", str(tmp_path)]) == 0
+    assert main(["generate", "JellyParty", "--episodes", "1", "--frames", "3", "--quality", "draft", "--width", "32", "--height", "36",
+                 "--observations", "mask", "depth", "rgb", "--policy", "random", "--workers", "0", "--quiet", "--out", str(tmp_path)]) == 0
     assert main(["validate", str(tmp_path)]) == 0
     assert "OK" in capsys.readouterr().out
     (tmp_path / "foreign.h5").write_text("text")

@@ -10,7 +10,9 @@ import pytest
 
 from physgaia_env.data import Episode, export_release, import_release, validate
 from physgaia_env.data.release import ReleaseFormatError
+from physgaia_env.data.writer import EpisodeHeader, EpisodeWriter, FrameData
 from physgaia_env.env import PhysGaiaEnv
+from physgaia_env.render.camera import Camera
 from physgaia_env.wrappers.recording import RecordEpisode
 
 WIDTH, HEIGHT, STEPS = 32, 36, 2
@@ -161,10 +163,11 @@ def test_conversion_errors_are_clear(tmp_path, episode):
 
 
 def test_export_needs_the_mono_and_test_cameras(tmp_path):
-    env = PhysGaiaEnv("JellyParty", quality="draft", width=WIDTH, height=HEIGHT, cameras=("train_0", "train_3"))
-    recorder = RecordEpisode(env, tmp_path)
-    recorder.reset(seed=0)
-    path = recorder.finish()
+    header = EpisodeHeader(scene="OneCamera", source="simulation", seed=0, quality="draft", fps_hz=24.0, body_names=("blob",))
+    camera = Camera.from_look_at("train_0", (0.0, 1.0, 3.0), (0.0, 0.0, 0.0), 40.0, 8, 6)
+    with EpisodeWriter(tmp_path / "one_camera.h5", header) as writer:
+        writer.add_frame(FrameData(0, 0.0, {"train_0": camera}, {"rgb": {"train_0": np.zeros((6, 8, 3), np.uint8)}},
+                                   np.zeros((1, 3)), np.zeros(1), np.zeros(1)))
     with pytest.raises(ReleaseFormatError, match="test_1"):
-        export_release(path, tmp_path / "release")
+        export_release(writer.path, tmp_path / "release")
     assert not (tmp_path / "release").exists()

@@ -36,7 +36,7 @@ from ..geometry import HalfSpace
 from ..render.camera import Camera
 from ..render.scene_view import COLLIDER_MESH_RESOLUTION
 
-BODY_MESH_RESOLUTION = 32
+BODY_MESH_RESOLUTION = 16  # rest surfaces are for reference and initialisation; the renderer draws particles
 
 
 class RecordEpisode(gym.Wrapper):
@@ -80,7 +80,7 @@ class RecordEpisode(gym.Wrapper):
         compression, level = self.compression
         self._writer = EpisodeWriter(path, self._header(base, seed, options, info), compression=compression, compression_level=level)
         self.episode_index += 1
-        self._writer.add_frame(self._frame(obs, info, None))
+        self._add(self._frame(obs, info, None))
         return obs, info
 
     def step(self, action):
@@ -91,7 +91,7 @@ class RecordEpisode(gym.Wrapper):
         except BaseException:
             self.discard()
             raise
-        self._writer.add_frame(self._frame(obs, info, action))
+        self._add(self._frame(obs, info, action))
         if terminated or truncated:
             self._complete("terminated" if terminated else "truncated")
         return obs, reward, terminated, truncated, info
@@ -101,10 +101,6 @@ class RecordEpisode(gym.Wrapper):
         return super().close()
 
     # ------------------------------------------------------------------ recording control
-    @property
-    def recording(self) -> bool:
-        return self._writer is not None
-
     def finish(self) -> Path | None:
         """Complete the episode being recorded now (end reason "stopped"); returns its path."""
         return self._complete("stopped") if self._writer is not None else None
@@ -114,6 +110,13 @@ class RecordEpisode(gym.Wrapper):
         if self._writer is not None:
             self._writer.abort()
             self._writer = None
+
+    def _add(self, frame: FrameData) -> None:
+        try:
+            self._writer.add_frame(frame)
+        except BaseException:  # the writer has deleted its partial file
+            self._writer = None
+            raise
 
     def _complete(self, reason: str) -> Path:
         writer, self._writer = self._writer, None
@@ -180,7 +183,7 @@ class RecordEpisode(gym.Wrapper):
             body_id=info["body_id"],
             material_id=info["material_id"],
             telemetry=None if action is None else info["telemetry"],
-            action=None if action is None else np.asarray(action, np.float32),
+            action=None if action is None or not np.size(action) else np.asarray(action, np.float32),  # scenes without actuators store none
         )
 
 

@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from .episode import Episode, EpisodeFormatError
+from .schema import IMAGE_KINDS
 
 EXECUTORS = ("process", "ray")
 POLICIES = ("zero", "random")
@@ -129,13 +130,24 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     get_preset(quality)
-    n_frames = load_scene(scene).n_frames
+    scene_spec = load_scene(scene)
+    n_frames, rig = scene_spec.n_frames, scene_spec.camera_rig.camera_names
     if frames is not None and not 1 <= frames <= n_frames + 1:
         raise ValueError(f"frames must be in [1, {n_frames + 1}] for {scene} (reset plus {n_frames} steps), got {frames}")
+    unknown = sorted(set(cameras or ()) - set(rig))
+    if unknown:
+        raise ValueError(f"cameras {unknown} are not in {scene}'s rig {list(rig)}")
+    kinds = sorted(set(observations) - set(IMAGE_KINDS))
+    if kinds or not observations:
+        raise ValueError(f"observations must be a non-empty subset of {IMAGE_KINDS}, got {list(observations)}")
+    for name, value in (("width", width), ("height", height)):
+        if not 8 <= value <= 4096:
+            raise ValueError(f"{name} must be in [8, 4096] pixels, got {value}")
+    observations = tuple(kind for kind in IMAGE_KINDS if kind in observations)  # one spelling per configuration
     out = Path(out)
     return [
         EpisodeTask(
-            scene, seed + i, quality, width, height, None if cameras is None else tuple(cameras), tuple(observations), frames, policy,
+            scene, seed + i, quality, width, height, None if cameras is None else tuple(cameras), observations, frames, policy,
             str(out / episode_file_name(scene, quality, seed + i)),
         )
         for i in range(episodes)

@@ -38,7 +38,7 @@ import torch
 from torch.utils.data import Dataset
 
 from .episode import Episode
-from .schema import unit_of
+from .schema import IMAGE_KINDS, unit_of
 
 HISTORY_FRAMES = 2  # frames before the first input frame needed for its velocity and acceleration
 MIN_STD = 1e-8
@@ -325,6 +325,8 @@ class MultiViewFrameDataset(Dataset):
                  kinds: Sequence[str] = ("rgb",)):
         if split not in (None, "train", "test"):
             raise ValueError(f"split must be None, 'train' or 'test', got {split!r}")
+        if not kinds or set(kinds) - set(IMAGE_KINDS):
+            raise ValueError(f"kinds must be a non-empty subset of {IMAGE_KINDS}, got {list(kinds)}")
         self.files = _EpisodeFiles(_paths(paths))
         self.kinds = tuple(kinds)
         items = []

@@ -196,9 +196,13 @@ class _Checker:
         if expected[-1:] == ["..."]:
             expected = expected[:-1]
             actual = actual[: len(expected)]
-        if len(actual) != len(expected) or any(
-            not isinstance(e, str) and a != e or isinstance(e, str) and e in sizes and a != sizes[e] for a, e in zip(actual, expected)
-        ):
+
+        def differs(size: int, symbol) -> bool:
+            if isinstance(symbol, int):
+                return size != symbol
+            return symbol in sizes and size != sizes[symbol]  # V, F and K may take any size
+
+        if len(actual) != len(expected) or any(differs(a, e) for a, e in zip(actual, expected)):
             self.problem(f"dataset {path} has shape {dataset.shape}, expected {tuple(expected)} with {sizes}")
 
     # ------------------------------------------------------------------ values

@@ -30,7 +30,8 @@ from .checksums import StreamHash
 
 IMAGE_DTYPES = {"rgb": np.uint8, "depth": np.float32, "mask": np.int32}
 MAX_PARTICLE_CHUNK_ROWS = 87_381  # (1, rows, 3) float32 chunks of at most 1 MiB
-CAMERA_CHUNK_FRAMES = 256
+STATIC_CHUNK_ROWS = 16_384  # rows per chunk of meshes and per-particle arrays
+SMALL_CHUNK_ROWS = 64  # frames per chunk of cameras, times, counts, telemetry and actions
 
 
 def partial_path(path: Path) -> Path:
@@ -171,15 +172,16 @@ class EpisodeWriter:
                 self._static(f"bodies/{record.name}/mesh_faces", np.asarray(record.mesh_faces, np.int32), compress=True)
         f.create_group("telemetry").attrs["first_frame"] = 1
 
-    def _static(self, path: str, array: np.ndarray, *, compress: bool = False, unit: str | None = None) -> None:
-        options = self._compression if compress and array.size else {}
+    def _static(self, path: str, array: np.ndarray, *, compress: bool = False) -> None:
+        """A dataset written at once (per-particle arrays, meshes), with its checksum and unit."""
+        options = dict(self._compression, chunks=(min(len(array), STATIC_CHUNK_ROWS), *array.shape[1:])) if compress and array.size else {}
         dataset = self._file.create_dataset(path, data=array, **options)
         digest = StreamHash()
         digest.update(array)
         dataset.attrs["sha256"] = digest.hexdigest()
-        dataset.attrs["unit"] = unit if unit is not None else schema.field_for("/" + path).unit
+        dataset.attrs["unit"] = schema.field_for("/" + path).unit
 
-    def _growing(self, path: str, row_shape: tuple, dtype, *, chunk_rows: int = 1, compress: bool = False,
+    def _growing(self, path: str, row_shape: tuple, dtype, *, chunk_rows: int = SMALL_CHUNK_ROWS, compress: bool = False,
                  unit: str | None = None, fill=None, grow_axis1: bool = False) -> None:
         """An empty dataset that grows by rows along axis 0 (and along axis 1 if `grow_axis1`)."""
         maxshape = (None, None, *row_shape[1:]) if grow_axis1 else (None, *row_shape)
@@ -222,8 +224,8 @@ class EpisodeWriter:
             "telemetry": None,
             "action": None,
         }
-        self._growing("frames/index", (), np.int32, chunk_rows=1024)
-        self._growing("frames/time_s", (), np.float64, chunk_rows=1024)
+        self._growing("frames/index", (), np.int32)
+        self._growing("frames/time_s", (), np.float64)
         self._file.create_group("cameras", track_order=True)  # list cameras in rig order, not alphabetically
         for kind in kinds:
             self._file.create_group(f"images/{kind}", track_order=True)
@@ -232,16 +234,16 @@ class EpisodeWriter:
             group.attrs.update(
                 {"convention": schema.CAMERA_CONVENTION, "width": camera.width, "height": camera.height, "split": schema.camera_split(name)}
             )
-            self._growing(f"cameras/{name}/intrinsics", (3, 3), np.float64, chunk_rows=CAMERA_CHUNK_FRAMES)
-            self._growing(f"cameras/{name}/world_to_camera", (4, 4), np.float64, chunk_rows=CAMERA_CHUNK_FRAMES)
+            self._growing(f"cameras/{name}/intrinsics", (3, 3), np.float64)
+            self._growing(f"cameras/{name}/world_to_camera", (4, 4), np.float64)
         for kind, names in kinds.items():
             for name in names:
                 image = np.asarray(frame.images[kind][name])
-                self._growing(f"images/{kind}/{name}", image.shape, IMAGE_DTYPES[kind], compress=True)
-        self._growing("particles/count", (), np.int32, chunk_rows=1024)
-        self._growing("particles/positions", (n, 3), np.float32, compress=True, fill=np.nan, grow_axis1=True)
+                self._growing(f"images/{kind}/{name}", image.shape, IMAGE_DTYPES[kind], chunk_rows=1, compress=True)
+        self._growing("particles/count", (), np.int32)
+        self._growing("particles/positions", (n, 3), np.float32, chunk_rows=1, compress=True, fill=np.nan, grow_axis1=True)
         if frame.velocities is not None:
-            self._growing("particles/velocities", (n, 3), np.float32, compress=True, fill=np.nan, grow_axis1=True)
+            self._growing("particles/velocities", (n, 3), np.float32, chunk_rows=1, compress=True, fill=np.nan, grow_axis1=True)
 
     def _check_frame(self, frame: FrameData, n: int) -> None:
         layout = self._layout
@@ -291,7 +293,7 @@ class EpisodeWriter:
                 if given and name == "telemetry":
                     self._create_telemetry(value)
                 if given and name == "action":
-                    self._growing("actions", np.shape(value), np.float32, chunk_rows=1024)
+                    self._growing("actions", np.shape(value), np.float32)
             elif layout[name] != given:
                 raise ValueError(f"frame {frame.index}: {name} must be given for every frame after the first or for none")
         if layout["telemetry"]:
@@ -309,7 +311,7 @@ class EpisodeWriter:
             if array.dtype.kind not in "biuf":
                 raise ValueError(f"telemetry {key!r} must be numeric, got {value!r}")
             dtype = np.int64 if array.dtype.kind in "biu" else np.float64
-            self._growing(f"telemetry/{key}", array.shape, dtype, chunk_rows=1024, unit=schema.unit_of(key))
+            self._growing(f"telemetry/{key}", array.shape, dtype, unit=schema.unit_of(key))
 
     def add_frame(self, frame: FrameData) -> None:
         """Append one frame (images, cameras, particles, and the step's telemetry and action)."""
