@@ -43,9 +43,9 @@ def _ellipsoid(centre, radii, rotation=None) -> Shape:
 def _leg(hip_x: float, side_z: float, joint_dx: float, hoof_dx: float) -> Shape:
     """Upper leg from the hip to a knee/hock displaced by ``joint_dx``, lower leg down to the ground."""
     hip, joint = (hip_x, 0.46, side_z), (hip_x + joint_dx, 0.23, side_z)
-    hoof_radius = 0.04
+    hoof_radius = 0.05
     hoof = (hip_x + hoof_dx, hoof_radius, side_z)  # the sphere around the hoof end touches y = 0
-    return Union(Capsule(hip, joint, 0.052), Capsule(joint, hoof, hoof_radius), blend=LIMB_BLEND_M)
+    return Union(Capsule(hip, joint, 0.062), Capsule(joint, hoof, hoof_radius), blend=LIMB_BLEND_M)
 
 
 def _cow_parts() -> dict[str, Shape]:

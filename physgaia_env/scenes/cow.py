@@ -4,8 +4,10 @@ PhysGaia's ``cow`` (MPM, 180-degree rig: a wall behind the scene, 2 training cam
 muscles contract along the legs in a trotting rhythm (diagonal pairs in phase), so the cow bobs
 and shuffles on the floor: that internal force is the scene's motion. Action: 4 extra muscle
 activations (front-left, front-right, back-left, back-right) added to the rhythm; the zero
-action reproduces the canonical gait. The paper gives no density for the cow: 400 kg/m^3
-keeps the legs' static strain under about 20 % at this stiffness.
+action reproduces the canonical gait. The paper gives no density for the cow. At E = 5e4 Pa a
+cow of any animal-like density buckles its legs under its own weight (Euler load of a 4 cm
+thick, 37 cm long leg about 2 N), so the cow is a light foam of 30 kg/m^3: it stands, and the
+muscles' peak 2.5 kPa (half of `muscle_max_stress_pa`) make it trot and bob.
 """
 
 from __future__ import annotations
@@ -29,9 +31,9 @@ def default_config() -> SceneConfig:
         "Cow",
         scale=0.8,
         drop_height_m=0.01,
-        gait_amplitude=0.6,
+        gait_amplitude=0.5,
         gait_frequency_hz=1.5,
-        muscle_max_stress_pa=2.0e4,
+        muscle_max_stress_pa=5.0e3,
         wall_distance_m=0.45,
         duration_s=5.0,
     )
@@ -70,7 +72,7 @@ def build(config: SceneConfig) -> Scene:
     target = (0.0, 0.3 * config.scale / 0.8, 0.0)
     return Scene(
         name="Cow",
-        materials={"cow": ElasticMaterial(youngs_modulus_pa=5.0e4, poissons_ratio=0.45, density_kg_m3=400.0)},
+        materials={"cow": ElasticMaterial(youngs_modulus_pa=5.0e4, poissons_ratio=0.45, density_kg_m3=30.0)},
         bodies=(body,),
         colliders=(ground(), wall),
         actuators=muscles,

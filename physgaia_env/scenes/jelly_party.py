@@ -33,9 +33,9 @@ def default_config() -> SceneConfig:
         "JellyParty",
         n_jellies=6,
         jelly_size_m=0.14,
-        lowest_drop_height_m=0.15,
-        height_step_m=0.17,
-        spread_radius_m=0.12,
+        lowest_drop_height_m=0.05,
+        height_step_m=0.16,
+        spread_radius_m=0.05,
         duration_s=5.0,
     )
 
