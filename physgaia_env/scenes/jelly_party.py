@@ -16,6 +16,12 @@ from ..render.camera import CameraRig
 from ..scene import Body, BodyForce, Scene
 from ._common import ground, three_point_lights
 
+#: The paper lists no viscosity for the jelly; gelatin is strongly damped, and a little Kelvin-Voigt
+#: shear viscosity lets the jellies settle into a pile instead of bouncing apart. It costs no
+#: substeps (its explicit limit is far above the elastic CFL step). Override with 0 for the paper's
+#: purely elastic model: ``params={"jelly": {"shear_viscosity_pa_s": 0.0}}``.
+JELLY_VISCOSITY_PA_S = 50.0
+
 COLORS = (
     (0.86, 0.12, 0.16),  # strawberry
     (0.35, 0.78, 0.18),  # lime
@@ -63,7 +69,9 @@ def build(config: SceneConfig) -> Scene:
     return Scene(
         name="JellyParty",
         materials={
-            "jelly": ElasticMaterial(youngs_modulus_pa=8.0e4, poissons_ratio=0.45, density_kg_m3=1000.0),
+            "jelly": ElasticMaterial(
+                youngs_modulus_pa=8.0e4, poissons_ratio=0.45, density_kg_m3=1000.0, shear_viscosity_pa_s=JELLY_VISCOSITY_PA_S
+            ),
         },
         bodies=tuple(bodies),
         colliders=(ground(),),

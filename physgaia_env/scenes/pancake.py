@@ -31,7 +31,7 @@ def default_config() -> SceneConfig:
         honey_radius_m=0.02,
         honey_length_m=0.2,
         honey_gap_m=0.04,
-        honey_speed_m_s=0.6,
+        honey_speed_m_s=0.25,
         duration_s=5.0,
     )
 
