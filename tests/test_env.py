@@ -97,14 +97,15 @@ def test_checkpoint_restore_reproduces_the_branch(jelly_env):
     assert np.array_equal(pushed["positions"], again["positions"])
 
 
-def test_action_moves_the_pushed_body(jelly_env):
-    still = rollout(jelly_env, seed=4, steps=3)
-    jelly_env.reset(seed=4)
+def test_action_moves_the_pushed_body():
+    env = gym.make("PhysGaia/JellyParty-v0", config_overrides={"n_jellies": 2, "spread_radius_m": 0.3}, **SMALL)
+    still = rollout(env, seed=4, steps=3)
+    env.reset(seed=4)
     for _ in range(3):
-        *_, info = jelly_env.step(np.array([1.0, 0.0, 0.0]))
+        *_, info = env.step(np.array([1.0, 0.0, 0.0]))  # push jelly 0 away from jelly 1
     first = info["body_id"] == 0
     assert info["positions"][first, 0].mean() > still[first, 0].mean() + 0.01
-    # the others only feel the push through the frame's substep count (the CFL rule sees it)
+    # the other only feels the push through the frame's substep count (the CFL rule sees it)
     np.testing.assert_allclose(info["positions"][~first], still[~first], atol=2e-4)
 
 
