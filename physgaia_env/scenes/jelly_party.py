@@ -17,10 +17,11 @@ from ..scene import Body, BodyForce, Scene
 from ._common import ground, three_point_lights
 
 #: The paper lists no viscosity for the jelly; gelatin is strongly damped, and a little Kelvin-Voigt
-#: shear viscosity lets the jellies settle into a pile instead of bouncing apart. It costs no
-#: substeps (its explicit limit is far above the elastic CFL step). Override with 0 for the paper's
-#: purely elastic model: ``params={"jelly": {"shear_viscosity_pa_s": 0.0}}``.
-JELLY_VISCOSITY_PA_S = 50.0
+#: shear viscosity lets the jellies settle into a pile instead of bouncing apart. At every preset
+#: its explicit step limit rho dx^2 / (6 eta) stays above the elastic CFL step, so it costs no
+#: substeps. Override with 0 for the paper's purely elastic model:
+#: ``params={"jelly": {"shear_viscosity_pa_s": 0.0}}``.
+JELLY_VISCOSITY_PA_S = 20.0
 
 COLORS = (
     (0.86, 0.12, 0.16),  # strawberry

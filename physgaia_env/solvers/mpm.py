@@ -24,7 +24,8 @@ D = sym(C) the strain rate and J = det F:
 - viscous (honey): tau = K (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I), K = lambda + 2 mu / 3;
   F is reset to J^(1/3) I after each step (no shear memory: the material flows).
 - chunky (pancakes): elastic law on the elastic part of F; after each step F's singular values
-  are clamped to [1 - theta_c, 1 + theta_s] (SVD), the excess is plastic.
+  are clamped to [1 - theta_c, 1 + theta_s] (SVD, skipped when Gershgorin bounds on F^T F show
+  every singular value is inside the range), the excess is plastic.
 - muscle actuation (the cow): tau += a s (F d)(F d)^T with activation a in [-1, 1], peak stress s
   and fibre direction d of the particle's actuator group.
 
@@ -46,10 +47,20 @@ Limits
   out of bounds, however far it flies; it rejoins the grid if it comes back.
 - Explicit integration: stiff or very viscous materials cost substeps in proportion to
   sqrt(E) and eta; the step limit turns an impractical run into a clear error.
-- Determinism: on the CPU the P2G scatter is privatised per thread (no float atomics) and
-  particles are counting-sorted by cell at every frame (in canonical id order within a cell), so
-  a run is bit-for-bit reproducible on one machine. On CUDA, P2G uses float atomics, whose order
+- Determinism: on the CPU the P2G scatter goes to one grid per particle chunk (two chunks per
+  core, no float atomics; chunks are merged in a fixed order) and particles are counting-sorted by
+  cell at every frame (in canonical id order within a cell), so a run is bit-for-bit reproducible
+  on one machine (the chunk count follows the core count). On CUDA, P2G uses float atomics, whose order
   varies: runs agree statistically, not bitwise.
+
+Performance
+-----------
+Struct-of-arrays particle fields; kernels compile once per model. Each frame, particles are
+counting-sorted by grid cell, so each chunk is a spatial slab whose scatter stays in cache and
+touches only its own box of nodes; grid loops run over the active box only. A substep is two
+kernels: the grid update (merging chunks) and one fused particle pass doing this substep's G2P
+and the next substep's P2G. ``benchmarks/bench_mpm_throughput.py`` measures particle-substeps per
+second next to Taichi's own mpm3d example (README).
 """
 
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
@@ -151,7 +162,7 @@ class FrameStats:
     substeps: int
     dt_s: float
     max_cfl: float  # max over substeps of dt (c + |v|_max) / dx, wave speed included
-    max_speed_m_s: float
+    max_speed_m_s: float  # max over the frame's substeps
     kinetic_energy_j: float
     momentum_kg_m_s: tuple[float, float, float]
     mass_kg: float
@@ -297,7 +308,6 @@ class MPMSolver:
         m = self.model
         self.origin.from_numpy(np.asarray(m.grid_origin_m, np.float32))
         self.gravity.from_numpy(np.asarray(m.gravity_m_s2, np.float32))
-        nx, ny, nz = self.grid_shape
         if m.collider_sdf_m is None:
             self.col_sdf.fill(1e6)
         else:
@@ -445,7 +455,7 @@ class MPMSolver:
             substeps=n_sub,
             dt_s=dt,
             max_cfl=dt * (self._wave_speed + vmax_frame) / self.dx,
-            max_speed_m_s=float(rows[:, 6].max()),
+            max_speed_m_s=max(vmax_frame, float(rows[:, 6].max())),
             kinetic_energy_j=float(d[0]),
             momentum_kg_m_s=(float(d[1]), float(d[2]), float(d[3])),
             mass_kg=float(d[4]),
@@ -677,6 +687,28 @@ class MPMSolver:
             self.grid_v[node] = vel
 
     @ti.func
+    def _inside_elastic_range(self, F, m):
+        """True if every singular value of F is surely in [1 - theta_c, 1 + theta_s] (no plastic flow).
+
+        The squared singular values are the eigenvalues of F^T F, which Gershgorin's discs bound by
+        diag_i -/+ sum_{j != i} |off_ij|: a cheap, exact sufficient test that skips the SVD for the
+        (common) elastically strained particles.
+        """
+        B = F.transpose() @ F
+        low = 1e30
+        high = -1e30
+        for i in ti.static(range(3)):
+            radius = 0.0
+            for j in ti.static(range(3)):
+                if ti.static(i != j):
+                    radius += ti.abs(B[i, j])
+            low = ti.min(low, B[i, i] - radius)
+            high = ti.max(high, B[i, i] + radius)
+        lo = 1.0 - self.m_crit_c[m]
+        hi = 1.0 + self.m_crit_s[m]
+        return low >= lo * lo and high <= hi * hi
+
+    @ti.func
     def _gather(self, p, dt):
         """G2P for one particle: stores and returns its new (x, v, C, F, q)."""
         xp = self.x[p]
@@ -713,7 +745,7 @@ class MPMSolver:
             if kind == KIND_VISCOUS:
                 J = ti.max(F.determinant(), 1e-6)
                 F = ti.Matrix.identity(ti.f32, 3) * ti.pow(J, 1.0 / 3.0)
-            elif kind == KIND_CHUNKY:
+            elif kind == KIND_CHUNKY and not self._inside_elastic_range(F, m):
                 U, sig, V = ti.svd(F)
                 for d in ti.static(range(3)):
                     sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
