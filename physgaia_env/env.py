@@ -145,7 +145,11 @@ class PhysGaiaEnv(gym.Env):
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}; components: {list(self.action_labels)}")
         if not np.isfinite(action).all() or np.abs(action).max(initial=0.0) > 1.0 + 1e-6:
             raise ValueError(f"action components must be finite and in [-1, 1], got {action.tolist()}")
-        self.world.advance(action)
+        try:
+            self.world.advance(action)
+        except Exception:
+            self._needs_reset = True  # the state is unusable: the error says why, reset() starts over
+            raise
         truncated = self.world.frame >= self.scene.n_frames
         self._needs_reset = truncated
         snapshot = self.world.snapshot()
