@@ -59,14 +59,18 @@ class UsageError(Exception):
 # ---------------------------------------------------------------------------- entry point
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse `argv` (default ``sys.argv[1:]``), run the chosen subcommand, return its exit code."""
-    args = build_parser().parse_args(argv)
+    return dispatch(build_parser().parse_args(argv), "physgaia")
+
+
+def dispatch(args: argparse.Namespace, prog: str) -> int:
+    """Run a parsed subcommand: user mistakes exit 2 in one line, Ctrl-C exits 130."""
     try:
         return args.func(args)
     except UsageError as error:
-        print(f"physgaia {args.command}: error: {error}", file=sys.stderr)
+        print(f"{prog} {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"physgaia {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog} {args.command}: interrupted", file=sys.stderr)
         return 130
 
 

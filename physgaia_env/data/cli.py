@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ..cli import UsageError
+from ..cli import UsageError, dispatch
 from ..scenes import SCENES
 
 QUALITIES = ("draft", "default", "reference")
@@ -152,15 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run one dataset subcommand without the rest of the ``physgaia`` command."""
     parser = argparse.ArgumentParser(prog="python -m physgaia_env.data.cli", description="PhysGaia-Env dataset commands.")
     add_subcommands(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"))
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except UsageError as error:
-        print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{parser.prog} {args.command}: interrupted", file=sys.stderr)
-        return 130
+    return dispatch(parser.parse_args(argv), parser.prog)
 
 
 if __name__ == "__main__":
