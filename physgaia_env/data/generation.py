@@ -109,6 +109,18 @@ def record_episode(task: EpisodeTask) -> str:
     return str(path)
 
 
+def _record_in_worker(task: EpisodeTask) -> str:
+    """`record_episode` in a pool worker: an interrupt discards the episode and ends the worker.
+
+    A pool worker that merely reported the KeyboardInterrupt would go on with the tasks already
+    queued to it; exiting makes the interrupt final (the parent sees a broken pool and stops).
+    """
+    try:
+        return record_episode(task)
+    except KeyboardInterrupt:
+        os._exit(130)
+
+
 def _raise_keyboard_interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
@@ -188,7 +200,7 @@ def _run_process_pool(tasks, on_done, workers: int) -> None:
     context = multiprocessing.get_context("spawn")  # Taichi's runtime does not survive a fork
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=install_termination_handler)
     try:
-        futures = {pool.submit(record_episode, task): task for task in tasks}
+        futures = {pool.submit(_record_in_worker, task): task for task in tasks}
         for future in as_completed(futures):
             on_done(futures[future], future.exception())
     finally:
