@@ -44,7 +44,6 @@ from .scenes import load_scene
 
 OBSERVATION_KINDS = ("rgb", "depth", "mask")
 FULL_WIDTH, FULL_HEIGHT = 640, 720  # PhysGaia's render size (width x height)
-COLLIDER_MESH_RESOLUTION = 48
 
 
 class PhysGaiaEnv(gym.Env):
