@@ -34,6 +34,10 @@ def test_import_is_light():
     code = "import sys, physgaia_env; print('taichi' in sys.modules, 'mujoco' in sys.modules, 'torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False", "False"]
+    # a scene description is solver-agnostic: building one starts no simulator either
+    code = "import sys; from physgaia_env.scenes import load_scene; load_scene('Cow'); print('taichi' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False"]
 
 
 @pytest.mark.parametrize("env_id", physgaia_env.ENV_IDS)

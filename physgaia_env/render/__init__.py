@@ -9,7 +9,16 @@
 
 from .camera import CAMERA_CONVENTION, Camera, CameraRig, intrinsics_from_fov, look_at
 from .primitives import GroundPlane, Mesh, PointLight, WallPlane
-from .rasterizer import Renderer
+
+
+def __getattr__(name: str):
+    """Import the Taichi-backed `Renderer` on first use, so cameras and scenes stay Taichi-free."""
+    if name == "Renderer":
+        from .rasterizer import Renderer
+
+        return Renderer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "CAMERA_CONVENTION",
