@@ -21,8 +21,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ..cli import UsageError, dispatch
-from ..scenes import SCENES
+from ..cli import UsageError, dispatch, resolve_scene
 
 QUALITIES = ("draft", "default", "reference")
 
@@ -86,13 +85,6 @@ def add_subcommands(subparsers) -> None:
     imp.set_defaults(func=import_command)
 
 
-def _scene_name(text: str) -> str:
-    name = text.removeprefix("PhysGaia/").removesuffix("-v0")
-    if name not in SCENES:
-        raise UsageError(f"unknown scene {text!r}; choose one of {', '.join(sorted(SCENES))}")
-    return name
-
-
 def generate_command(args: argparse.Namespace) -> int:
     from .generation import GenerationError, generate, install_termination_handler
 
@@ -101,7 +93,7 @@ def generate_command(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be >= 0, got {args.workers}")
     try:
         paths = generate(
-            _scene_name(args.scene), episodes=args.episodes, out=args.out, seed=args.seed, quality=args.quality,
+            resolve_scene(args.scene), episodes=args.episodes, out=args.out, seed=args.seed, quality=args.quality,
             width=args.width, height=args.height, cameras=args.cameras, observations=args.observations,
             frames=args.frames, policy=args.policy, executor=args.executor, workers=args.workers, progress=not args.quiet,
         )
