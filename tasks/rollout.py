@@ -1,0 +1,171 @@
+"""Particle trajectories for the tasks: read from an episode file, or simulated without rendering.
+
+:class:`Trajectory` is the ground truth every task scores against: positions (and velocities)
+of a fixed particle set over consecutive frames, with ids, names and the physical parameters.
+:class:`Simulator` produces one from the package's own solvers, without the renderer, so that
+ground truth, oracles and simulation-based baselines cost only the simulation. It reproduces
+the env exactly: ``Simulator(scene, quality).run(frames, seed=s)`` equals the ``info["positions"]``
+of ``gym.make(..., quality=quality)`` reset with ``seed=s`` and stepped with zero actions.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field, replace
+from typing import Mapping
+
+import numpy as np
+from gymnasium.utils import seeding
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Positions ``(T, N, 3)`` float32 m of frames ``frame_indices`` of one episode (and metadata)."""
+
+    scene: str
+    seed: int | None
+    quality: str
+    fps_hz: float
+    parameters: dict[str, dict[str, float]]
+    positions_m: np.ndarray
+    velocities_m_s: np.ndarray | None
+    body_id: np.ndarray
+    material_id: np.ndarray
+    body_names: tuple[str, ...]
+    material_names: tuple[str, ...]
+    frame_indices: np.ndarray
+    source: str = "simulation"
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        t, n = self.positions_m.shape[:2]
+        if self.positions_m.shape != (t, n, 3) or len(self.frame_indices) != t:
+            raise ValueError(f"positions must be (T, N, 3) with T frame indices, got {self.positions_m.shape}")
+        if self.velocities_m_s is not None and self.velocities_m_s.shape != self.positions_m.shape:
+            raise ValueError("velocities must have the shape of positions")
+        if np.any(np.diff(self.frame_indices) != 1):
+            raise ValueError("a trajectory holds consecutive frames")
+
+    def __len__(self) -> int:
+        return len(self.frame_indices)
+
+    @property
+    def n_particles(self) -> int:
+        return self.positions_m.shape[1]
+
+    @property
+    def first_frame(self) -> int:
+        return int(self.frame_indices[0])
+
+    def frames(self, frames: range) -> "Trajectory":
+        """The sub-trajectory of episode frames ``frames`` (a range of consecutive frame indices)."""
+        start = frames.start - self.first_frame
+        if frames.step != 1 or start < 0 or frames.stop - self.first_frame > len(self):
+            raise ValueError(
+                f"{self.scene} trajectory holds frames {self.first_frame}..{self.first_frame + len(self) - 1}, "
+                f"frames {frames.start}..{frames.stop - 1} were asked for: record or simulate a longer episode"
+            )
+        rows = slice(start, start + len(frames))
+        return replace(
+            self,
+            positions_m=self.positions_m[rows],
+            velocities_m_s=None if self.velocities_m_s is None else self.velocities_m_s[rows],
+            frame_indices=self.frame_indices[rows],
+        )
+
+    @classmethod
+    def from_episode(cls, episode) -> "Trajectory":
+        """The particle trajectory of an episode file (path or `physgaia_env.data.Episode`)."""
+        from physgaia_env.data import Episode
+
+        if isinstance(episode, (str, os.PathLike)):
+            episode = Episode(episode)
+        counts = episode.particle_counts
+        if counts.min() != counts.max():
+            raise ValueError(
+                f"{episode.path}: the particle count changes over the episode ({counts.min()}..{counts.max()}); "
+                "trajectory tasks need a fixed particle set (MPM scenes have one)"
+            )
+        positions = episode.positions()
+        if not np.isfinite(positions).all():
+            raise ValueError(f"{episode.path}: particle positions contain non-finite values; run `physgaia validate` on it")
+        return cls(
+            scene=episode.scene,
+            seed=episode.seed,
+            quality=episode.quality,
+            fps_hz=episode.fps_hz,
+            parameters=episode.parameters,
+            positions_m=positions,
+            velocities_m_s=episode.velocities() if episode.has_velocities else None,
+            body_id=episode.body_id,
+            material_id=episode.material_id,
+            body_names=episode.body_names,
+            material_names=episode.material_names,
+            frame_indices=episode.frame_indices,
+            source=f"episode:{episode.source}",
+            metadata={"path": str(episode.path), "positions_sha256": episode.checksum("particles/positions")},
+        )
+
+
+def particle_seed(seed: int | None) -> int:
+    """The particle-sampling seed `PhysGaiaEnv.reset(seed=seed)` draws (same generator, same draw)."""
+    rng, _ = seeding.np_random(seed)
+    return int(rng.integers(0, 2**31 - 1))
+
+
+class Simulator:
+    """The scene's solvers without a renderer, as a reusable forward model.
+
+    Build once per (scene, quality): kernels compile once, and every :meth:`run` resets the same
+    world with new parameters and a new particle sampling.
+    """
+
+    def __init__(self, scene: str, quality: str = "draft", *, config_overrides: Mapping | None = None, arch: str | None = None):
+        from physgaia_env.quality import get_preset
+        from physgaia_env.runtime import ensure_taichi
+        from physgaia_env.scenes import load_scene
+
+        self.base_scene = load_scene(scene, config_overrides)
+        self.preset = get_preset(quality)
+        ensure_taichi(arch)
+        from physgaia_env.world import World
+
+        self.world = World(self.base_scene, self.preset)
+
+    @property
+    def scene_name(self) -> str:
+        return self.base_scene.name
+
+    def run(self, frames: int, *, seed: int | None, params: Mapping | None = None) -> Trajectory:
+        """Frames ``0 .. frames - 1`` (frame 0 is the reset state) under zero actions.
+
+        ``params`` overrides material parameters as in ``env.reset(options={"params": ...})``.
+        Raises `physgaia_env.world.SimulationError` if the run diverges.
+        """
+        if not isinstance(frames, (int, np.integer)) or frames < 1:
+            raise ValueError(f"frames must be a positive int, got {frames!r}")
+        scene = self.base_scene.with_parameters(params)
+        world = self.world
+        world.reset(scene, particle_seed(seed))
+        action = np.zeros(scene.action_size)
+        snap = world.snapshot()
+        positions = np.empty((frames, world.n_particles, 3), np.float32)
+        velocities = np.empty_like(positions)
+        positions[0], velocities[0] = snap.positions_m, snap.velocities_m_s
+        for t in range(1, frames):
+            world.advance(action)
+            positions[t], velocities[t] = world.solver.positions(), world.solver.velocities()
+        return Trajectory(
+            scene=scene.name,
+            seed=seed,
+            quality=self.preset.name,
+            fps_hz=scene.fps,
+            parameters=scene.parameters(),
+            positions_m=positions,
+            velocities_m_s=velocities,
+            body_id=snap.body_id.copy(),
+            material_id=snap.material_id.copy(),
+            body_names=tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders),
+            material_names=tuple(world.material_names),
+            frame_indices=np.arange(frames),
+        )
