@@ -47,7 +47,7 @@ from tqdm import tqdm
 from .scenes import SCENES
 
 #: Modules whose ``add_subcommands(subparsers)`` contributes subcommands, in help order.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("physgaia_env.cli", "physgaia_env.data.cli")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("physgaia_env.cli", "physgaia_env.data.cli", "physgaia_env.tasks.cli")
 QUALITIES = ("draft", "default", "reference")
 PREVIEW_FPS = 24
 

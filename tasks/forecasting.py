@@ -31,7 +31,7 @@ import numpy as np
 
 from .metrics import DEFAULT_THRESHOLDS, METRIC_VERSION, TrajectoryScore, score_trajectories
 from .protocols import ForecastProtocol, forecast_protocol
-from .rollout import Simulator, Trajectory
+from .rollout import Simulator, Trajectory, episode_cameras, episode_images
 
 TASK_NAME = "forecasting"
 
@@ -101,18 +101,6 @@ class ForecastResult:
         }
 
 
-def _episode_images(episode, frames: range) -> dict[str, np.ndarray]:
-    """RGB of the episode's training cameras over `frames` (empty if it recorded no RGB)."""
-    if "rgb" not in episode.image_kinds:
-        return {}
-    train = [c for c in episode.image_cameras("rgb") if episode.camera_split(c) == "train"]
-    return {c: np.stack([episode.rgb(c, f) for f in frames]) for c in train}
-
-
-def _episode_cameras(episode, frames: range) -> dict[str, list]:
-    return {c: [episode.camera(c, f) for f in frames] for c in episode.camera_names}
-
-
 class ForecastTask:
     """One forecasting instance: a ground-truth trajectory under a protocol (see module docstring)."""
 
@@ -162,9 +150,9 @@ class ForecastTask:
         given = self.truth.frames(p.context)
         images, cameras, scored_cameras = {}, {}, {}
         if self._episode is not None:
-            images = _episode_images(self._episode, p.context)
-            cameras = _episode_cameras(self._episode, p.context)
-            scored_cameras = _episode_cameras(self._episode, p.scored)
+            images = episode_images(self._episode, p.context)
+            cameras = episode_cameras(self._episode, p.context)
+            scored_cameras = episode_cameras(self._episode, p.scored)
         particles = p.gives_particles
         velocities = given.velocities_m_s if particles and given.velocities_m_s is not None else None
         return ForecastContext(

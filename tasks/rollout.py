@@ -107,6 +107,19 @@ class Trajectory:
         )
 
 
+def episode_images(episode, frames: range) -> dict[str, np.ndarray]:
+    """RGB of the episode's training cameras over `frames` (empty if it recorded no RGB)."""
+    if "rgb" not in episode.image_kinds:
+        return {}
+    train = [c for c in episode.image_cameras("rgb") if episode.camera_split(c) == "train"]
+    return {c: np.stack([episode.rgb(c, f) for f in frames]) for c in train}
+
+
+def episode_cameras(episode, frames: range) -> dict[str, list]:
+    """Every camera of the episode at `frames`: {name: [Camera per frame]}."""
+    return {c: [episode.camera(c, f) for f in frames] for c in episode.camera_names}
+
+
 def particle_seed(seed: int | None) -> int:
     """The particle-sampling seed `PhysGaiaEnv.reset(seed=seed)` draws (same generator, same draw)."""
     rng, _ = seeding.np_random(seed)

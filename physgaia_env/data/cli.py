@@ -47,6 +47,9 @@ def add_subcommands(subparsers) -> None:
                      help="image kinds to record (default: rgb)")
     gen.add_argument("--policy", choices=("zero", "random"), default="zero",
                      help="actions: zero (the canonical scene) or uniform random from the episode seed (default: %(default)s)")
+    gen.add_argument("--split", choices=("train", "val", "test", "ood"),
+                     help="record episodes --seed, --seed+1, ... of this parameter-inference split (parameters drawn "
+                     "from the scene's prior, see physgaia_env.tasks.inference)")
     gen.add_argument("--executor", choices=("process", "ray"), default="process",
                      help='process: local worker processes; ray: a Ray cluster (pip install "physgaia-env[ray]")')
     gen.add_argument("--workers", type=int, help="worker processes (default: min(episodes, CPU count); 0: in this process)")
@@ -96,6 +99,7 @@ def generate_command(args: argparse.Namespace) -> int:
             resolve_scene(args.scene), episodes=args.episodes, out=args.out, seed=args.seed, quality=args.quality,
             width=args.width, height=args.height, cameras=args.cameras, observations=args.observations,
             frames=args.frames, policy=args.policy, executor=args.executor, workers=args.workers, progress=not args.quiet,
+            split=args.split,
         )
     except GenerationError as error:
         print(f"physgaia generate: {error}", file=sys.stderr)

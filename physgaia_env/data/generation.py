@@ -56,10 +56,14 @@ class EpisodeTask:
     frames: int | None  # recorded frames (frame 0 included); None: the whole episode
     policy: str
     path: str
+    split: str | None = None  # a parameter-inference split: `params` come from the scene's prior
+    params: dict | None = None
 
     def settings(self) -> dict:
         settings = asdict(self)
         del settings["path"]
+        if self.split is None:  # plain runs keep the settings record they always had
+            del settings["split"], settings["params"]
         settings["cameras"] = None if self.cameras is None else list(self.cameras)
         settings["observations"] = list(self.observations)
         return settings
@@ -97,7 +101,7 @@ def record_episode(task: EpisodeTask) -> str:
     rng = np.random.default_rng(task.seed)
     shape = recorder.action_space.shape
     try:
-        recorder.reset(seed=task.seed)
+        recorder.reset(seed=task.seed, options={"params": task.params} if task.params else None)
         steps = recorder.unwrapped.scene.n_frames if task.frames is None else task.frames - 1
         for _ in range(steps):
             action = np.zeros(shape, np.float32) if task.policy == "zero" else rng.uniform(-1.0, 1.0, shape).astype(np.float32)
@@ -132,8 +136,13 @@ def install_termination_handler() -> None:
 
 # ---------------------------------------------------------------------------------- planning
 def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.PathLike, width: int, height: int,
-         cameras: Sequence[str] | None, observations: Sequence[str], frames: int | None, policy: str) -> list[EpisodeTask]:
-    """The tasks of a run; checks the arguments against the scene (no Taichi needed)."""
+         cameras: Sequence[str] | None, observations: Sequence[str], frames: int | None, policy: str,
+         split: str | None = None) -> list[EpisodeTask]:
+    """The tasks of a run; checks the arguments against the scene (no Taichi needed).
+
+    With a `split`, episode ``i`` is episode ``seed + i`` of that parameter-inference split
+    (`physgaia_env.tasks.inference.episode_spec`): its reset seed and parameters come from there.
+    """
     from ..quality import get_preset
     from ..scenes import load_scene
 
@@ -157,13 +166,19 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
             raise ValueError(f"{name} must be in [8, 4096] pixels, got {value}")
     observations = tuple(kind for kind in IMAGE_KINDS if kind in observations)  # one spelling per configuration
     out = Path(out)
-    return [
-        EpisodeTask(
-            scene, seed + i, quality, width, height, None if cameras is None else tuple(cameras), observations, frames, policy,
-            str(out / episode_file_name(scene, quality, seed + i)),
-        )
-        for i in range(episodes)
-    ]
+    tasks = []
+    for i in range(episodes):
+        reset_seed, params = seed + i, None
+        if split is not None:
+            from ..tasks.inference import episode_spec
+
+            spec = episode_spec(scene, split, seed + i)
+            reset_seed, params = spec.seed, spec.params
+        tasks.append(EpisodeTask(
+            scene, reset_seed, quality, width, height, None if cameras is None else tuple(cameras), observations, frames,
+            policy, str(out / episode_file_name(scene, quality, reset_seed)), split, params,
+        ))
+    return tasks
 
 
 def is_done(task: EpisodeTask) -> bool:
@@ -253,12 +268,14 @@ def generate(
     executor: str = "process",
     workers: int | None = None,
     progress: bool = True,
+    split: str | None = None,
 ) -> list[Path]:
     """Record `episodes` episodes of `scene` into `out` and return every episode path, in seed order.
 
     `policy` "zero" replays the canonical scene; "random" draws actions uniformly in [-1, 1]
     from the episode seed. `workers` (process executor): worker processes, default
-    ``min(episodes, cpu count)``; 0 runs in this process. Raises `GenerationError` after the
+    ``min(episodes, cpu count)``; 0 runs in this process. `split` records episodes ``seed`` ..
+    ``seed + episodes - 1`` of a parameter-inference split instead (see `plan`). Raises `GenerationError` after the
     run if some episodes failed (the others are kept).
     """
     from tqdm import tqdm
@@ -268,7 +285,7 @@ def generate(
     if executor == "ray":
         _import_ray()  # fail before any work when the extra is missing
     tasks = plan(scene, episodes=episodes, seed=seed, quality=quality, out=out, width=width, height=height,
-                 cameras=cameras, observations=observations, frames=frames, policy=policy)
+                 cameras=cameras, observations=observations, frames=frames, policy=policy, split=split)
     todo = [task for task in tasks if not is_done(task)]
     Path(out).mkdir(parents=True, exist_ok=True)
     failures: list[str] = []
