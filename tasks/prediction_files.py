@@ -44,9 +44,9 @@ def _format(path: Path) -> str:
 def _read_entries(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """All arrays of a prediction file by key path, and its string fields (model, protocol)."""
     path = Path(path)
+    kind = _format(path)
     if not path.is_file():
         raise PredictionFileError(f"{path}: no such prediction file")
-    kind = _format(path)
     try:
         if kind == "npz":
             with np.load(path, allow_pickle=False) as data:

@@ -1,0 +1,111 @@
+"""`physgaia evaluate`, prediction files, and recording parameter-inference splits."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from physgaia_env.cli import main
+from physgaia_env.data import Episode
+from physgaia_env.data.generation import generate, plan
+from physgaia_env.tasks import InferenceTask, episode_spec
+from physgaia_env.tasks.prediction_files import (
+    PredictionFileError,
+    read_forecast,
+    read_parameters,
+    write_forecast,
+    write_parameters,
+)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".h5"])
+def test_prediction_files_round_trip(tmp_path, suffix):
+    positions = np.random.default_rng(0).normal(size=(48, 7, 3)).astype(np.float32)
+    path = write_forecast(tmp_path / f"f{suffix}", positions, model="mine", protocol="state-context/1", scored_frames=range(12, 60))
+    back = read_forecast(path)
+    np.testing.assert_array_equal(back["positions"], positions)
+    assert back["model"] == "mine" and back["protocol"] == "state-context/1"
+    assert back["scored_frames"].tolist() == list(range(12, 60))
+    params = {"honey": {"shear_viscosity_pa_s": 0.3}, "pancake": {"youngs_modulus_pa": 9e4, "poissons_ratio": 0.2}}
+    assert read_parameters(write_parameters(tmp_path / f"p{suffix}", params, model="m")) == {"params": params, "model": "m"}
+    assert not list(tmp_path.glob(".*partial"))
+
+
+def test_bad_prediction_files_raise_clear_errors(tmp_path):
+    with pytest.raises(PredictionFileError, match="no such prediction file"):
+        read_forecast(tmp_path / "missing.npz")
+    with pytest.raises(PredictionFileError, match="unknown prediction file type '.txt'"):
+        read_forecast(tmp_path / "x.txt")
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(PredictionFileError, match="cannot read it as NPZ"):
+        read_forecast(corrupt)
+    np.savez(tmp_path / "nopos.npz", points=np.zeros((2, 2, 3)))
+    with pytest.raises(PredictionFileError, match="no 'positions' array"):
+        read_forecast(tmp_path / "nopos.npz")
+    np.savez(tmp_path / "ints.npz", positions=np.zeros((2, 2, 3), np.int32))
+    with pytest.raises(PredictionFileError, match="must be floating point"):
+        read_forecast(tmp_path / "ints.npz")
+    np.savez(tmp_path / "badkey.npz", **{"jelly/youngs_modulus_pa": 1e5})
+    with pytest.raises(PredictionFileError, match="params/<material>/<parameter>"):
+        read_parameters(tmp_path / "badkey.npz")
+
+
+def test_evaluate_forecast_writes_versioned_json_and_plot(tmp_path, capsys):
+    from physgaia_env.tasks import ForecastTask
+    from physgaia_env.tasks.baselines import static
+
+    task = ForecastTask.simulate("BouncingBalls", seed=0)
+    pred = static().predict(task.context())
+    write_forecast(tmp_path / "static.npz", pred, model="static", protocol="state-context/1")
+    assert main(["evaluate", "forecast", str(tmp_path / "static.npz"), "--scene", "BouncingBalls", "--seed", "0",
+                 "--out", str(tmp_path / "results")]) == 0
+    record = json.loads((tmp_path / "results" / "static.json").read_text())
+    assert record["protocol"]["id"] == "state-context/1" and record["metric_version"] == "1.0"
+    assert record["model"] == "static"
+    assert record["metrics"]["td_m"] == pytest.approx(task.score(pred).score.td_m)
+    assert [t["relative"] for t in record["metrics"]["thresholds"]] == [0.01, 0.02, 0.04, 0.08, 0.16]
+    assert (tmp_path / "results" / "static_outliers.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "TD" in capsys.readouterr().out
+
+    write_forecast(tmp_path / "short.npz", pred[:-1])
+    assert main(["evaluate", "forecast", str(tmp_path / "short.npz"), "--scene", "BouncingBalls", "--seed", "0"]) == 2
+    assert "scores 48 frames" in capsys.readouterr().err
+    assert main(["evaluate", "forecast", str(tmp_path / "static.npz"), "--scene", "BouncingBalls", "--seed", "0",
+                 "--protocol", "image-context/1"]) == 2
+    assert "made for protocol 'state-context/1'" in capsys.readouterr().err
+    assert main(["evaluate", "forecast", str(tmp_path / "static.npz"), "--scene", "BouncingBalls"]) == 2
+    assert "--scene needs --seed" in capsys.readouterr().err
+
+
+def test_evaluate_parameters_scores_against_the_split_episode(tmp_path, capsys):
+    truth = episode_spec("BouncingBalls", "test", 1).params
+    write_parameters(tmp_path / "exact.h5", truth, model="exact")
+    assert main(["evaluate", "parameters", str(tmp_path / "exact.h5"), "--scene", "BouncingBalls", "--split", "test",
+                 "--index", "1"]) == 0
+    record = json.loads((tmp_path / "exact.json").read_text())
+    assert record["task"] == "parameter-inference" and record["split"] == "test"
+    assert record["metrics"]["overall"] == {"log10_relative": 0.0, "absolute": 0.0}
+    write_parameters(tmp_path / "typo.npz", {"ball": {"youngs_modulus": 1e5, "poissons_ratio": 0.4}})
+    assert main(["evaluate", "parameters", str(tmp_path / "typo.npz"), "--scene", "BouncingBalls", "--split", "test",
+                 "--index", "1"]) == 2
+    assert "youngs_modulus" in capsys.readouterr().err
+
+
+def test_generate_split_records_prior_parameters_and_keeps_plain_settings(tmp_path):
+    plain = plan("BouncingBalls", episodes=1, seed=3, quality="draft", out=tmp_path, width=16, height=16, cameras=None,
+                 observations=("rgb",), frames=2, policy="zero")[0]
+    assert "split" not in plain.settings() and plain.seed == 3
+    paths = generate("BouncingBalls", episodes=1, seed=2, quality="draft", out=tmp_path, width=16, height=16,
+                     cameras=["train_0"], frames=2, workers=0, progress=False, split="ood")
+    spec = episode_spec("BouncingBalls", "ood", 2)
+    assert paths[0].name == f"BouncingBalls_draft_seed{spec.seed:06d}.h5"
+    with Episode(paths[0]) as episode:
+        assert episode.seed == spec.seed
+        for name, value in spec.params["ball"].items():
+            assert episode.parameters["ball"][name] == pytest.approx(value)
+        assert episode.metadata["generator"]["split"] == "ood"
+    with pytest.raises(ValueError, match="observes frames 0..47"):
+        InferenceTask.from_episode(paths[0])
