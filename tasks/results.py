@@ -16,6 +16,12 @@ def _write_atomic(path: Path, data: bytes) -> None:
     write_atomic(path, data)
 
 
+def save_text(text: str, path: str | Path) -> Path:
+    path = Path(path)
+    _write_atomic(path, text.encode())
+    return path
+
+
 def save_json(result: dict, path: str | Path) -> Path:
     """Write a result dict (``ForecastResult.to_dict()``, ...) as indented JSON."""
     path = Path(path)

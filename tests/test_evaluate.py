@@ -109,3 +109,19 @@ def test_generate_split_records_prior_parameters_and_keeps_plain_settings(tmp_pa
         assert episode.metadata["generator"]["split"] == "ood"
     with pytest.raises(ValueError, match="observes frames 0..47"):
         InferenceTask.from_episode(paths[0])
+
+
+def test_image_context_gives_training_views_and_cameras_but_no_particles(tmp_path):
+    from physgaia_env.tasks import ForecastTask
+
+    (path,) = generate("BouncingBalls", episodes=1, seed=0, quality="draft", out=tmp_path, width=16, height=16,
+                       cameras=["train_0", "test_1"], frames=60, workers=0, progress=False)
+    task = ForecastTask.from_episode(path, "image-context/1")
+    context = task.context()
+    assert context.positions_m is None and context.body_id is None
+    assert sorted(context.images) == ["train_0"] and context.images["train_0"].shape == (12, 16, 16, 3)
+    assert sorted(context.cameras) == sorted(Episode(path).camera_names)
+    assert len(context.cameras["test_1"]) == 12 and len(context.scored_cameras["test_1"]) == 48
+    state = ForecastTask.from_episode(path, "state-context/1")
+    np.testing.assert_array_equal(state.ground_truth(), task.ground_truth())
+    assert state.context().positions_m.shape[0] == 12

@@ -1,0 +1,146 @@
+"""The PhysGaia-Env leaderboard: oracle and baselines on the MPM scenes, TD, AUOP and parameter error.
+
+Forecasting (protocol ``state-context/1``): for each scene and each test seed, the ground truth
+is simulated at ``--quality`` (render-free, `physgaia_env.tasks.Simulator`); rows are the oracle
+(the same scene with another particle sampling), the static, constant-velocity and
+constant-acceleration extrapolations, and the GNS learned simulator trained on
+``--gns-episodes`` simulated episodes of that scene (seeds 1000, 1001, ...; disjoint from the
+test seeds). Scores are means over the test seeds.
+
+Parameter inference (protocol ``state-observed/1``): episodes ``0 .. --inference-episodes - 1``
+of the ``test`` and ``ood`` splits; rows are the prior's centre and the simulation search
+(our simulator as forward model, scored by TD). Errors are means over episodes: log10 relative
+error of scale parameters (E, viscosity), absolute error of nu.
+
+Results are merged into ``--out`` (JSON, written atomically) per scene, task and model, so
+``--models gns`` reruns only the GNS rows; the Markdown table of everything in the file is
+printed (and written next to it as ``.md``).
+
+    python benchmarks/leaderboard.py                                # everything (tens of minutes on 2 cores)
+    python benchmarks/leaderboard.py --scenes BouncingBalls --models static oracle
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
+from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
+from physgaia_env.tasks.results import save_json, save_text
+
+SCENES = ("JellyParty", "BouncingBalls", "Cow", "Pancake")
+FORECAST_MODELS = ("oracle", "static", "constant-velocity", "constant-acceleration", "gns")
+INFERENCE_MODELS = ("prior-centre", "simulation-search")
+KINEMATIC = {"static": static, "constant-velocity": constant_velocity, "constant-acceleration": constant_acceleration}
+GNS_SEED_BASE = 1000
+
+
+def _train_gns(scene: str, simulator: Simulator, episodes: int, frames: int):
+    from physgaia_env.tasks.baselines.gns import train_gns
+
+    trajectories = [simulator.run(frames, seed=GNS_SEED_BASE + i) for i in range(episodes)]
+    return train_gns(trajectories, seed=0)
+
+
+def forecasting_rows(scene: str, simulator: Simulator, models, seeds, gns_episodes: int) -> dict:
+    tasks = [ForecastTask.simulate(scene, seed=s, simulator=simulator) for s in seeds]
+    rows = {}
+    for model in models:
+        t0 = time.perf_counter()
+        if model == "oracle":
+            results = [forecast_oracle(task, simulator=simulator) for task in tasks]
+        else:
+            forecaster = (_train_gns(scene, simulator, gns_episodes, tasks[0].protocol.frames_needed)
+                          if model == "gns" else KINEMATIC[model]())
+            results = [task.evaluate(forecaster) for task in tasks]
+        rows[model] = {
+            "protocol": tasks[0].protocol.id,
+            "quality": simulator.preset.name,
+            "seeds": list(seeds),
+            "td_m": float(np.mean([r.score.td_m for r in results])),
+            "auop_mean": float(np.mean([r.score.auop_mean for r in results])),
+            "seconds": time.perf_counter() - t0,
+            "results": [r.to_dict() for r in results],
+        }
+        print(f"  {scene} forecast {model}: TD {rows[model]['td_m']:.4f} m, AUOP {rows[model]['auop_mean']:.1f}", flush=True)
+    return rows
+
+
+def inference_rows(scene: str, simulator: Simulator, models, episodes: int, points: int, sweeps: int) -> dict:
+    rows = {}
+    for model_name in models:
+        t0 = time.perf_counter()
+        model = PriorCentre() if model_name == "prior-centre" else SimulationSearch(points=points, sweeps=sweeps, simulator=simulator)
+        per_split = {}
+        for split in ("test", "ood"):
+            results = [InferenceTask.simulate(scene, split, i, simulator=simulator).evaluate(model) for i in range(episodes)]
+            overall = [r.errors["overall"] for r in results]
+            per_split[split] = {
+                kind: float(np.mean([o[kind] for o in overall])) for kind in ("log10_relative", "absolute")
+            } | {"results": [r.to_dict() for r in results]}
+            print(f"  {scene} inference {model_name} {split}: log10 err {per_split[split]['log10_relative']:.3f}, "
+                  f"abs err {per_split[split]['absolute']:.3f}", flush=True)
+        rows[model_name] = {"protocol": "state-observed/1", "quality": simulator.preset.name, "episodes": episodes, "seconds": time.perf_counter() - t0, **per_split}
+    return rows
+
+
+def markdown(board: dict) -> str:
+    lines = [
+        "| Scene | Model | TD (cm) | AUOP | E / viscosity log10 err, test | nu abs err, test | log10 err, OOD | nu abs err, OOD |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for scene in [s for s in SCENES if s in board]:
+        forecast, inference = board[scene].get("forecasting", {}), board[scene].get("inference", {})
+        for model in [m for m in FORECAST_MODELS if m in forecast]:
+            row = forecast[model]
+            lines.append(f"| {scene} | {model} | {100 * row['td_m']:.2f} | {row['auop_mean']:.1f} | | | | |")
+        for model in [m for m in INFERENCE_MODELS if m in inference]:
+            row = inference[model]
+            lines.append(
+                f"| {scene} | {model} | | | {row['test']['log10_relative']:.3f} | {row['test']['absolute']:.3f} | "
+                f"{row['ood']['log10_relative']:.3f} | {row['ood']['absolute']:.3f} |"
+            )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    parser.add_argument("--models", nargs="+", default=list(FORECAST_MODELS + INFERENCE_MODELS),
+                        choices=FORECAST_MODELS + INFERENCE_MODELS)
+    parser.add_argument("--quality", default="draft", choices=("draft", "default", "reference"))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="forecasting test seeds")
+    parser.add_argument("--gns-episodes", type=int, default=8, help="simulated training episodes per scene for the GNS")
+    parser.add_argument("--inference-episodes", type=int, default=1, help="episodes of each of the test and ood splits")
+    parser.add_argument("--search-points", type=int, default=5)
+    parser.add_argument("--search-sweeps", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "leaderboard.json")
+    args = parser.parse_args()
+
+    board = json.loads(args.out.read_text())["scenes"] if args.out.exists() else {}
+    for scene in args.scenes:
+        print(f"{scene}:", flush=True)
+        simulator = Simulator(scene, args.quality)
+        entry = board.setdefault(scene, {})
+        forecast_models = [m for m in args.models if m in FORECAST_MODELS]
+        if forecast_models:
+            entry.setdefault("forecasting", {}).update(
+                forecasting_rows(scene, simulator, forecast_models, args.seeds, args.gns_episodes))
+        inference_models = [m for m in args.models if m in INFERENCE_MODELS]
+        if inference_models:
+            entry.setdefault("inference", {}).update(
+                inference_rows(scene, simulator, inference_models, args.inference_episodes, args.search_points, args.search_sweeps))
+        save_json({"machine": f"{platform.machine()} {platform.processor() or ''} CPU", "scenes": board}, args.out)  # after every scene: an interrupted run keeps what it finished
+    table = markdown(board)
+    save_text(table + "\n", args.out.with_suffix(".md"))
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
