@@ -22,3 +22,10 @@ def test_example_runs_and_saves_png(name, tmp_path, capsys):
     assert path.parent == tmp_path
     assert iio.imread(path).shape == (180, 160, 3)
     assert capsys.readouterr().out
+
+
+def test_evaluate_forecaster_example_scores_and_plots(tmp_path, capsys):
+    path = load_example("evaluate_forecaster").main(["--scene", "BouncingBalls", "--out", str(tmp_path)])
+    assert iio.imread(path).ndim == 3 and (tmp_path / "damped-velocity.json").exists()
+    out = capsys.readouterr().out
+    assert "oracle" in out and "damped-velocity" in out
