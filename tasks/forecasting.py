@@ -23,7 +23,6 @@ Example::
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -31,7 +30,7 @@ import numpy as np
 
 from .metrics import DEFAULT_THRESHOLDS, METRIC_VERSION, TrajectoryScore, score_trajectories
 from .protocols import ForecastProtocol, forecast_protocol
-from .rollout import Simulator, Trajectory, episode_cameras, episode_images
+from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
 
 TASK_NAME = "forecasting"
 
@@ -123,13 +122,8 @@ class ForecastTask:
     @classmethod
     def from_episode(cls, episode, protocol: str | ForecastProtocol = "state-context") -> "ForecastTask":
         """A task on a recorded episode (path or `physgaia_env.data.Episode`)."""
-        from physgaia_env.data import Episode
-
-        if isinstance(episode, (str, os.PathLike)):
-            episode = Episode(episode)
         protocol = forecast_protocol(protocol)
-        if not protocol.gives_particles and "rgb" not in episode.image_kinds:
-            raise ValueError(f"{episode.path}: protocol {protocol.id} needs RGB images, the episode has {episode.image_kinds}")
+        episode = open_episode(episode, protocol)
         return cls(Trajectory.from_episode(episode), protocol, episode=episode)
 
     @classmethod

@@ -20,7 +20,6 @@ absolute error for nu).
 
 from __future__ import annotations
 
-import os
 import zlib
 from dataclasses import dataclass, field
 from typing import Mapping, Protocol
@@ -29,7 +28,7 @@ import numpy as np
 
 from .metrics import METRIC_VERSION, parameter_error
 from .protocols import InferenceProtocol, inference_protocol
-from .rollout import Simulator, Trajectory, episode_cameras, episode_images
+from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
 
 TASK_NAME = "parameter-inference"
 LOG, LINEAR = "log", "linear"
@@ -227,13 +226,8 @@ class InferenceTask:
     @classmethod
     def from_episode(cls, episode, protocol: str | InferenceProtocol = "state-observed") -> "InferenceTask":
         """A task on a recorded episode; its split is read from the file when `physgaia generate --split` made it."""
-        from physgaia_env.data import Episode
-
-        if isinstance(episode, (str, os.PathLike)):
-            episode = Episode(episode)
         protocol = inference_protocol(protocol)
-        if not protocol.gives_particles and "rgb" not in episode.image_kinds:
-            raise ValueError(f"{episode.path}: protocol {protocol.id} needs RGB images, the episode has {episode.image_kinds}")
+        episode = open_episode(episode, protocol)
         split = (episode.metadata.get("generator") or {}).get("split")
         return cls(Trajectory.from_episode(episode), protocol, split=split, episode=episode)
 

@@ -31,20 +31,24 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
-class ForecastProtocol:
-    """What a forecaster is given and which frames are scored (see the module docstring)."""
-
+class _Protocol:
     name: str
     version: int
+
+    @property
+    def id(self) -> str:
+        return f"{self.name}/{self.version}"
+
+
+@dataclass(frozen=True)
+class ForecastProtocol(_Protocol):
+    """What a forecaster is given and which frames are scored (see the module docstring)."""
+
     start_frame: int
     context_frames: int
     horizon_frames: int
     gives_particles: bool
     description: str
-
-    @property
-    def id(self) -> str:
-        return f"{self.name}/{self.version}"
 
     @property
     def context(self) -> range:
@@ -70,18 +74,12 @@ class ForecastProtocol:
 
 
 @dataclass(frozen=True)
-class InferenceProtocol:
+class InferenceProtocol(_Protocol):
     """What a parameter-inference model observes (see the module docstring)."""
 
-    name: str
-    version: int
     observed_frames: int
     gives_particles: bool
     description: str
-
-    @property
-    def id(self) -> str:
-        return f"{self.name}/{self.version}"
 
     @property
     def observed(self) -> range:

@@ -107,6 +107,17 @@ class Trajectory:
         )
 
 
+def open_episode(episode, protocol):
+    """`episode` (a path or an open `physgaia_env.data.Episode`) opened, checked to suit `protocol`."""
+    from physgaia_env.data import Episode
+
+    if isinstance(episode, (str, os.PathLike)):
+        episode = Episode(episode)
+    if not protocol.gives_particles and "rgb" not in episode.image_kinds:
+        raise ValueError(f"{episode.path}: protocol {protocol.id} needs RGB images, the episode has {episode.image_kinds}")
+    return episode
+
+
 def episode_images(episode, frames: range) -> dict[str, np.ndarray]:
     """RGB of the episode's training cameras over `frames` (empty if it recorded no RGB)."""
     if "rgb" not in episode.image_kinds:
