@@ -12,7 +12,15 @@ Units and integration
 
     The network predicts the normalised acceleration ``â_t``; semi-implicit Euler integrates it::
 
-        a_t = â_t * sigma_a + mu_a     v_{t+1} = v_t + a_t     x_{t+1} = x_t + v_{t+1}
+        a_t = â_t * sigma_a            v_{t+1} = v_t + a_t     x_{t+1} = x_t + v_{t+1}
+
+    Velocities and accelerations are normalised by per-axis scales ``sigma_v``, ``sigma_a`` (the
+    root mean square about zero over the training trajectories, the noise added in quadrature),
+    not by mean and standard deviation: zero input is rest and zero output is no acceleration, so
+    rest is a fixed point of the rollout once the network maps zero velocities to zero. With the
+    mean subtracted, staying at rest needs the network to cancel the mean exactly, and it does
+    not: BouncingBalls' mean acceleration is +1.5e-4 m/frame^2 (upward, impacts outweigh free
+    fall), and its resting pile drifted up by 0.3 m over the 48 scored frames.
 
 Graph
     Nodes are the particles (a fixed subsample of at most ``max_particles`` rows, the same rows
@@ -22,8 +30,8 @@ Graph
     senders. :func:`radius_graph` finds them by cell hashing in torch (no extra dependencies).
 
 Features
-    * node: the last ``C = history_velocities`` velocities, normalised by the training mean and
-      standard deviation (the noise added in quadrature); the material one-hot; the position
+    * node: the last ``C = history_velocities`` velocities over ``sigma_v``; the material
+      one-hot; the position
       relative to the scene box ``[lo, hi]`` (the 0.1 % and 99.9 % quantiles of the training
       positions per axis) as ``2 (x - lo) / (hi - lo) - 1``, and the distances to the six box
       faces in radii, clipped to ``[-1, 1]``. The position features are how fixed colliders
@@ -56,6 +64,11 @@ Limits
       errors compound over the 48-frame horizon, so it can lose to the static baseline on scenes
       that come to rest.
 
+Cost
+    A training step is a few tens of ms on one CPU thread at the defaults. The thread count is
+    left to the caller: on a shared 2-core CPU, two torch threads made steps 10 to 20 times slower
+    than ``torch.set_num_threads(1)``, because each parallel region waits for a descheduled thread.
+
 Example::
 
     trajectories = [Simulator("BouncingBalls", "draft").run(60, seed=s) for s in range(100, 108)]
@@ -86,7 +99,7 @@ from ..rollout import Trajectory
 CHECKPOINT_FORMAT = "physgaia-gns"
 CHECKPOINT_VERSION = 1
 BOX_QUANTILE = 0.001  # the scene box spans these quantiles of the training positions per axis
-MIN_STD = 1e-8  # floor on normalisation standard deviations (an axis without motion)
+MIN_STD = 1e-8  # floor on the normalisation scales (an axis without motion)
 MAX_CELLS_PER_AXIS = 1 << 20  # keeps cell keys of three axes within int64
 ROLLOUT_SUBSAMPLE_SEED = 0  # picks the predicted rows of a context with more than max_particles
 _CELL_OFFSETS = torch.tensor([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
@@ -95,22 +108,25 @@ _CELL_OFFSETS = torch.tensor([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) 
 # ------------------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class GNSConfig:
-    """Hyper-parameters of the model and its training; defaults train one draft scene on a
-    2-core CPU in about 3 minutes and roll out 48 frames in a few seconds.
+    """Hyper-parameters of the model and its training.
+
+    The defaults (a GNS far smaller than the paper's 128 wide, 10 steps) train one draft scene
+    (at most 1000 particles per graph, ~12 edges per node) in 2 to 4 minutes on a shared 2-core
+    CPU with one torch thread, and roll 48 frames out in 1 to 2 seconds.
 
     Build from a mapping with :meth:`from_dict`, which rejects unknown keys.
     """
 
     history_velocities: int = 5  # C: velocities in the node features (needs C + 1 context frames)
-    latent_size: int = 64  # width of every MLP layer and of the node and edge embeddings
+    latent_size: int = 32  # width of every MLP layer and of the node and edge embeddings
     mlp_hidden_layers: int = 1  # hidden ReLU layers per MLP
-    message_passing_steps: int = 5  # residual edge + node updates
+    message_passing_steps: int = 3  # residual edge + node updates
     radius_spacings: float = 2.0  # connectivity radius in mean nearest-neighbour spacings
     max_neighbours: int = 16  # nearest senders kept per receiver
     max_particles: int = 1000  # nodes per graph: particles are subsampled to at most this many
-    noise_std_m: float = 3e-4  # std of the random-walk input noise at the last frame (m)
+    noise_std_m: float = 1e-3  # std of the random-walk input noise at the last frame (m)
     train_steps: int = 3000  # optimiser steps
-    windows_per_step: int = 2  # training windows (graphs) per optimiser step
+    windows_per_step: int = 1  # training windows (graphs) per optimiser step
     learning_rate: float = 1e-3  # Adam learning rate at step 0
     final_learning_rate: float = 2e-5  # learning rate at the last step (exponential decay)
     log_every: int = 250  # steps between `log` lines during training
@@ -211,18 +227,17 @@ def _nearest_per_receiver(senders, receivers, squared, n: int, max_neighbours: i
 class SceneStatistics:
     """What a model knows about its training scene: identity, normalisation, box and radius.
 
-    Velocities (m/frame) and accelerations (m/frame^2) are per-axis statistics over every
-    particle and frame of the training trajectories; ``box_lo_m`` / ``box_hi_m`` the scene box
-    (see the module docstring); ``radius_m`` the connectivity radius.
+    ``velocity_scale`` (m/frame) and ``acceleration_scale`` (m/frame^2) are the per-axis root
+    mean squares over every particle and frame of the training trajectories, with the input
+    noise added in quadrature; ``box_lo_m`` / ``box_hi_m`` the scene box and ``radius_m`` the
+    connectivity radius (see the module docstring).
     """
 
     scene: str
     fps_hz: float
     material_names: tuple[str, ...]
-    velocity_mean: tuple[float, float, float]
-    velocity_std: tuple[float, float, float]
-    acceleration_mean: tuple[float, float, float]
-    acceleration_std: tuple[float, float, float]
+    velocity_scale: tuple[float, float, float]
+    acceleration_scale: tuple[float, float, float]
     box_lo_m: tuple[float, float, float]
     box_hi_m: tuple[float, float, float]
     radius_m: float
@@ -239,10 +254,8 @@ class SceneStatistics:
             scene=first.scene,
             fps_hz=float(first.fps_hz),
             material_names=tuple(first.material_names),
-            velocity_mean=_triple(velocities.mean(axis=0)),
-            velocity_std=_triple(np.maximum(np.sqrt(velocities.var(axis=0) + noise**2), MIN_STD)),
-            acceleration_mean=_triple(accelerations.mean(axis=0)),
-            acceleration_std=_triple(np.maximum(np.sqrt(accelerations.var(axis=0) + noise**2), MIN_STD)),
+            velocity_scale=_root_mean_square(velocities, noise),
+            acceleration_scale=_root_mean_square(accelerations, noise),
             box_lo_m=_triple(np.quantile(every_position, BOX_QUANTILE, axis=0)),
             box_hi_m=_triple(np.quantile(every_position, 1.0 - BOX_QUANTILE, axis=0)),
             radius_m=config.radius_spacings * _mean_spacing(positions[0][0], config.max_particles),
@@ -250,12 +263,17 @@ class SceneStatistics:
 
     def tensors(self, device) -> dict[str, torch.Tensor]:
         """The per-axis statistics as float32 tensors on `device`."""
-        names = ("velocity_mean", "velocity_std", "acceleration_mean", "acceleration_std", "box_lo_m", "box_hi_m")
+        names = ("velocity_scale", "acceleration_scale", "box_lo_m", "box_hi_m")
         return {name: torch.tensor(getattr(self, name), dtype=torch.float32, device=device) for name in names}
 
 
 def _triple(values: np.ndarray) -> tuple[float, float, float]:
     return tuple(float(v) for v in values)
+
+
+def _root_mean_square(values: np.ndarray, noise_std: float) -> tuple[float, float, float]:
+    """Per-axis sqrt(mean(values^2) + noise_std^2) of (samples, 3) values, floored at MIN_STD."""
+    return _triple(np.maximum(np.sqrt((values**2).mean(axis=0) + noise_std**2), MIN_STD))
 
 
 def _mean_spacing(points: np.ndarray, max_particles: int) -> float:
@@ -356,7 +374,7 @@ def graph_inputs(history: torch.Tensor, materials: torch.Tensor, stats: dict[str
     `history` (C + 1, n, 3) holds the last C + 1 positions (m), `materials` the (n, K) one-hot.
     """
     current = history[-1]
-    velocities = (history[1:] - history[:-1] - stats["velocity_mean"]) / stats["velocity_std"]
+    velocities = (history[1:] - history[:-1]) / stats["velocity_scale"]
     lo, hi = stats["box_lo_m"], stats["box_hi_m"]
     in_box = 2.0 * (current - lo) / (hi - lo) - 1.0
     to_faces = torch.cat([current - lo, hi - current], dim=1).div(radius).clamp(-1.0, 1.0)
@@ -406,7 +424,7 @@ class GNSForecaster:
         """Next positions by semi-implicit Euler on the predicted acceleration (frame units)."""
         s = self._stat_tensors
         inputs = graph_inputs(history, materials, s, self.stats.radius_m, self.config)
-        acceleration = self.model(*inputs) * s["acceleration_std"] + s["acceleration_mean"]
+        acceleration = self.model(*inputs) * s["acceleration_scale"]
         velocity = history[-1] - history[-2] + acceleration
         return history[-1] + velocity
 
@@ -570,7 +588,7 @@ class _WindowSampler:
         next_position = positions[-1] + noise[-1]
         acceleration = next_position - 2.0 * history[-1] + history[-2]
         s = self.stat_tensors
-        target = (torch.as_tensor(acceleration, dtype=torch.float32, device=self.device) - s["acceleration_mean"]) / s["acceleration_std"]
+        target = torch.as_tensor(acceleration, dtype=torch.float32, device=self.device) / s["acceleration_scale"]
         history = torch.as_tensor(history, dtype=torch.float32, device=self.device)
         materials = nn.functional.one_hot(torch.as_tensor(trajectory.material_id[rows].astype(np.int64), device=self.device),
                                           len(self.stats.material_names)).float()
