@@ -20,7 +20,7 @@ Units and integration
     rest is a fixed point of the rollout once the network maps zero velocities to zero. With the
     mean subtracted, staying at rest needs the network to cancel the mean exactly, and it does
     not: BouncingBalls' mean acceleration is +1.5e-4 m/frame^2 (upward, impacts outweigh free
-    fall), and its resting pile drifted up by 0.3 m over the 48 scored frames.
+    fall), and in a trial its resting pile rose 0.17 m over the 48 scored frames.
 
 Graph
     Nodes are the particles (a fixed subsample of at most ``max_particles`` rows, the same rows
@@ -31,10 +31,9 @@ Graph
 
 Features
     * node: the last ``C = history_velocities`` velocities over ``sigma_v``; the material
-      one-hot; the position
-      relative to the scene box ``[lo, hi]`` (the 0.1 % and 99.9 % quantiles of the training
-      positions per axis) as ``2 (x - lo) / (hi - lo) - 1``, and the distances to the six box
-      faces in radii, clipped to ``[-1, 1]``. The position features are how fixed colliders
+      one-hot; the position relative to the scene box ``[lo, hi]`` (the 0.1 % and 99.9 %
+      quantiles of the training positions per axis) as ``2 (x - lo) / (hi - lo) - 1``, and the
+      distances to the six box faces in radii, clipped to ``[-1, 1]``. The position features are how fixed colliders
       (the floor, the fish bowl) are learned: they are not in the graph, so the model learns
       them per scene from where particles stop.
     * edge: the displacement ``(x_sender - x_receiver) / R`` and its norm.
@@ -60,9 +59,9 @@ Limits
     * Physical parameters are not inputs: the model reproduces the parameters it was trained on
       and cannot follow a change of stiffness, density or viscosity.
     * It sees positions only (no actions, no body ids); the velocity history is its whole state.
-    * It predicts a subsample of the context particles; a small training budget means small
-      errors compound over the 48-frame horizon, so it can lose to the static baseline on scenes
-      that come to rest.
+    * It predicts a subsample of the context particles. Its small training budget leaves
+      one-step errors that compound over the 48-frame horizon: at the defaults it loses to the
+      static baseline on BouncingBalls, whose balls rest for most of the scored frames.
 
 Cost
     A training step is a few tens of ms on one CPU thread at the defaults. The thread count is
