@@ -118,10 +118,16 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="forecasting test seeds")
     parser.add_argument("--gns-episodes", type=int, default=8, help="simulated training episodes per scene for the GNS")
     parser.add_argument("--inference-episodes", type=int, default=1, help="episodes of each of the test and ood splits")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch threads for the GNS (one is fastest on a small shared CPU)")
     parser.add_argument("--search-points", type=int, default=5)
     parser.add_argument("--search-sweeps", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "leaderboard.json")
     args = parser.parse_args()
+    if "gns" in args.models:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
 
     board = json.loads(args.out.read_text())["scenes"] if args.out.exists() else {}
     for scene in args.scenes:
