@@ -263,7 +263,6 @@ class MPMSolver:
         self.tmp_m3 = ti.Matrix.field(3, 3, ti.f32, n)
         self.tmp_v4 = ti.Vector.field(4, ti.f32, n)
         self.tmp_i = ti.field(ti.i32, n)
-        self.out_v3 = ti.Vector.field(3, ti.f32, n)
         n_cells = nx * ny * nz
         self.cell_start = ti.field(ti.i32, n_cells + 1)
 
@@ -304,35 +303,41 @@ class MPMSolver:
         self.reset()
 
     # ------------------------------------------------------------------ host-side API
+    # Host data reaches the fields through a few kernels taking numpy arrays (one compiled kernel
+    # each) rather than `field.from_numpy`, which compiles and loads one copy kernel per field.
     def _upload_static(self) -> None:
         m = self.model
-        self.origin.from_numpy(np.asarray(m.grid_origin_m, np.float32))
-        self.gravity.from_numpy(np.asarray(m.gravity_m_s2, np.float32))
-        if m.collider_sdf_m is None:
-            self.col_sdf.fill(1e6)
+        shape = self.grid_shape
+        if m.collider_sdf_m is None:  # no collider: every node far outside
+            sdf = np.full(shape, 1e6, np.float32)
+            normal = np.zeros(shape + (3,), np.float32)
+            friction = np.zeros(shape, np.float32)
         else:
-            self.col_sdf.from_numpy(np.ascontiguousarray(m.collider_sdf_m, np.float32))
-            self.col_n.from_numpy(np.ascontiguousarray(m.collider_normal, np.float32))
-            self.col_mu.from_numpy(np.ascontiguousarray(m.collider_friction, np.float32))
+            sdf = np.ascontiguousarray(m.collider_sdf_m, np.float32)
+            normal = np.ascontiguousarray(m.collider_normal, np.float32)
+            friction = np.ascontiguousarray(m.collider_friction, np.float32)
+        n_act = self.a_stress.shape[0]
+        fibre = np.zeros((n_act, 3), np.float32)
+        stress = np.zeros(n_act, np.float32)
+        fibre[: m.n_actuators] = m.actuator_fibre
+        stress[: m.n_actuators] = m.actuator_max_stress_pa
+        origin_gravity = np.array([m.grid_origin_m, m.gravity_m_s2], np.float32)
+        self._upload_constants(origin_gravity, sdf, normal, friction, fibre, stress)
         self.set_materials(m.materials)
-        if m.n_actuators:
-            self.a_fibre.from_numpy(np.asarray(m.actuator_fibre, np.float32))
-            self.a_stress.from_numpy(np.asarray(m.actuator_max_stress_pa, np.float32))
 
     def set_materials(self, table: MPMMaterialTable) -> None:
         """Replace material constants (same count); used for parameter overrides at reset."""
         self.materials = table
-        for dst, src, dtype in (
-            (self.m_kind, table.kind, np.int32),
-            (self.m_mu, table.mu_pa, np.float32),
-            (self.m_lam, table.lambda_pa, np.float32),
-            (self.m_eta, table.shear_viscosity_pa_s, np.float32),
-            (self.m_zeta, table.bulk_viscosity_pa_s, np.float32),
-            (self.m_rho, table.density_kg_m3, np.float32),
-            (self.m_crit_c, table.critical_compression, np.float32),
-            (self.m_crit_s, table.critical_stretch, np.float32),
-        ):
-            dst.from_numpy(np.asarray(src, dtype))
+        columns = (
+            table.mu_pa,
+            table.lambda_pa,
+            table.shear_viscosity_pa_s,
+            table.bulk_viscosity_pa_s,
+            table.density_kg_m3,
+            table.critical_compression,
+            table.critical_stretch,
+        )
+        self._upload_materials(np.ascontiguousarray(table.kind, np.int32), np.array(columns, np.float32))
         present = np.unique(self.model.material_id)
         self._wave_speed = float(table.wave_speed_m_s()[present].max())
         viscosity = (table.shear_viscosity_pa_s + table.bulk_viscosity_pa_s)[present]
@@ -348,21 +353,18 @@ class MPMSolver:
     def _load(self, x, v, C=None, F=None, q=None) -> None:
         """Write a canonical-order state into the slots, then sort (canonical order within cells)."""
         m = self.model
-        self.x.from_numpy(np.ascontiguousarray(x, np.float32))
-        self.v.from_numpy(np.ascontiguousarray(v, np.float32))
-        self.mat.from_numpy(m.material_id.astype(np.int32))
-        self.body.from_numpy(m.body_id.astype(np.int32))
-        self.act.from_numpy(m.actuator_id.astype(np.int32))
-        self._init_particles()
-        for field, value in ((self.C, C), (self.F, F), (self.q, q)):
-            if value is not None:
-                field.from_numpy(np.ascontiguousarray(value, np.float32))
+        ids = np.stack([m.material_id, m.body_id, m.actuator_id], axis=1).astype(np.int32)
+        self._load_particles(np.ascontiguousarray(x, np.float32), np.ascontiguousarray(v, np.float32), ids)
+        if C is not None:
+            self._load_deformation(*(np.ascontiguousarray(a, np.float32) for a in (C, F, q)))
         self._sort_and_box()
 
     def set_actuation(self, muscle_levels: np.ndarray, body_accel_m_s2: np.ndarray) -> None:
         """Muscle activations in [-1, 1] per actuator and an extra acceleration per body."""
-        self.a_level.from_numpy(np.asarray(muscle_levels, np.float32).reshape(-1)[: self.a_level.shape[0]])
-        self.body_accel.from_numpy(np.asarray(body_accel_m_s2, np.float32).reshape(-1, 3))
+        self._upload_actuation(
+            np.ascontiguousarray(np.asarray(muscle_levels, np.float32).reshape(-1)[: self.a_level.shape[0]]),
+            np.ascontiguousarray(np.asarray(body_accel_m_s2, np.float32).reshape(-1, 3)),
+        )
 
     def substeps_for_frame(self, frame_dt: float, extra_speed_m_s: float = 0.0) -> int:
         """Substeps the CFL rule asks for this frame (raises SubstepLimitError past the cap)."""
@@ -400,13 +402,15 @@ class MPMSolver:
 
     def positions(self) -> np.ndarray:
         """Particle positions (N, 3) float32 in canonical order."""
-        self._gather_canonical(self.x)
-        return self.out_v3.to_numpy()
+        out = np.empty((self.n, 3), np.float32)
+        self._gather_canonical(0, out)
+        return out
 
     def velocities(self) -> np.ndarray:
         """Particle velocities (N, 3) float32 in canonical order."""
-        self._gather_canonical(self.v)
-        return self.out_v3.to_numpy()
+        out = np.empty((self.n, 3), np.float32)
+        self._gather_canonical(1, out)
+        return out
 
     def get_state(self) -> dict[str, np.ndarray]:
         """A copy of the dynamic state in canonical order (for checkpoints and counterfactuals)."""
@@ -436,11 +440,7 @@ class MPMSolver:
             self._union_box()
 
     def _sort_and_box(self) -> None:
-        if self.private:
-            self._sort_keys()
-            self._sort_scatter()
-            self._permute()
-        self._chunk_boxes()
+        self._sort()
         self._union_box()
 
     def _stats(self, n_sub: int, dt: float) -> FrameStats:
@@ -466,13 +466,80 @@ class MPMSolver:
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
-    def _init_particles(self):
+    def _upload_constants(
+        self,
+        origin_gravity: ti.types.ndarray(dtype=ti.f32, ndim=2),
+        sdf: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        normal: ti.types.ndarray(dtype=ti.f32, ndim=4),
+        friction: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        fibre: ti.types.ndarray(dtype=ti.f32, ndim=2),
+        stress: ti.types.ndarray(dtype=ti.f32, ndim=1),
+    ):
+        """Grid origin and gravity (rows of `origin_gravity`), collider nodes, actuator constants."""
+        self.origin[None] = ti.Vector([origin_gravity[0, 0], origin_gravity[0, 1], origin_gravity[0, 2]])
+        self.gravity[None] = ti.Vector([origin_gravity[1, 0], origin_gravity[1, 1], origin_gravity[1, 2]])
+        for i, j, k in self.col_sdf:
+            self.col_sdf[i, j, k] = sdf[i, j, k]
+            self.col_n[i, j, k] = ti.Vector([normal[i, j, k, 0], normal[i, j, k, 1], normal[i, j, k, 2]])
+            self.col_mu[i, j, k] = friction[i, j, k]
+        for a in self.a_stress:
+            self.a_fibre[a] = ti.Vector([fibre[a, 0], fibre[a, 1], fibre[a, 2]])
+            self.a_stress[a] = stress[a]
+
+    @ti.kernel
+    def _upload_materials(self, kind: ti.types.ndarray(dtype=ti.i32, ndim=1), columns: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        """Material constants; `columns` rows: mu, lambda, eta, zeta, rho, theta_c, theta_s."""
+        for m in self.m_kind:
+            self.m_kind[m] = kind[m]
+            self.m_mu[m] = columns[0, m]
+            self.m_lam[m] = columns[1, m]
+            self.m_eta[m] = columns[2, m]
+            self.m_zeta[m] = columns[3, m]
+            self.m_rho[m] = columns[4, m]
+            self.m_crit_c[m] = columns[5, m]
+            self.m_crit_s[m] = columns[6, m]
+
+    @ti.kernel
+    def _upload_actuation(self, levels: ti.types.ndarray(dtype=ti.f32, ndim=1), accel: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        for a in self.a_level:
+            self.a_level[a] = levels[a]
+        for b in self.body_accel:
+            self.body_accel[b] = ti.Vector([accel[b, 0], accel[b, 1], accel[b, 2]])
+
+    @ti.kernel
+    def _load_particles(
+        self,
+        x: ti.types.ndarray(dtype=ti.f32, ndim=2),
+        v: ti.types.ndarray(dtype=ti.f32, ndim=2),
+        ids: ti.types.ndarray(dtype=ti.i32, ndim=2),
+    ):
+        """Canonical-order positions, velocities and (material, body, actuator) ids; rest deformation."""
         for p in self.x:
+            self.x[p] = ti.Vector([x[p, 0], x[p, 1], x[p, 2]])
+            self.v[p] = ti.Vector([v[p, 0], v[p, 1], v[p, 2]])
+            self.mat[p] = ids[p, 0]
+            self.body[p] = ids[p, 1]
+            self.act[p] = ids[p, 2]
             self.C[p] = ti.Matrix.zero(ti.f32, 3, 3)
             self.F[p] = ti.Matrix.identity(ti.f32, 3)
             self.q[p] = ti.Vector([1.0, 0.0, 0.0, 0.0])
             self.pid[p] = p
             self.slot[p] = p
+
+    @ti.kernel
+    def _load_deformation(
+        self,
+        C: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        F: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        q: ti.types.ndarray(dtype=ti.f32, ndim=2),
+    ):
+        """Canonical-order C, F and rotation q (restoring a checkpoint; slots are still canonical)."""
+        for p in self.x:
+            for i, j in ti.static(ti.ndrange(3, 3)):
+                self.C[p][i, j] = C[p, i, j]
+                self.F[p][i, j] = F[p, i, j]
+            for c in ti.static(range(4)):
+                self.q[p][c] = q[p, c]
 
     @ti.func
     def _cell_of(self, xp):
@@ -487,7 +554,18 @@ class MPMSolver:
         return inside, base
 
     @ti.kernel
-    def _sort_keys(self):
+    def _sort(self):
+        """Counting-sort particles by cell (canonical order within a cell) when each chunk has its
+        own scatter grid, then record every chunk's stencil box; one kernel, run at every frame."""
+        if ti.static(self.private):
+            self._count_cells()
+            self._assign_slots()
+            self._permute()
+        self._chunk_boxes()
+
+    @ti.func
+    def _count_cells(self):
+        """Sort key (cell index, outside particles last) of every particle and the count per cell."""
         nx, ny, nz = ti.static(self.grid_shape)
         for c in self.cell_start:
             self.cell_start[c] = 0
@@ -499,8 +577,9 @@ class MPMSolver:
             self.key[p] = k
             ti.atomic_add(self.cell_start[k], 1)
 
-    @ti.kernel
-    def _sort_scatter(self):
+    @ti.func
+    def _assign_slots(self):
+        """Prefix-sum the cell counts and give each particle its sorted slot (`dest`)."""
         ti.loop_config(serialize=True)
         for _ in range(1):
             running = 0
@@ -514,25 +593,20 @@ class MPMSolver:
                 self.dest[p] = self.cell_start[k]
                 self.cell_start[k] += 1
 
-    def _permute(self) -> None:
-        """Move every per-particle field to its sorted slot (`dest`)."""
-        for src, tmp in (
-            (self.x, self.tmp_v3), (self.v, self.tmp_v3), (self.C, self.tmp_m3), (self.F, self.tmp_m3),
-            (self.q, self.tmp_v4), (self.mat, self.tmp_i), (self.body, self.tmp_i), (self.act, self.tmp_i),
-            (self.pid, self.tmp_i),
+    @ti.func
+    def _permute(self):
+        """Move every per-particle field to its sorted slot (`dest`), then update `slot`."""
+        for src, tmp in ti.static(
+            (
+                (self.x, self.tmp_v3), (self.v, self.tmp_v3), (self.C, self.tmp_m3), (self.F, self.tmp_m3),
+                (self.q, self.tmp_v4), (self.mat, self.tmp_i), (self.body, self.tmp_i), (self.act, self.tmp_i),
+                (self.pid, self.tmp_i),
+            )
         ):
-            self._permute_field(src, tmp)
-        self._update_slots()
-
-    @ti.kernel
-    def _permute_field(self, src: ti.template(), tmp: ti.template()):
-        for p in range(self.n):
-            tmp[self.dest[p]] = src[p]
-        for p in range(self.n):
-            src[p] = tmp[p]
-
-    @ti.kernel
-    def _update_slots(self):
+            for p in range(self.n):
+                tmp[self.dest[p]] = src[p]
+            for p in range(self.n):
+                src[p] = tmp[p]
         for p in range(self.n):
             self.slot[self.pid[p]] = p
 
@@ -541,7 +615,7 @@ class MPMSolver:
         chunks = ti.static(max(self.n_chunks, 1))
         return (self.n * t) // chunks, (self.n * (t + 1)) // chunks
 
-    @ti.kernel
+    @ti.func
     def _chunk_boxes(self):
         for lane in range(CHUNK_STRIDE * max(self.n_chunks, 1)):
             if lane % CHUNK_STRIDE != 0:
@@ -814,9 +888,14 @@ class MPMSolver:
             ti.atomic_max(self.frame_vmax[None], self.v[p].norm())
 
     @ti.kernel
-    def _gather_canonical(self, src: ti.template()):
+    def _gather_canonical(self, which: ti.i32, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        """Positions (`which` 0) or velocities (1) into `out` (N, 3), in canonical order."""
         for p in range(self.n):
-            self.out_v3[self.pid[p]] = src[p]
+            value = self.x[p]
+            if which == 1:
+                value = self.v[p]
+            for d in ti.static(range(3)):
+                out[self.pid[p], d] = value[d]
 
     @ti.kernel
     def _diagnostics(self):
