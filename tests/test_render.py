@@ -228,6 +228,19 @@ def test_ground_shadow_under_ball(renderer):
     assert shadowed < 0.75 * lit
 
 
+def test_render_views_equals_one_render_per_camera(renderer):
+    """Several views of one state share the upload and the shadow map, not the result: bit-identical."""
+    positions, radii, colors = particle_ball()
+    meshes = [panel(1.0, 0.2, PANEL_ID, 0.4)]
+    cameras = [front_camera(), front_camera(eye=(0.0, 2.0, 2.5), target=(0.0, 0.0, 0.0)), front_camera(eye=(2.0, 1.0, 2.0))]
+    together = renderer.render_views(cameras, positions, radii, colors, BALL_ID, meshes=meshes)
+    for camera, image in zip(cameras, together):
+        alone = renderer.render(camera, positions, radii, colors, BALL_ID, meshes=meshes)
+        for key in ("rgb", "depth", "body_id"):
+            np.testing.assert_array_equal(image[key], alone[key])
+    assert not np.array_equal(together[0]["rgb"], together[1]["rgb"])
+
+
 def test_opaque_mesh_occludes_with_its_body_id(renderer):
     out = render_ball(renderer, meshes=[panel(1.0, 0.2, PANEL_ID, 1.0)])
     centre = (HEIGHT // 2, WIDTH // 2)

@@ -76,6 +76,9 @@ view        particles on screen              bowl       time
 
 The cost grows with the number of covered pixels (particles x their pixel
 area, in the view and in the shadow map) and with translucent coverage.
+``render_views`` renders one state through several cameras and draws the
+shadow map once for all of them (it depends on the scene, not the camera),
+so each further view costs less than the figures above.
 The first ``render`` of a new Renderer compiles its kernels: about 3 s
 (with Taichi's offline cache warm), once per Renderer.
 """
@@ -358,8 +361,10 @@ class Renderer:
         self.triangle_opacity = ti.field(ti.f32, shape=t)
         self.light_position = ti.Vector.field(3, ti.f32, shape=len(self.lights))
         self.light_power = ti.Vector.field(3, ti.f32, shape=len(self.lights))
-        self.light_position.from_numpy(np.array([l.position for l in self.lights], dtype=np.float32))
-        self.light_power.from_numpy(np.array([l.color * l.intensity for l in self.lights], dtype=np.float32))
+        self._upload_lights(
+            np.array([l.position for l in self.lights], dtype=np.float32),
+            np.array([l.color * l.intensity for l in self.lights], dtype=np.float32),
+        )
         self.camera_zbuffer = ti.field(ti.i64, shape=(h, w))
         self.shadow_zbuffer = ti.field(ti.i64, shape=(s, s))
         self.opaque_rgb = ti.Vector.field(3, ti.f32, shape=(h, w))
@@ -368,7 +373,6 @@ class Renderer:
         self.glass_color = ti.Vector.field(3, ti.i32, shape=(h, w))
         self.glass_alpha = ti.field(ti.i32, shape=(h, w))
         self.glass_optical_depth = ti.field(ti.i32, shape=(h, w))
-        self.rgb = ti.Vector.field(3, ti.u8, shape=(h, w))
 
     # ---------------------------------------------------------------- public
 
@@ -390,27 +394,52 @@ class Renderer:
         changes).  Returns ``{"rgb", "depth", "body_id"}`` (module docstring).
         Particles with non-finite positions or behind the camera are skipped.
         """
-        self._check_camera(camera)
+        return self.render_views((camera,), positions, radii, colors, body_ids, meshes)[0]
+
+    def render_views(
+        self,
+        cameras: Sequence[Camera],
+        positions: np.ndarray,
+        radii,
+        colors: np.ndarray,
+        body_ids,
+        meshes: Sequence[Mesh] = (),
+    ) -> list[dict]:
+        """Render one scene state through several cameras: one ``render`` result per camera.
+
+        The arguments after ``cameras`` are those of ``render``. The particles
+        are uploaded and the shadow map (which depends on the scene, not the
+        camera) is drawn once for all views; each image equals what ``render``
+        returns for its camera, bit for bit.
+        """
+        for camera in cameras:
+            self._check_camera(camera)
         particles = self._validated_particles(positions, radii, colors, body_ids)
         self._upload_meshes_if_changed(meshes)
         count = len(particles[0])
         if count:
             self._upload_particles(*particles)
-        self.camera_view.set_pose(camera.world_to_camera, camera.intrinsics)
-        self._clear_buffers()
+        self._clear_buffers(1)
         casts_shadow = self._fit_shadow_view(particles[0], particles[1])
         if casts_shadow:
             self._draw_opaque(self.light_view, self.shadow_zbuffer, count)
-        self._draw_opaque(self.camera_view, self.camera_zbuffer, count)
-        self._resolve_opaque(int(casts_shadow))
-        if self._translucent_triangles:
-            self._blend_translucent(self.camera_view, self._opaque_triangles, self._translucent_triangles)
-        self._composite()
-        return {
-            "rgb": self.rgb.to_numpy(),
-            "depth": self.opaque_depth.to_numpy(),
-            "body_id": self.opaque_body.to_numpy(),
-        }
+        images = []
+        for index, camera in enumerate(cameras):
+            if index:
+                self._clear_buffers(0)
+            self.camera_view.set_pose(camera.world_to_camera, camera.intrinsics)
+            self._draw_opaque(self.camera_view, self.camera_zbuffer, count)
+            self._resolve_opaque(int(casts_shadow))
+            if self._translucent_triangles:
+                self._blend_translucent(self.camera_view, self._opaque_triangles, self._translucent_triangles)
+            image = {
+                "rgb": np.empty((self.height, self.width, 3), np.uint8),
+                "depth": np.empty((self.height, self.width), np.float32),
+                "body_id": np.empty((self.height, self.width), np.int32),
+            }
+            self._composite(image["rgb"], image["depth"], image["body_id"])
+            images.append(image)
+        return images
 
     # ------------------------------------------------------------ validation
 
@@ -471,6 +500,12 @@ class Renderer:
         self._opaque_triangles = sum(len(m.faces) for m in meshes if not m.is_translucent)
         self._translucent_triangles = total - self._opaque_triangles
         self._uploaded_meshes = meshes
+
+    @ti.kernel
+    def _upload_lights(self, positions: ti.types.ndarray(dtype=ti.f32, ndim=2), powers: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        for k in self.light_position:
+            self.light_position[k] = ti.Vector([positions[k, 0], positions[k, 1], positions[k, 2]])
+            self.light_power[k] = ti.Vector([powers[k, 0], powers[k, 1], powers[k, 2]])
 
     @ti.kernel
     def _upload_particles(
@@ -562,14 +597,16 @@ class Renderer:
     # ------------------------------------------------------------- z-buffer
 
     @ti.kernel
-    def _clear_buffers(self):
+    def _clear_buffers(self, shadow: ti.i32):
+        """Clear the camera's buffers, and the shadow map if ``shadow`` != 0."""
         for y, x in self.camera_zbuffer:
             self.camera_zbuffer[y, x] = _empty_key()
             self.glass_color[y, x] = ti.Vector([0, 0, 0])
             self.glass_alpha[y, x] = 0
             self.glass_optical_depth[y, x] = 0
         for y, x in self.shadow_zbuffer:
-            self.shadow_zbuffer[y, x] = _empty_key()
+            if shadow != 0:
+                self.shadow_zbuffer[y, x] = _empty_key()
 
     def _draw_opaque(self, view: _PinholeView, zbuffer, particle_count: int) -> None:
         if particle_count:
@@ -820,15 +857,25 @@ class Renderer:
         return tint * diffuse, specular
 
     @ti.kernel
-    def _composite(self):
-        for y, x in self.rgb:
+    def _composite(
+        self,
+        rgb: ti.types.ndarray(dtype=ti.u8, ndim=3),
+        depth: ti.types.ndarray(dtype=ti.f32, ndim=2),
+        body: ti.types.ndarray(dtype=ti.i32, ndim=2),
+    ):
+        """Blend the glass over the opaque image and write the three outputs (numpy arrays)."""
+        for y, x in self.opaque_rgb:
             color = self.opaque_rgb[y, x]
             alpha_sum = self.glass_alpha[y, x] / FIXED_POINT_SCALE
             if alpha_sum > 0.0:
                 transmittance = ti.exp(-self.glass_optical_depth[y, x] / FIXED_POINT_SCALE)
                 glass = self.glass_color[y, x] / (FIXED_POINT_SCALE * alpha_sum)
                 color = color * transmittance + glass * (1.0 - transmittance)
-            self.rgb[y, x] = ti.cast(ti.math.clamp(_soft_knee(color), 0.0, 1.0) * 255.0 + 0.5, ti.u8)
+            pixel = ti.cast(ti.math.clamp(_soft_knee(color), 0.0, 1.0) * 255.0 + 0.5, ti.u8)
+            for c in ti.static(range(3)):
+                rgb[y, x, c] = pixel[c]
+            depth[y, x] = self.opaque_depth[y, x]
+            body[y, x] = self.opaque_body[y, x]
 
 
 class _PlaneConstants(NamedTuple):

@@ -59,10 +59,10 @@ class SceneRenderer:
     def render(self, snapshot, cameras: Mapping[str, Camera], kinds: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
         """``{kind: {camera: image}}`` for kinds among rgb, depth, mask."""
         out: dict[str, dict[str, np.ndarray]] = {kind: {} for kind in kinds}
-        for name, camera in cameras.items():
-            image = self.renderer.render(
-                camera, snapshot.positions_m, snapshot.radius_m, snapshot.colors, snapshot.body_id, self.meshes
-            )
+        images = self.renderer.render_views(
+            tuple(cameras.values()), snapshot.positions_m, snapshot.radius_m, snapshot.colors, snapshot.body_id, self.meshes
+        )
+        for name, image in zip(cameras, images):
             if "rgb" in out:
                 out["rgb"][name] = image["rgb"]
             if "depth" in out:
