@@ -17,6 +17,7 @@ from ..geometry import grid_sdf, sample_volume
 from ..materials import ChunkyMaterial, ElasticMaterial, Material, ViscousMaterial
 from ..quality import QualityPreset
 from ..scene import Muscle, Scene
+from . import layout_cache
 from .mpm import KIND_CHUNKY, KIND_ELASTIC, KIND_VISCOUS, NU_CAP, MPMMaterialTable, MPMModel
 
 _KINDS = {ElasticMaterial: KIND_ELASTIC, ViscousMaterial: KIND_VISCOUS, ChunkyMaterial: KIND_CHUNKY}
@@ -78,16 +79,42 @@ def grid_geometry(scene: Scene, preset: QualityPreset) -> tuple[np.ndarray, floa
 
 
 def particle_layout(scene: Scene, preset: QualityPreset) -> ParticleLayout:
-    """Sample every body on the rest lattice and label particles (done once per env)."""
+    """Sample every body on the rest lattice and label particles (once per env; cached on disk).
+
+    The disk cache (`layout_cache`) returns exactly the arrays sampling would give; a missing,
+    unreadable or malformed entry is sampled again and rewritten.
+    """
     _, dx, _ = grid_geometry(scene, preset)
     spacing = dx / preset.particles_per_cell_axis
     names = sorted(scene.materials)
-    actuated: dict[str, list[tuple[int, Muscle]]] = {}
     muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
+    key = layout_cache.key_of(
+        (
+            "particle_layout",
+            spacing,
+            names,
+            [(b.name, b.shape, b.material, b.color, b.color_fn, b.part_fn, b.part_names) for b in scene.bodies],
+            [(m.body, m.parts) for m in muscles],
+        )
+    )
+    layout = None
+    if key is not None:
+        arrays = layout_cache.load(key)
+        layout = None if arrays is None else _layout_from_arrays(arrays, spacing, len(scene.bodies))
+    if layout is None:
+        arrays = _sample_layout(scene, spacing, names, muscles)
+        layout = _layout_from_arrays(arrays, spacing, len(scene.bodies))
+        if key is not None:
+            layout_cache.store(key, arrays)
+    return layout
+
+
+def _sample_layout(scene: Scene, spacing: float, names: list[str], muscles: list[Muscle]) -> dict[str, np.ndarray]:
+    """The layout's arrays (see `_layout_from_arrays`), sampled body by body."""
+    actuated: dict[str, list[tuple[int, Muscle]]] = {}
     for index, muscle in enumerate(muscles):
         actuated.setdefault(muscle.body, []).append((index, muscle))
-    pieces, bodies, mats, acts, colors, slices = [], [], [], [], [], []
-    start = 0
+    pieces, bodies, mats, acts, colors = [], [], [], [], []
     for body_index, body in enumerate(scene.bodies):
         points = sample_volume(body.shape, spacing, np.random.default_rng(0), jitter=0.0).astype(np.float64)
         n = len(points)
@@ -105,16 +132,50 @@ def particle_layout(scene: Scene, preset: QualityPreset) -> ParticleLayout:
         mats.append(np.full(n, names.index(body.material), np.int32))
         acts.append(act)
         colors.append(rgb)
-        slices.append(slice(start, start + n))
-        start += n
+    return {
+        "lattice_m": np.concatenate(pieces),
+        "body_id": np.concatenate(bodies),
+        "material_id": np.concatenate(mats),
+        "actuator_id": np.concatenate(acts),
+        "colors": np.ascontiguousarray(np.concatenate(colors), np.float32),
+        "body_counts": np.array([len(p) for p in pieces], np.int64),
+    }
+
+
+def _layout_from_arrays(arrays: dict[str, np.ndarray], spacing: float, n_bodies: int) -> ParticleLayout | None:
+    """A read-only `ParticleLayout` from its arrays; None if they are missing or inconsistent."""
+    expected = {
+        "lattice_m": (np.float64, 2),
+        "body_id": (np.int32, 1),
+        "material_id": (np.int32, 1),
+        "actuator_id": (np.int32, 1),
+        "colors": (np.float32, 2),
+        "body_counts": (np.int64, 1),
+    }
+    if set(arrays) != set(expected) or any(
+        arrays[name].dtype != dtype or arrays[name].ndim != ndim for name, (dtype, ndim) in expected.items()
+    ):
+        return None
+    n = len(arrays["lattice_m"])
+    counts = arrays["body_counts"]
+    if (
+        len(counts) != n_bodies
+        or counts.min(initial=0) < 0
+        or int(counts.sum()) != n
+        or arrays["lattice_m"].shape != (n, 3)
+        or arrays["colors"].shape != (n, 3)
+        or any(len(arrays[name]) != n for name in ("body_id", "material_id", "actuator_id"))
+    ):
+        return None
+    starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
     layout = ParticleLayout(
-        lattice_m=np.concatenate(pieces),
-        body_id=np.concatenate(bodies),
-        material_id=np.concatenate(mats),
-        actuator_id=np.concatenate(acts),
-        colors=np.ascontiguousarray(np.concatenate(colors), np.float32),
+        lattice_m=arrays["lattice_m"],
+        body_id=arrays["body_id"],
+        material_id=arrays["material_id"],
+        actuator_id=arrays["actuator_id"],
+        colors=arrays["colors"],
         spacing_m=spacing,
-        body_slices=tuple(slices),
+        body_slices=tuple(slice(a, b) for a, b in zip(starts[:-1], starts[1:])),
     )
     for array in (layout.lattice_m, layout.body_id, layout.material_id, layout.actuator_id, layout.colors):
         array.setflags(write=False)  # shared with every info dict: read-only

@@ -1,0 +1,154 @@
+"""On-disk cache of particle layouts: sampling a body (the cow's smooth union of ellipsoids) is
+the slowest part of building a world, and its result depends only on the scene's geometry and
+the particle spacing.
+
+An entry is one ``.npz`` file of numpy arrays, named by a SHA-256 key over everything the
+layout is computed from: the particle spacing, every body's shape, material, colour and
+labelling / colouring functions, the muscles' parts, this package's version and the source of
+every module in it (so any code change invalidates the cache). Functions enter the key by their
+code, defaults and closure values and by the source of the file that defines them; anything
+without a faithful description (an object whose ``repr`` is its address) makes a layout
+uncacheable, and it is sampled every time, as without the cache.
+
+Writes go to a temporary file in the cache folder and are renamed into place (atomic), so
+concurrent processes see either no entry or a complete one. An entry that cannot be read, or
+whose stored key or arrays do not match, is ignored and rewritten. Failing to write (a read-only
+folder) only costs the next process the sampling time.
+
+The folder is ``PHYSGAIA_LAYOUT_CACHE`` if set, else ``physgaia-layouts`` inside
+``PHYSGAIA_KERNEL_CACHE`` (next to Taichi's kernel cache) if that is set, else
+``$XDG_CACHE_HOME/physgaia-env/layouts`` (``~/.cache/physgaia-env/layouts``).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import tempfile
+import types
+import zipfile
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+#: Bump when the entry format changes.
+FORMAT_VERSION = 1
+_PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+class Uncacheable(Exception):
+    """An input of the layout has no faithful description, so it cannot key a cache entry."""
+
+
+def cache_dir() -> Path:
+    """The cache folder (see module docstring); not created until the first write."""
+    explicit = os.environ.get("PHYSGAIA_LAYOUT_CACHE")
+    if explicit:
+        return Path(explicit)
+    kernels = os.environ.get("PHYSGAIA_KERNEL_CACHE")
+    if kernels:
+        return Path(kernels) / "physgaia-layouts"
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "physgaia-env" / "layouts"
+
+
+@functools.lru_cache(maxsize=None)
+def _file_digest(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """Package version plus a digest of every module's source."""
+    from .. import __version__
+
+    digest = hashlib.sha256(f"{FORMAT_VERSION} {__version__}".encode())
+    for path in sorted(_PACKAGE_ROOT.rglob("*.py")):
+        digest.update(str(path.relative_to(_PACKAGE_ROOT)).encode())
+        digest.update(_file_digest(str(path)).encode())
+    return digest.hexdigest()
+
+
+def describe(value) -> str:
+    """A text that determines `value`'s behaviour in a layout computation (raises Uncacheable)."""
+    if value is None or isinstance(value, (bool, int, float, str, bytes)):
+        return repr(value)
+    if isinstance(value, np.ndarray):
+        return f"array({value.dtype}, {value.shape}, {hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()})"
+    if isinstance(value, (tuple, list)):
+        return f"{type(value).__name__}({', '.join(describe(v) for v in value)})"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{describe(k)}: {describe(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, types.MethodType):
+        return f"method({describe(value.__func__)}, {describe(value.__self__)})"
+    if isinstance(value, types.FunctionType):
+        return _describe_function(value)
+    if isinstance(value, types.CodeType):
+        return _describe_code(value)
+    text = repr(value)
+    if " at 0x" in text or " object at " in text:
+        raise Uncacheable(f"{type(value).__name__} has no content-based repr")
+    return f"{type(value).__module__}.{type(value).__qualname__}:{text}"
+
+
+def _describe_code(code: types.CodeType) -> str:
+    consts = ", ".join(describe(c) for c in code.co_consts)
+    name = getattr(code, "co_qualname", code.co_name)  # co_qualname: Python 3.11+
+    return f"code({name}, {code.co_code.hex()}, [{consts}], {code.co_names})"
+
+
+def _describe_function(fn: types.FunctionType) -> str:
+    source = inspect.getsourcefile(fn)
+    if source is None or not os.path.isfile(source):
+        raise Uncacheable(f"function {fn.__qualname__} has no source file")
+    cells = tuple(cell.cell_contents for cell in fn.__closure__ or ())
+    return (
+        f"function({fn.__module__}.{fn.__qualname__}, {_describe_code(fn.__code__)}, "
+        f"defaults={describe(fn.__defaults__)}, kwdefaults={describe(fn.__kwdefaults__)}, "
+        f"closure={describe(cells)}, file={_file_digest(source)})"
+    )
+
+
+def key_of(parts) -> str | None:
+    """Hex key of an entry computed from `parts` (with the code version); None if uncacheable."""
+    try:
+        text = describe(parts)
+    except (Uncacheable, TypeError, OSError):
+        return None
+    return hashlib.sha256(f"{code_version()}\n{text}".encode()).hexdigest()
+
+
+def load(key: str) -> dict[str, np.ndarray] | None:
+    """The arrays stored under `key`, or None if there is no readable entry with that key."""
+    path = cache_dir() / f"{key}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as entry:
+            arrays = {name: entry[name] for name in entry.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+    stored = arrays.pop("_key", None)
+    if stored is None or str(stored) != key:
+        return None
+    return arrays
+
+
+def store(key: str, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write `arrays` under `key` atomically; an unwritable cache folder is silently skipped."""
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=folder, prefix=f".{key[:16]}-", suffix=".npz.tmp")
+    except OSError:
+        return
+    try:
+        with os.fdopen(handle, "wb") as file:
+            np.savez(file, _key=np.array(key), **arrays)
+        os.replace(temporary, folder / f"{key}.npz")
+    except OSError:
+        try:
+            os.unlink(temporary)
+        except OSError:
+            pass

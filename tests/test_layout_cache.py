@@ -1,0 +1,113 @@
+"""The on-disk particle-layout cache: a hit equals sampling bit for bit, bad entries are resampled."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from physgaia_env.quality import get_preset
+from physgaia_env.scenes import load_scene
+from physgaia_env.solvers import layout_cache, mpm_scene
+
+FIELDS = ("lattice_m", "body_id", "material_id", "actuator_id", "colors")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE", str(tmp_path))
+    return tmp_path
+
+
+def assert_same_layout(a, b):
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+    assert a.body_slices == b.body_slices and a.spacing_m == b.spacing_m
+
+
+def entries(folder):
+    return sorted(folder.glob("*.npz"))
+
+
+def forbid_sampling(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("sampled although the layout is cached")
+
+    monkeypatch.setattr(mpm_scene, "sample_volume", fail)
+
+
+def test_hit_equals_miss_bit_for_bit(cache, monkeypatch):
+    scene, preset = load_scene("Cow", {"scale": 0.4}), get_preset("draft")  # colour and part functions
+    miss = mpm_scene.particle_layout(scene, preset)
+    assert len(entries(cache)) == 1
+    forbid_sampling(monkeypatch)
+    hit = mpm_scene.particle_layout(load_scene("Cow", {"scale": 0.4}), preset)  # a fresh build: same key
+    assert_same_layout(hit, miss)
+    assert (hit.actuator_id >= 0).any() and not hit.lattice_m.flags.writeable
+
+
+def test_corrupt_entry_is_ignored_and_rewritten(cache, make_block_scene, monkeypatch):
+    scene, preset = make_block_scene(), get_preset("draft")
+    reference = mpm_scene.particle_layout(scene, preset)
+    (entry,) = entries(cache)
+    for damaged in (b"not a zip file", entry.read_bytes()[:100]):
+        entry.write_bytes(damaged)
+        assert_same_layout(mpm_scene.particle_layout(scene, preset), reference)
+    forbid_sampling(monkeypatch)
+    assert_same_layout(mpm_scene.particle_layout(scene, preset), reference)  # rewritten: a hit again
+    assert [p.name for p in cache.iterdir()] == [entry.name]  # no temporary file left behind
+
+
+def test_entry_under_the_wrong_key_or_with_bad_arrays_is_ignored(cache, make_block_scene):
+    preset = get_preset("draft")
+    small, large = make_block_scene(half_extent_m=0.08), make_block_scene(half_extent_m=0.1)
+    reference = mpm_scene.particle_layout(small, preset)
+    (small_entry,) = entries(cache)
+    mpm_scene.particle_layout(large, preset)
+    (large_entry,) = [p for p in entries(cache) if p != small_entry]
+    large_entry.write_bytes(small_entry.read_bytes())  # a stale file under another key
+    assert len(mpm_scene.particle_layout(large, preset).lattice_m) > len(reference.lattice_m)
+    key = small_entry.stem
+    arrays = layout_cache.load(key)
+    arrays["body_counts"] = arrays["body_counts"] + 1  # inconsistent with the particle count
+    layout_cache.store(key, arrays)
+    assert_same_layout(mpm_scene.particle_layout(small, preset), reference)
+
+
+def test_key_changes_with_geometry_and_quality(cache, make_block_scene):
+    scene = make_block_scene()
+    moved = dataclasses.replace(scene, bodies=(dataclasses.replace(scene.bodies[0], color=(0.1, 0.2, 0.3)),))
+    for variant, preset in ((scene, "draft"), (scene, "default"), (make_block_scene(half_extent_m=0.11), "draft"), (moved, "draft")):
+        mpm_scene.particle_layout(variant, get_preset(preset))
+    assert len(entries(cache)) == 4
+    assert layout_cache.key_of(("x", lambda p: p + 1)) != layout_cache.key_of(("x", lambda p: p + 2))
+
+
+def test_function_without_faithful_description_is_not_cached(cache, make_block_scene):
+    anchor = object()  # repr is an address: it cannot key an entry
+    scene = make_block_scene()
+    body = dataclasses.replace(scene.bodies[0], color_fn=lambda points: np.full((len(points), 3), 0.5 if anchor else 0.0))
+    layout = mpm_scene.particle_layout(dataclasses.replace(scene, bodies=(body,)), get_preset("draft"))
+    assert np.all(layout.colors == 0.5) and entries(cache) == []
+
+
+def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("PHYSGAIA_LAYOUT_CACHE", raising=False)
+    monkeypatch.setenv("PHYSGAIA_KERNEL_CACHE", str(tmp_path / "kernels"))
+    assert layout_cache.cache_dir() == tmp_path / "kernels" / "physgaia-layouts"
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE", str(tmp_path / "layouts"))
+    assert layout_cache.cache_dir() == tmp_path / "layouts"
+    monkeypatch.delenv("PHYSGAIA_LAYOUT_CACHE")
+    monkeypatch.delenv("PHYSGAIA_KERNEL_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert layout_cache.cache_dir() == tmp_path / "xdg" / "physgaia-env" / "layouts"
+
+
+def test_unwritable_folder_still_gives_the_layout(monkeypatch, tmp_path, make_block_scene):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the folder should be")
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE", str(blocker / "layouts"))
+    assert len(mpm_scene.particle_layout(make_block_scene(), get_preset("draft")).lattice_m) > 0
