@@ -5,7 +5,7 @@ backend comes from the first env's ``arch`` argument, else the ``PHYSGAIA_ARCH``
 variable, else ``cpu`` (the backend on which runs are bit-for-bit reproducible). Compiled
 kernels are cached on disk (Taichi's offline cache, ``PHYSGAIA_KERNEL_CACHE`` to move it), so
 only the first ``gym.make`` of a scene on a machine pays the compile time. Sampled particle
-layouts are cached next to it (``physgaia_env.solvers.layout_cache``).
+layouts and collider grids are cached next to it (``physgaia_env.solvers.layout_cache``).
 """
 
 from __future__ import annotations

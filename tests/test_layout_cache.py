@@ -49,6 +49,24 @@ def test_hit_equals_miss_bit_for_bit(cache, monkeypatch):
     assert (hit.actuator_id >= 0).any() and not hit.lattice_m.flags.writeable
 
 
+def test_collider_grid_hit_equals_miss_bit_for_bit(cache, monkeypatch):
+    scene, preset = load_scene("BouncingBalls"), get_preset("draft")  # ground and a glass bowl
+    origin, dx, shape = mpm_scene.grid_geometry(scene, preset)
+    miss = mpm_scene.collider_fields(scene, origin, dx, shape)
+
+    def fail(*args, **kwargs):
+        raise AssertionError("sampled although the collider grid is cached")
+
+    monkeypatch.setattr(mpm_scene, "grid_sdf", fail)
+    hit = mpm_scene.collider_fields(load_scene("BouncingBalls"), origin, dx, shape)
+    for a, b in zip(hit, miss):
+        assert a.dtype == b.dtype == np.float32
+        np.testing.assert_array_equal(a, b)
+    other = load_scene("BouncingBalls", {"bowl_radius_m": 0.4})
+    with pytest.raises(AssertionError, match="sampled"):
+        mpm_scene.collider_fields(other, origin, dx, shape)  # another bowl: another key
+
+
 def test_corrupt_entry_is_ignored_and_rewritten(cache, make_block_scene, monkeypatch):
     scene, preset = make_block_scene(), get_preset("draft")
     reference = mpm_scene.particle_layout(scene, preset)

@@ -1,14 +1,17 @@
-"""On-disk cache of particle layouts: sampling a body (the cow's smooth union of ellipsoids) is
-the slowest part of building a world, and its result depends only on the scene's geometry and
-the particle spacing.
+"""On-disk cache of a scene's sampled geometry: particle layouts and collider grids.
+
+Filling a body with particles (the cow's smooth union of ellipsoids) and sampling the colliders'
+signed distance on every grid node are the slowest parts of building a world, and both depend
+only on the scene's geometry and the quality preset.
 
 An entry is one ``.npz`` file of numpy arrays, named by a SHA-256 key over everything the
-layout is computed from: the particle spacing, every body's shape, material, colour and
-labelling / colouring functions, the muscles' parts, this package's version and the source of
-every module in it (so any code change invalidates the cache). Functions enter the key by their
-code, defaults and closure values and by the source of the file that defines them; anything
-without a faithful description (an object whose ``repr`` is its address) makes a layout
-uncacheable, and it is sampled every time, as without the cache.
+arrays are computed from (for a layout: the particle spacing, every body's shape, material,
+colour and labelling / colouring functions and the muscles' parts; for a collider grid: the
+colliders and the grid), this package's version and the source of every module in it (so any
+code change invalidates the cache). Functions enter the key by their code, defaults and closure
+values and by the source of the file that defines them; anything without a faithful
+description (an object whose ``repr`` is its address) makes the result uncacheable, and it is
+computed every time, as without the cache.
 
 Writes go to a temporary file in the cache folder and are renamed into place (atomic), so
 concurrent processes see either no entry or a complete one. An entry that cannot be read, or
@@ -30,13 +33,14 @@ import tempfile
 import types
 import zipfile
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping, TypeVar
 
 import numpy as np
 
 #: Bump when the entry format changes.
 FORMAT_VERSION = 1
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+T = TypeVar("T")
 
 
 class Uncacheable(Exception):
@@ -152,3 +156,23 @@ def store(key: str, arrays: Mapping[str, np.ndarray]) -> None:
             os.unlink(temporary)
         except OSError:
             pass
+
+
+def cached(parts, compute: Callable[[], dict[str, np.ndarray]], accept: Callable[[dict[str, np.ndarray]], T | None]) -> T:
+    """``accept(arrays)`` for the entry keyed by `parts`, else for freshly computed (and stored) arrays.
+
+    `accept` turns arrays into the result, or returns None for arrays that are not a valid entry
+    (missing, of the wrong dtype or shape), which are then recomputed.
+    """
+    key = key_of(parts)
+    if key is not None:
+        arrays = load(key)
+        result = None if arrays is None else accept(arrays)
+        if result is not None:
+            return result
+    arrays = compute()
+    if key is not None:
+        store(key, arrays)
+    result = accept(arrays)
+    assert result is not None, "freshly computed arrays must be accepted"
+    return result

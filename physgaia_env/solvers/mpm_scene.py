@@ -88,25 +88,18 @@ def particle_layout(scene: Scene, preset: QualityPreset) -> ParticleLayout:
     spacing = dx / preset.particles_per_cell_axis
     names = sorted(scene.materials)
     muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
-    key = layout_cache.key_of(
-        (
-            "particle_layout",
-            spacing,
-            names,
-            [(b.name, b.shape, b.material, b.color, b.color_fn, b.part_fn, b.part_names) for b in scene.bodies],
-            [(m.body, m.parts) for m in muscles],
-        )
+    inputs = (
+        "particle_layout",
+        spacing,
+        names,
+        [(b.name, b.shape, b.material, b.color, b.color_fn, b.part_fn, b.part_names) for b in scene.bodies],
+        [(m.body, m.parts) for m in muscles],
     )
-    layout = None
-    if key is not None:
-        arrays = layout_cache.load(key)
-        layout = None if arrays is None else _layout_from_arrays(arrays, spacing, len(scene.bodies))
-    if layout is None:
-        arrays = _sample_layout(scene, spacing, names, muscles)
-        layout = _layout_from_arrays(arrays, spacing, len(scene.bodies))
-        if key is not None:
-            layout_cache.store(key, arrays)
-    return layout
+    return layout_cache.cached(
+        inputs,
+        lambda: _sample_layout(scene, spacing, names, muscles),
+        lambda arrays: _layout_from_arrays(arrays, spacing, len(scene.bodies)),
+    )
 
 
 def _sample_layout(scene: Scene, spacing: float, names: list[str], muscles: list[Muscle]) -> dict[str, np.ndarray]:
@@ -195,9 +188,27 @@ def initial_state(scene: Scene, layout: ParticleLayout, seed: int | None) -> tup
 
 
 def collider_fields(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
-    """Nearest-collider signed distance, normal and friction on the grid nodes (None without colliders)."""
+    """Nearest-collider signed distance, normal and friction on the grid nodes (None without colliders).
+
+    Cached on disk like the particle layout (`layout_cache`).
+    """
     if not scene.colliders:
         return None, None, None
+    expected = {"sdf": tuple(shape), "normal": tuple(shape) + (3,), "friction": tuple(shape)}
+
+    def accept(arrays):
+        if set(arrays) != set(expected) or any(
+            arrays[name].dtype != np.float32 or arrays[name].shape != size for name, size in expected.items()
+        ):
+            return None
+        return arrays["sdf"], arrays["normal"], arrays["friction"]
+
+    inputs = ("collider_fields", [(c.shape, c.friction) for c in scene.colliders], origin, dx, tuple(shape))
+    return layout_cache.cached(inputs, lambda: _sample_colliders(scene, origin, dx, shape), accept)
+
+
+def _sample_colliders(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
+    """`collider_fields`' arrays, sampled collider by collider (the nearest one wins a node)."""
     best_sdf = np.full(shape, np.inf, np.float32)
     best_normal = np.zeros(shape + (3,), np.float32)
     friction = np.zeros(shape, np.float32)
@@ -207,7 +218,7 @@ def collider_fields(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[in
         best_sdf[closer] = sdf[closer]
         best_normal[closer] = normal[closer]
         friction[closer] = collider.friction
-    return best_sdf, best_normal, friction
+    return {"sdf": best_sdf, "normal": best_normal, "friction": friction}
 
 
 def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout, seed: int | None) -> MPMModel:
