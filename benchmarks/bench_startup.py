@@ -1,7 +1,8 @@
 """`gym.make` + `reset` time, cold (empty Taichi kernel cache) and warm (cache filled).
 
 Each measurement runs in a fresh Python process, as a user's script would; "cold" points
-``PHYSGAIA_KERNEL_CACHE`` at an empty folder, "warm" reuses the folder the cold run filled.
+``PHYSGAIA_KERNEL_CACHE`` at an empty folder (which also holds the particle-layout cache, so both
+are empty), "warm" reuses the folder the cold run filled.
 
     python benchmarks/bench_startup.py [--scenes JellyParty Cow] [--quality default]
 """
@@ -32,6 +33,7 @@ print(json.dumps({"make_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2
 
 def measure(scene: str, quality: str, cache: str) -> dict:
     env = {**os.environ, "PHYSGAIA_KERNEL_CACHE": cache}
+    env.pop("PHYSGAIA_LAYOUT_CACHE", None)  # layouts go next to the kernels, into the same folder
     out = subprocess.run([sys.executable, "-c", CHILD, scene, quality], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
