@@ -79,8 +79,9 @@ area, in the view and in the shadow map) and with translucent coverage.
 ``render_views`` renders one state through several cameras and draws the
 shadow map once for all of them (it depends on the scene, not the camera),
 so each further view costs less than the figures above.
-The first ``render`` of a new Renderer compiles its kernels: about 3 s
-(with Taichi's offline cache warm), once per Renderer.
+The first ``render`` of a new Renderer compiles its kernels (with Taichi's
+offline cache warm, it still parses and loads them: under 1 s), once per
+Renderer.
 """
 
 
