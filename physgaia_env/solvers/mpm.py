@@ -269,7 +269,7 @@ class MPMSolver:
 
         # Grid: per-chunk scatter targets (momentum, mass) and the resolved velocity.
         self.grid_mv = ti.Vector.field(4, ti.f32, (chunks, nx, ny, nz))
-        self.grid_v = ti.Vector.field(3, ti.f32, (nx, ny, nz))
+        self.grid_v = ti.Vector.field(4, ti.f32, (nx, ny, nz))  # (v, 0): 16-byte nodes for SIMD loads
         self.col_sdf = ti.field(ti.f32, (nx, ny, nz))
         self.col_n = ti.Vector.field(3, ti.f32, (nx, ny, nz))
         self.col_mu = ti.field(ti.f32, (nx, ny, nz))
@@ -602,26 +602,40 @@ class MPMSolver:
         return tau
 
     @ti.func
+    def _weights(self, xp, base):
+        """fx = (x_p - origin) / dx - base and the per-axis quadratic B-spline weights w[offset][axis].
+
+        The weight of stencil node base + (i, j, k) is w[i][0] w[j][1] w[k][2]: P2G and G2P below
+        sum over the stencil one axis at a time instead of forming all 27 products.
+        """
+        fx = (xp - self.origin[None]) * (1.0 / self.dx) - ti.cast(base, ti.f32)
+        return fx, [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+
+    @ti.func
     def _scatter(self, p, t, dt, xp, vp, C, F, q, base):
-        """P2G of one particle (state passed in) into scatter grid t (atomics on the GPU path)."""
-        inv_dx = 1.0 / self.dx
-        fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
-        w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+        """P2G of one particle (state passed in) into scatter grid t (atomics on the GPU path).
+
+        Node base + (i, j, k) receives w_ijk (P + i A0 + j A1 + k A2) with P = (momentum, mass)
+        and A_d = dx (affine column d, 0), factored axis by axis: two 4-wide operations a node.
+        """
+        fx, w = self._weights(xp, base)
         m = self.m_rho[self.mat[p]] * self.p_vol
+        inv_dx = 1.0 / self.dx
         affine = (-dt * self.p_vol * 4.0 * inv_dx * inv_dx) * self._kirchhoff(p, C, F, q) + m * C
         mom = m * (vp + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
-        a0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0]]) * self.dx
-        a1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1]]) * self.dx
-        a2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2]]) * self.dx
+        P = ti.Vector([mom[0], mom[1], mom[2], m])
+        A0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0], 0.0]) * self.dx
+        A1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1], 0.0]) * self.dx
+        A2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2], 0.0]) * self.dx
         for i in ti.static(range(3)):
-            mom_i = mom + i * a0
+            P_i = w[i][0] * (P + i * A0)
+            A1_i = w[i][0] * A1
+            A2_i = w[i][0] * A2
             for j in ti.static(range(3)):
-                mom_ij = mom_i + j * a1
-                w_ij = w[i][0] * w[j][1]
+                P_ij = w[j][1] * (P_i + j * A1_i)
+                A2_ij = w[j][1] * A2_i
                 for k in ti.static(range(3)):
-                    weight = w_ij * w[k][2]
-                    mv = weight * (mom_ij + k * a2)
-                    contribution = ti.Vector([mv[0], mv[1], mv[2], weight * m])
+                    contribution = w[k][2] * (P_ij + k * A2_ij)
                     node = base + ti.Vector([i, j, k])
                     if ti.static(self.private):
                         self.grid_mv[t, node] = self.grid_mv[t, node] + contribution
@@ -684,7 +698,7 @@ class MPMSolver:
                         if vt_norm > 1e-12:
                             scale = ti.max(0.0, 1.0 + self.col_mu[node] * vn / vt_norm)
                         vel = vt * scale
-            self.grid_v[node] = vel
+            self.grid_v[node] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
 
     @ti.func
     def _inside_elastic_range(self, F, m):
@@ -718,26 +732,33 @@ class MPMSolver:
         q = self.q[p]
         inside, base = self._cell_of(xp)
         if inside:
-            inv_dx = 1.0 / self.dx
-            fx = (xp - self.origin[None]) * inv_dx - ti.cast(base, ti.f32)
-            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
-            vp = ti.Vector([0.0, 0.0, 0.0])
-            s0 = ti.Vector([0.0, 0.0, 0.0])
-            s1 = ti.Vector([0.0, 0.0, 0.0])
-            s2 = ti.Vector([0.0, 0.0, 0.0])
+            # v_p = sum w_ijk v_ijk and the first moments s_d = sum w_ijk v_ijk o_d of the stencil
+            # offsets o = (i, j, k), summed along k, then j, then i (4-wide: grid_v is (v, 0)).
+            fx, w = self._weights(xp, base)
+            zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
+            v4, s0, s1, s2 = zero, zero, zero, zero
             for i in ti.static(range(3)):
+                v_i, s1_i, s2_i = zero, zero, zero
                 for j in ti.static(range(3)):
-                    w_ij = w[i][0] * w[j][1]
+                    v_ij, s2_ij = zero, zero
                     for k in ti.static(range(3)):
-                        wg = (w_ij * w[k][2]) * self.grid_v[base + ti.Vector([i, j, k])]
-                        vp += wg
-                        if ti.static(i > 0):
-                            s0 += i * wg
-                        if ti.static(j > 0):
-                            s1 += j * wg
+                        g = self.grid_v[base + ti.Vector([i, j, k])]
+                        v_ij += w[k][2] * g
                         if ti.static(k > 0):
-                            s2 += k * wg
-            C = 4.0 * inv_dx * (ti.Matrix.cols([s0, s1, s2]) - vp.outer_product(fx))
+                            s2_ij += (k * w[k][2]) * g
+                    v_i += w[j][1] * v_ij
+                    if ti.static(j > 0):
+                        s1_i += (j * w[j][1]) * v_ij
+                    s2_i += w[j][1] * s2_ij
+                v4 += w[i][0] * v_i
+                if ti.static(i > 0):
+                    s0 += (i * w[i][0]) * v_i
+                s1 += w[i][0] * s1_i
+                s2 += w[i][0] * s2_i
+            vp = ti.Vector([v4[0], v4[1], v4[2]])
+            inv_dx = 1.0 / self.dx
+            S = ti.Matrix([[s0[0], s1[0], s2[0]], [s0[1], s1[1], s2[1]], [s0[2], s1[2], s2[2]]])
+            C = 4.0 * inv_dx * (S - vp.outer_product(fx))
             xp = xp + dt * vp
             F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ F
             m = self.mat[p]
