@@ -55,11 +55,13 @@ Limits
 
 Performance
 -----------
-Struct-of-arrays particle fields; kernels compile once per model. Each frame, particles are
+Struct-of-arrays particle fields; kernels compile once per model, with only the material kinds
+the model has (`set_materials` may change constants, not kinds). Each frame, particles are
 counting-sorted by grid cell, so each chunk is a spatial slab whose scatter stays in cache and
 touches only its own box of nodes; grid loops run over the active box only. A substep is two
 kernels: the grid update (merging chunks) and one fused particle pass doing this substep's G2P
-and the next substep's P2G. ``benchmarks/bench_mpm_throughput.py`` measures particle-substeps per
+and the next substep's P2G; stencil sums are separable (one axis at a time) and inviscid
+materials skip the viscous stress. ``benchmarks/bench_mpm_throughput.py`` measures particle-substeps per
 second next to Taichi's own mpm3d example (README).
 """
 
@@ -238,6 +240,7 @@ class MPMSolver:
         self.cfl = float(cfl)
         self.max_substeps_per_frame = int(max_substeps_per_frame)
         self.n = model.n_particles
+        self.kinds = frozenset(int(k) for k in model.materials.kind)  # compiled in: others drop out
         self.n_chunks = default_private_grids()
         self.private = self.n_chunks > 0
         chunks = max(self.n_chunks, 1)
@@ -320,7 +323,9 @@ class MPMSolver:
             self.a_stress.from_numpy(np.asarray(m.actuator_max_stress_pa, np.float32))
 
     def set_materials(self, table: MPMMaterialTable) -> None:
-        """Replace material constants (same count); used for parameter overrides at reset."""
+        """Replace material constants (same count and kinds); used for parameter overrides at reset."""
+        if not np.array_equal(np.asarray(table.kind), self.model.materials.kind):
+            raise ValueError("material kinds are compiled into the solver's kernels; build a new solver to change them")
         self.materials = table
         for dst, src, dtype in (
             (self.m_kind, table.kind, np.int32),
@@ -581,15 +586,27 @@ class MPMSolver:
         return self.box_lo[None] + ti.Vector([i, j, k])
 
     @ti.func
+    def _is_kind(self, m, kind: ti.template()):
+        """Whether material m is of `kind`; compiled to False when no material of the model is."""
+        result = False
+        if ti.static(kind in self.kinds):
+            result = self.m_kind[m] == kind
+        return result
+
+    @ti.func
     def _kirchhoff(self, p, C, F, q):
         """Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation q."""
         m = self.mat[p]
         J = F.determinant()
-        D = 0.5 * (C + C.transpose())
-        trD = D.trace()
         eye = ti.Matrix.identity(ti.f32, 3)
-        tau = J * (2.0 * self.m_eta[m] * (D - trD / 3.0 * eye) + self.m_zeta[m] * trD * eye)
-        if self.m_kind[m] == KIND_VISCOUS:
+        tau = ti.Matrix.zero(ti.f32, 3, 3)
+        eta = self.m_eta[m]
+        zeta = self.m_zeta[m]
+        if eta != 0.0 or zeta != 0.0:  # skipped for inviscid materials (it would add exact zeros)
+            D = 0.5 * (C + C.transpose())
+            trD = D.trace()
+            tau = J * (2.0 * eta * (D - trD / 3.0 * eye) + zeta * trD * eye)
+        if self._is_kind(m, KIND_VISCOUS):
             bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
             tau += bulk * (J - 1.0) * J * eye
         else:
@@ -762,16 +779,16 @@ class MPMSolver:
             xp = xp + dt * vp
             F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ F
             m = self.mat[p]
-            kind = self.m_kind[m]
-            if kind == KIND_VISCOUS:
+            viscous = self._is_kind(m, KIND_VISCOUS)
+            if viscous:
                 J = ti.max(F.determinant(), 1e-6)
                 F = ti.Matrix.identity(ti.f32, 3) * ti.pow(J, 1.0 / 3.0)
-            elif kind == KIND_CHUNKY and not self._inside_elastic_range(F, m):
+            elif self._is_kind(m, KIND_CHUNKY) and not self._inside_elastic_range(F, m):
                 U, sig, V = ti.svd(F)
                 for d in ti.static(range(3)):
                     sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
                 F = U @ sig @ V.transpose()
-            if kind != KIND_VISCOUS:
+            if not viscous:
                 q = _update_rotation(F, q)
             self.C[p] = C
             self.F[p] = F
@@ -799,11 +816,11 @@ class MPMSolver:
                 self._clear_scatter_grid(t, 1)
                 lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
                 hi = ti.Vector([-1, -1, -1])
-                vmax = 0.0
+                vmax2 = 0.0  # max |v|^2 (sqrt is monotonic: one square root a chunk)
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
                     xp, vp, C, F, q = self._gather(p, dt)
-                    vmax = ti.max(vmax, vp.norm())
+                    vmax2 = ti.max(vmax2, vp.dot(vp))
                     inside, base = self._cell_of(xp)
                     if inside:
                         lo = ti.min(lo, base)
@@ -811,7 +828,7 @@ class MPMSolver:
                         self._scatter(p, t, dt, xp, vp, C, F, q, base)
                 self.chunk_lo[t] = lo
                 self.chunk_hi[t] = hi
-                self.chunk_vmax[t] = vmax
+                self.chunk_vmax[t] = ti.sqrt(vmax2)
             for _ in range(1):
                 for t in range(self.n_chunks):
                     self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
