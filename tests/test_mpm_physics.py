@@ -55,6 +55,33 @@ def test_free_fall_follows_the_parabola_and_leaves_the_open_boundary():
     assert world.last_stats.particles_outside_grid == world.n_particles
 
 
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_the_ground_holds_particles_outside_the_grid(friction):
+    """A block thrown out of the domain lands on the unbounded ground beyond it, not through it.
+
+    Outside the grid the particles are ballistic (no stress), so each one slides on the plane
+    y = 0 with Coulomb friction: speed v0 on landing decays at friction * g until it stops.
+    """
+    v0 = 3.0
+    scene = block_scene(ground=True, ground_friction=friction, velocity=(v0, 0.0, 0.0), half_extent_m=0.04,
+                        centre=(0.15, 0.06, 0.0))
+    world = World(scene, DRAFT)
+    world.reset(scene, seed=0)
+    for _ in range(24):  # 1 s: out of the +x face at once, landed after ~0.1 s
+        world.advance(NO_ACTION)
+    snap = world.snapshot()
+    assert world.last_stats.particles_outside_grid == world.n_particles
+    assert snap.positions_m[:, 1].min() >= 0.0  # on the ground, not below it
+    assert np.abs(snap.velocities_m_s[:, 1]).max() < 1e-6
+    vx = snap.velocities_m_s[:, 0]
+    if friction == 0.0:
+        assert vx.min() > 0.97 * v0  # frictionless: no slowing beyond the exit through the grid's face
+    else:
+        assert np.abs(vx).max() < 1e-6  # stopped within v0 / (friction g) = 0.6 s
+        travelled = snap.positions_m[:, 0].mean() - 0.15
+        assert travelled < v0 * 1.0  # less than frictionless flight would cover
+
+
 def test_gravity_changes_momentum_by_m_g_t():
     scene = block_scene(ground=False, velocity=(0.0, 0.5, 0.0), centre=(0.0, 0.25, 0.0))
     world = World(scene, DRAFT)

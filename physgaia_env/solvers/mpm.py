@@ -43,8 +43,11 @@ Limits
 - nu = 0.5 exactly (the bouncing balls): the volumetric penalty uses nu_cap (0.49 by default),
   so such a material is nearly incompressible (bulk/shear ratio 50), not exactly.
 - Open boundaries: the grid covers the scene's domain only. A particle whose stencil leaves the
-  grid moves ballistically (gravity + body force, no stress, no contact) and is never indexed
-  out of bounds, however far it flies; it rejoins the grid if it comes back.
+  grid moves ballistically (gravity + body force, no stress, no contact with other particles)
+  and is never indexed out of bounds, however far it flies; it rejoins the grid if it comes
+  back. Unbounded planar colliders (the ground) extend past the grid: a ballistic particle that
+  crosses one is put back on the plane, its inward normal velocity removed and Coulomb friction
+  applied to the rest, as on the grid nodes; bounded colliders exist only inside the grid.
 - Explicit integration: stiff or very viscous materials cost substeps in proportion to
   sqrt(E) and eta; the step limit turns an impractical run into a clear error.
 - Determinism: on the CPU the P2G scatter goes to one grid per particle chunk (two chunks per
@@ -142,6 +145,7 @@ class MPMModel:
     collider_sdf_m: np.ndarray | None  # grid_shape float32: signed distance to static colliders
     collider_normal: np.ndarray | None  # grid_shape + (3,) float32: outward unit normal
     collider_friction: np.ndarray | None  # grid_shape float32: Coulomb coefficient of the nearest collider
+    ground_planes: tuple = ()  # ((normal xyz, offset m, friction), ...): unbounded planes, also outside the grid
     gravity_m_s2: np.ndarray = field(default_factory=lambda: np.array([0.0, -9.81, 0.0]))
 
     @property
@@ -183,6 +187,24 @@ def _quat_to_matrix(q):
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+@ti.func
+def _collide(vel, n, mu):
+    """Velocity after contact with a static surface of outward normal n and Coulomb coefficient mu.
+
+    An approaching velocity (v . n < 0) loses its normal part; the tangential part shrinks by
+    mu |v . n| (kinetic friction) and stops if that exceeds it (static friction).
+    """
+    vn = vel.dot(n)
+    if vn < 0.0:
+        vt = vel - vn * n
+        vt_norm = vt.norm()
+        scale = 0.0
+        if vt_norm > 1e-12:
+            scale = ti.max(0.0, 1.0 + mu * vn / vt_norm)
+        vel = vt * scale
+    return vel
 
 
 @ti.func
@@ -780,15 +802,7 @@ class MPMSolver:
             if acc[3] > 0.0:
                 vel = ti.Vector([acc[0], acc[1], acc[2]]) / acc[3] + dt * self.gravity[None]
                 if self.col_sdf[node] < 0.0:
-                    n = self.col_n[node]
-                    vn = vel.dot(n)
-                    if vn < 0.0:
-                        vt = vel - vn * n
-                        vt_norm = vt.norm()
-                        scale = 0.0
-                        if vt_norm > 1e-12:
-                            scale = ti.max(0.0, 1.0 + self.col_mu[node] * vn / vt_norm)
-                        vel = vt * scale
+                    vel = _collide(vel, self.col_n[node], self.col_mu[node])
             self.grid_v[node] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
 
     @ti.func
@@ -870,6 +884,12 @@ class MPMSolver:
         else:  # ballistic outside the grid (open boundary)
             vp = vp + dt * (self.gravity[None] + self.body_accel[self.body[p]])
             xp = xp + dt * vp
+            for plane in ti.static(self.model.ground_planes):  # unrolled: planes are compile-time constants
+                normal = ti.Vector(plane[0], ti.f32)
+                depth = normal.dot(xp) - plane[1]
+                if depth < 0.0:
+                    xp -= depth * normal
+                    vp = _collide(vp, normal, plane[2])
         self.x[p] = xp
         self.v[p] = vp
         return xp, vp, C, F, q

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import grid_sdf, sample_volume
+from ..geometry import HalfSpace, grid_sdf, sample_volume
 from ..materials import ChunkyMaterial, ElasticMaterial, Material, ViscousMaterial
 from ..quality import QualityPreset
 from ..scene import Muscle, Scene
@@ -221,6 +221,15 @@ def _sample_colliders(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[
     return {"sdf": best_sdf, "normal": best_normal, "friction": friction}
 
 
+def ground_planes(scene: Scene) -> tuple:
+    """The scene's unbounded planar colliders as ((normal xyz), offset, friction): they act outside the grid too."""
+    return tuple(
+        (tuple(float(v) for v in c.shape.normal), float(c.shape.offset), float(c.friction))
+        for c in scene.colliders
+        if isinstance(c.shape, HalfSpace)
+    )
+
+
 def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout, seed: int | None) -> MPMModel:
     """The static MPM model of `scene` at `preset`, with initial particles jittered by `seed`."""
     origin, dx, shape = grid_geometry(scene, preset)
@@ -245,5 +254,6 @@ def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout,
         collider_sdf_m=sdf,
         collider_normal=normal,
         collider_friction=friction,
+        ground_planes=ground_planes(scene),
         gravity_m_s2=np.asarray(scene.gravity_m_s2, np.float64),
     )
