@@ -175,6 +175,7 @@ class FrameStats:
 
 @ti.func
 def _quat_to_matrix(q):
+    """Rotation matrix of the unit quaternion q = (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return ti.Matrix(
         [
@@ -186,13 +187,34 @@ def _quat_to_matrix(q):
 
 
 @ti.func
+def _quat_to_scaled_matrix(q):
+    """|q|^2 R(q) for any non-zero quaternion q = (w, x, y, z): R(q / |q|) without the division."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    return ti.Matrix(
+        [
+            [ww + xx - yy - zz, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), ww - xx + yy - zz, 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), ww - xx - yy + zz],
+        ]
+    )
+
+
+@ti.func
 def _update_rotation(A, q):
     """One warm-started step of Mueller et al. 2016 towards the rotation closest to A.
 
-    omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the rotation that reduces the misfit; for the
-    small per-substep increments the quaternion update q <- normalize(q + (0, omega / 2) q) is
-    the exponential map to first order. The fixed point (omega = 0, R = polar rotation of A) does
-    not depend on that approximation, and warm starting keeps one step per substep accurate.
+    With R = R(q) (q a unit quaternion), omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the
+    rotation that reduces the misfit; for the small per-substep increments the quaternion update
+    q <- normalize(q + (0, omega / 2) q) is the exponential map to first order. The fixed point
+    (omega = 0, R = polar rotation of A) does not depend on that approximation, and warm starting
+    keeps one step per substep accurate.
+
+    Returns the *unnormalised* update s (q + (0, omega / 2) q) with s = |sum_c R_c . A_c| + 1e-9:
+    multiplying by s removes the division from the step, and normalising removes s again, so the
+    rotation is the same up to float rounding. Callers normalise it for storage and build the
+    rotation matrix from it with `_quat_to_scaled_matrix` / |q|^2, so no square root or division
+    is on the way to the stress either.
     """
     R = _quat_to_matrix(q)
     omega = ti.Vector([0.0, 0.0, 0.0])
@@ -202,16 +224,16 @@ def _update_rotation(A, q):
         ac = ti.Vector([A[0, c], A[1, c], A[2, c]])
         omega += rc.cross(ac)
         dot += rc.dot(ac)
-    h = 0.5 * omega / (ti.abs(dot) + 1e-9)
-    q_new = ti.Vector(
+    s = ti.abs(dot) + 1e-9
+    h = 0.5 * omega
+    return ti.Vector(
         [
-            q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
-            q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
-            q[2] - h[0] * q[3] + h[1] * q[0] + h[2] * q[1],
-            q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
+            s * q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
+            s * q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
+            s * q[2] - h[0] * q[3] + h[1] * q[0] + h[2] * q[1],
+            s * q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
         ]
     )
-    return q_new.normalized()
 
 
 def default_private_grids() -> int:
@@ -669,7 +691,7 @@ class MPMSolver:
 
     @ti.func
     def _kirchhoff(self, p, C, F, q):
-        """Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation q."""
+        """Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation R(q / |q|)."""
         m = self.mat[p]
         J = F.determinant()
         eye = ti.Matrix.identity(ti.f32, 3)
@@ -684,8 +706,11 @@ class MPMSolver:
             bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
             tau += bulk * (J - 1.0) * J * eye
         else:
-            R = _quat_to_matrix(q)
-            tau += 2.0 * self.m_mu[m] * (F - R) @ F.transpose() + self.m_lam[m] * (J - 1.0) * J * eye
+            # R = Rs / n2 with Rs = |q|^2 R(q): 2 mu (F - R) F^T = (2 mu / n2) (n2 F - Rs) F^T, the
+            # division off the critical path (q need not be normalised).
+            n2 = q.dot(q)
+            Rs = _quat_to_scaled_matrix(q)
+            tau += (2.0 * self.m_mu[m] / n2) * ((n2 * F - Rs) @ F.transpose()) + self.m_lam[m] * (J - 1.0) * J * eye
         a = self.act[p]
         if a >= 0:
             fibre = F @ self.a_fibre[a]
@@ -815,7 +840,7 @@ class MPMSolver:
 
     @ti.func
     def _gather(self, p, dt):
-        """G2P for one particle: stores and returns its new (x, v, C, F, q)."""
+        """G2P for one particle: stores and returns its new (x, v, C, F, q); the returned q is not normalised."""
         xp = self.x[p]
         vp = self.v[p]
         C = self.C[p]
@@ -863,10 +888,10 @@ class MPMSolver:
                     sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
                 F = U @ sig @ V.transpose()
             if not viscous:
-                q = _update_rotation(F, q)
+                q = _update_rotation(F, q)  # unnormalised: the stress below uses it as is
+                self.q[p] = q * ti.rsqrt(q.dot(q))
             self.C[p] = C
             self.F[p] = F
-            self.q[p] = q
         else:  # ballistic outside the grid (open boundary)
             vp = vp + dt * (self.gravity[None] + self.body_accel[self.body[p]])
             xp = xp + dt * vp
