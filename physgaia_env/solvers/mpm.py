@@ -690,8 +690,9 @@ class MPMSolver:
         return result
 
     @ti.func
-    def _kirchhoff(self, p, C, F, q):
-        """Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation R(q / |q|)."""
+    def _kirchhoff(self, p, C, F, q, scale):
+        """scale * Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation
+        R(q / |q|); `scale` is folded into the scalar coefficients (no extra matrix multiply)."""
         m = self.mat[p]
         J = F.determinant()
         eye = ti.Matrix.identity(ti.f32, 3)
@@ -701,20 +702,21 @@ class MPMSolver:
         if eta != 0.0 or zeta != 0.0:  # skipped for inviscid materials (it would add exact zeros)
             D = 0.5 * (C + C.transpose())
             trD = D.trace()
-            tau = J * (2.0 * eta * (D - trD / 3.0 * eye) + zeta * trD * eye)
+            tau = (scale * J) * (2.0 * eta * (D - trD / 3.0 * eye) + zeta * trD * eye)
         if self._is_kind(m, KIND_VISCOUS):
             bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
-            tau += bulk * (J - 1.0) * J * eye
+            tau += (scale * bulk * (J - 1.0) * J) * eye
         else:
             # R = Rs / n2 with Rs = |q|^2 R(q): 2 mu (F - R) F^T = (2 mu / n2) (n2 F - Rs) F^T, the
             # division off the critical path (q need not be normalised).
             n2 = q.dot(q)
             Rs = _quat_to_scaled_matrix(q)
-            tau += (2.0 * self.m_mu[m] / n2) * ((n2 * F - Rs) @ F.transpose()) + self.m_lam[m] * (J - 1.0) * J * eye
+            tau += (scale * 2.0 * self.m_mu[m] / n2) * ((n2 * F - Rs) @ F.transpose())
+            tau += (scale * self.m_lam[m] * (J - 1.0) * J) * eye
         a = self.act[p]
         if a >= 0:
             fibre = F @ self.a_fibre[a]
-            tau += self.a_level[a] * self.a_stress[a] * fibre.outer_product(fibre)
+            tau += (scale * self.a_level[a] * self.a_stress[a]) * fibre.outer_product(fibre)
         return tau
 
     @ti.func
@@ -737,7 +739,7 @@ class MPMSolver:
         fx, w = self._weights(xp, base)
         m = self.m_rho[self.mat[p]] * self.p_vol
         inv_dx = 1.0 / self.dx
-        affine = (-dt * self.p_vol * 4.0 * inv_dx * inv_dx) * self._kirchhoff(p, C, F, q) + m * C
+        affine = self._kirchhoff(p, C, F, q, -dt * self.p_vol * 4.0 * inv_dx * inv_dx) + m * C
         mom = m * (vp + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
         P = ti.Vector([mom[0], mom[1], mom[2], m])
         A0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0], 0.0]) * self.dx
