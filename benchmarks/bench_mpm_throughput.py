@@ -5,9 +5,14 @@ unit cube, the particles filling the cube [0.15, 0.55]^3 as in the example, dt =
 The example (``taichi/examples/simulation/mpm3d.py``, a J-based weakly compressible fluid) is
 read from the installed taichi package, switched to its own 64^3 line and to the chosen arch,
 and imported from a temporary file; only its ``substep`` kernel is timed. Ours is the elastic
-(fixed-corotated) material with ground contact, sorting and diagnostics as an env would run it.
+(fixed-corotated) material with ground contact and per-frame sorting as an env would run it.
 
-    python benchmarks/bench_mpm_throughput.py [--arch cpu|cuda] [--substeps 200]
+Each side is timed `--rounds` times over `--substeps` substeps, the rounds of the two sides
+interleaved (so a change in machine load hits both), and the median rate of each side is
+reported with its spread (min-max over the rounds); the speed-up is the ratio of the medians,
+with the range of the per-round ratios.
+
+    python benchmarks/bench_mpm_throughput.py [--arch cpu|cuda] [--substeps 200] [--rounds 5]
 """
 
 from __future__ import annotations
@@ -90,23 +95,35 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--substeps", type=int, default=200)
+    parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
 
     example = load_taichi_example(args.arch)  # calls ti.init itself
     example.init()
-    t_example = time_calls(example.substep, args.substeps)
-
     solver = build_our_solver()
     frames = max(1, args.substeps // STEPS_PER_FRAME)
-    t_ours = time_calls(lambda: solver.run_substeps(DT, STEPS_PER_FRAME), frames)
+    rates_example, rates_ours = [], []
+    for _ in range(max(1, args.rounds)):
+        t_example = time_calls(example.substep, args.substeps)
+        rates_example.append(example.n_particles * args.substeps / t_example)
+        t_ours = time_calls(lambda: solver.run_substeps(DT, STEPS_PER_FRAME), frames)
+        rates_ours.append(solver.n * frames * STEPS_PER_FRAME / t_ours)
     assert np.isfinite(solver.positions()).all()
 
-    rate_example = example.n_particles * args.substeps / t_example
-    rate_ours = solver.n * frames * STEPS_PER_FRAME / t_ours
-    print(f"backend: {args.arch}, threads: {ti.lang.impl.current_cfg().cpu_max_num_threads}")
-    print(f"taichi mpm3d example (64^3, {example.n_particles} particles): {rate_example:.3e} particle-substeps/s")
-    print(f"physgaia_env MPM elastic (64^3, {solver.n} particles):      {rate_ours:.3e} particle-substeps/s")
-    print(f"speed-up: {rate_ours / rate_example:.2f}x")
+    rates_example, rates_ours = np.array(rates_example), np.array(rates_ours)
+    ratios = rates_ours / rates_example
+    med_example, med_ours = float(np.median(rates_example)), float(np.median(rates_ours))
+
+    def spread(rates: np.ndarray) -> str:
+        return f"(min {rates.min():.3e}, max {rates.max():.3e})"
+
+    print(f"backend: {args.arch}, threads: {ti.lang.impl.current_cfg().cpu_max_num_threads}, "
+          f"rounds: {len(ratios)} x {args.substeps} substeps a side, interleaved; medians")
+    print(f"taichi mpm3d example (64^3, {example.n_particles} particles): {med_example:.3e} particle-substeps/s "
+          f"{spread(rates_example)}")
+    print(f"physgaia_env MPM elastic (64^3, {solver.n} particles):      {med_ours:.3e} particle-substeps/s "
+          f"{spread(rates_ours)}")
+    print(f"speed-up: {med_ours / med_example:.2f}x (per-round ratios {ratios.min():.2f}x - {ratios.max():.2f}x)")
 
 
 if __name__ == "__main__":
