@@ -37,9 +37,13 @@ def test_generate_records_episodes_and_resumes(tmp_path):
 
 
 def test_interrupted_generation_leaves_only_complete_files(tmp_path):
-    command = [sys.executable, "-m", "physgaia_env.data.cli", "generate", "JellyParty", "--episodes", "4", "--frames", "40",
-               "--quality", "draft", "--width", "32", "--height", "36", "--workers", "1", "--quiet", "--out", str(tmp_path)]
-    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    episodes = 8  # ~2 s each: far more than the interrupt can miss, even when Taichi delays the signal
+    command = [sys.executable, "-m", "physgaia_env.data.cli", "generate", "JellyParty", "--episodes", str(episodes),
+               "--frames", "40", "--quality", "draft", "--width", "32", "--height", "36", "--workers", "1", "--quiet",
+               "--out", str(tmp_path)]
+    # A shell that starts the tests in the background may ignore SIGINT, and children inherit that: restore it.
+    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 240
     while not list(tmp_path.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -50,7 +54,7 @@ def test_interrupted_generation_leaves_only_complete_files(tmp_path):
     assert process.returncode == 130, output
     assert output.rstrip().endswith("generate: interrupted"), output
     finished = sorted(tmp_path.glob("*.h5"))
-    assert 1 <= len(finished) < 4
+    assert 1 <= len(finished) < episodes
     assert all(validate(path).ok for path in finished)
     assert [p.name for p in tmp_path.iterdir() if p.suffix != ".h5"] == []  # no partial file left behind
 
