@@ -44,6 +44,7 @@ import imageio_ffmpeg
 import numpy as np
 from tqdm import tqdm
 
+from .atomic import write_atomic
 from .scenes import SCENES
 
 #: Modules whose ``add_subcommands(subparsers)`` contributes subcommands, in help order.
@@ -313,16 +314,6 @@ class PreviewWriter:
 
 def png_bytes(image: np.ndarray) -> bytes:
     return iio.imwrite("<bytes>", image, extension=".png")
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temporary file in the same folder and an atomic rename."""
-    partial = path.with_name(f".{path.name}.partial")
-    try:
-        partial.write_bytes(data)
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

@@ -18,11 +18,14 @@ in HDF5 they are datasets (groups ``params/<material>``). The writers below prod
 
 from __future__ import annotations
 
+import io
 import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from physgaia_env.atomic import write_atomic
 
 HDF5_SUFFIXES = (".h5", ".hdf5")
 NPZ_SUFFIXES = (".npz",)
@@ -95,26 +98,21 @@ def read_parameters(path: str | os.PathLike) -> dict:
 
 
 def _write(path: str | os.PathLike, arrays: dict[str, np.ndarray], strings: dict[str, str]) -> Path:
-    """Write a prediction file atomically (temporary name, then rename)."""
+    """Write a prediction file atomically (serialised in memory, then `write_atomic`)."""
     path = Path(path)
     kind = _format(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.partial")
-    try:
-        if kind == "npz":
-            with open(partial, "wb") as f:
-                np.savez(f, **arrays, **{k: np.asarray(v) for k, v in strings.items()})
-        else:
-            import h5py
+    buffer = io.BytesIO()
+    if kind == "npz":
+        np.savez(buffer, **arrays, **{k: np.asarray(v) for k, v in strings.items()})
+    else:
+        import h5py
 
-            with h5py.File(partial, "w") as f:
-                for key, value in arrays.items():
-                    f.create_dataset(key, data=value)
-                f.attrs.update(strings)
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
-    return path
+        with h5py.File(buffer, "w") as f:
+            for key, value in arrays.items():
+                f.create_dataset(key, data=value)
+            f.attrs.update(strings)
+    return write_atomic(path, buffer.getvalue())
 
 
 def write_forecast(path, positions, *, model: str | None = None, protocol: str | None = None, scored_frames=None) -> Path:

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from physgaia_env.atomic import write_atomic
+
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    from physgaia_env.cli import write_atomic
-
     path.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(path, data)
 

@@ -28,14 +28,16 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import io
 import os
-import tempfile
 import types
 import zipfile
 from pathlib import Path
 from typing import Callable, Mapping, TypeVar
 
 import numpy as np
+
+from ..atomic import write_atomic
 
 #: Bump when the entry format changes.
 FORMAT_VERSION = 1
@@ -142,20 +144,13 @@ def load(key: str) -> dict[str, np.ndarray] | None:
 def store(key: str, arrays: Mapping[str, np.ndarray]) -> None:
     """Write `arrays` under `key` atomically; an unwritable cache folder is silently skipped."""
     folder = cache_dir()
+    buffer = io.BytesIO()
+    np.savez(buffer, _key=np.array(key), **arrays)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=folder, prefix=f".{key[:16]}-", suffix=".npz.tmp")
+        write_atomic(folder / f"{key}.npz", buffer.getvalue())
     except OSError:
-        return
-    try:
-        with os.fdopen(handle, "wb") as file:
-            np.savez(file, _key=np.array(key), **arrays)
-        os.replace(temporary, folder / f"{key}.npz")
-    except OSError:
-        try:
-            os.unlink(temporary)
-        except OSError:
-            pass
+        pass
 
 
 def cached(parts, compute: Callable[[], dict[str, np.ndarray]], accept: Callable[[dict[str, np.ndarray]], T | None]) -> T:

@@ -80,9 +80,9 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,6 +91,8 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 from torch import nn
+
+from physgaia_env.atomic import write_atomic
 
 from ..forecasting import ForecastContext
 from ..rollout import Trajectory
@@ -450,7 +452,7 @@ class GNSForecaster:
         return positions
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the model atomically (temporary file in the same folder, then os.replace)."""
+        """Write the model atomically (serialised in memory, then `physgaia_env.atomic.write_atomic`)."""
         path = Path(path)
         checkpoint = {
             "format": CHECKPOINT_FORMAT,
@@ -461,14 +463,9 @@ class GNSForecaster:
             "train_seconds": self.train_seconds,
             "state_dict": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
         }
-        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(handle, "wb") as f:
-                torch.save(checkpoint, f)
-            os.replace(temporary, path)
-        except BaseException:
-            os.unlink(temporary)
-            raise
+        buffer = io.BytesIO()
+        torch.save(checkpoint, buffer)
+        write_atomic(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, device: str | torch.device = "cpu") -> "GNSForecaster":
