@@ -41,7 +41,7 @@ KINEMATIC = {"static": static, "constant-velocity": constant_velocity, "constant
 GNS_SEED_BASE = 1000
 
 
-def _train_gns(scene: str, simulator: Simulator, episodes: int, frames: int):
+def _train_gns(simulator: Simulator, episodes: int, frames: int):
     from physgaia_env.tasks.baselines.gns import train_gns
 
     trajectories = [simulator.run(frames, seed=GNS_SEED_BASE + i) for i in range(episodes)]
@@ -56,7 +56,7 @@ def forecasting_rows(scene: str, simulator: Simulator, models, seeds, gns_episod
         if model == "oracle":
             results = [forecast_oracle(task, simulator=simulator) for task in tasks]
         else:
-            forecaster = (_train_gns(scene, simulator, gns_episodes, tasks[0].protocol.frames_needed)
+            forecaster = (_train_gns(simulator, gns_episodes, tasks[0].protocol.frames_needed)
                           if model == "gns" else KINEMATIC[model]())
             results = [task.evaluate(forecaster) for task in tasks]
         rows[model] = {

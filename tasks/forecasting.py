@@ -28,8 +28,9 @@ from typing import Protocol
 
 import numpy as np
 
-from .metrics import DEFAULT_THRESHOLDS, METRIC_VERSION, TrajectoryScore, score_trajectories
+from .metrics import DEFAULT_THRESHOLDS, TrajectoryScore, score_trajectories
 from .protocols import ForecastProtocol, forecast_protocol
+from .results import result_record
 from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
 
 TASK_NAME = "forecasting"
@@ -89,15 +90,7 @@ class ForecastResult:
     score: TrajectoryScore
 
     def to_dict(self) -> dict:
-        return {
-            "task": TASK_NAME,
-            "metric_version": METRIC_VERSION,
-            "protocol": self.protocol.as_dict(),
-            "scene": self.scene,
-            "model": self.model,
-            "episode": self.episode,
-            "metrics": self.score.to_dict(),
-        }
+        return result_record(TASK_NAME, self.protocol, self.scene, self.model, self.episode, self.score.to_dict())
 
 
 class ForecastTask:

@@ -26,8 +26,9 @@ from typing import Mapping, Protocol
 
 import numpy as np
 
-from .metrics import METRIC_VERSION, parameter_error
+from .metrics import parameter_error
 from .protocols import InferenceProtocol, inference_protocol
+from .results import result_record
 from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
 
 TASK_NAME = "parameter-inference"
@@ -193,16 +194,7 @@ class InferenceResult:
     errors: dict
 
     def to_dict(self) -> dict:
-        return {
-            "task": TASK_NAME,
-            "metric_version": METRIC_VERSION,
-            "protocol": self.protocol.as_dict(),
-            "scene": self.scene,
-            "split": self.split,
-            "model": self.model,
-            "episode": self.episode,
-            "metrics": self.errors,
-        }
+        return result_record(TASK_NAME, self.protocol, self.scene, self.model, self.episode, self.errors, split=self.split)
 
 
 class InferenceTask:

@@ -1,4 +1,4 @@
-"""Writing task results: versioned JSON and the outlier-percentage plot, both written atomically."""
+"""Task results: their common JSON record, versioned JSON files and the outlier plot (written atomically)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,14 @@ from pathlib import Path
 import numpy as np
 
 from physgaia_env.atomic import write_atomic
+
+from .metrics import METRIC_VERSION
+
+
+def result_record(task: str, protocol, scene: str, model: str, episode: dict, metrics: dict, **extra) -> dict:
+    """The JSON record every task result shares; `extra` fields (e.g. ``split``) follow ``scene``."""
+    return {"task": task, "metric_version": METRIC_VERSION, "protocol": protocol.as_dict(), "scene": scene, **extra,
+            "model": model, "episode": episode, "metrics": metrics}
 
 
 def _write_atomic(path: Path, data: bytes) -> None:

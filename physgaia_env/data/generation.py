@@ -166,12 +166,12 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
             raise ValueError(f"{name} must be in [8, 4096] pixels, got {value}")
     observations = tuple(kind for kind in IMAGE_KINDS if kind in observations)  # one spelling per configuration
     out = Path(out)
+    if split is not None:
+        from ..tasks.inference import episode_spec
     tasks = []
     for i in range(episodes):
         reset_seed, params = seed + i, None
         if split is not None:
-            from ..tasks.inference import episode_spec
-
             spec = episode_spec(scene, split, seed + i)
             reset_seed, params = spec.seed, spec.params
         tasks.append(EpisodeTask(
