@@ -63,17 +63,20 @@ class World:
         self.scene = scene
         self.layout = mpm_scene.particle_layout(scene, preset)
         self.material_names, _ = mpm_scene.material_table(scene)
-        self.solver = MPMSolver(
-            mpm_scene.build_mpm_model(scene, preset, self.layout, seed=0),
-            cfl=preset.cfl,
-            max_substeps_per_frame=preset.max_substeps_per_frame,
-        )
+        self.solver = self._build_solver(scene)
         self._muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
         self._body_index = {b.name: i for i, b in enumerate(scene.bodies)}
         starts = np.cumsum([0] + [a.action_size for a in scene.actuators])
         self._action_slots = list(zip(scene.actuators, starts[:-1].tolist()))
         self.frame = 0
         self.last_stats: FrameStats | None = None
+
+    def _build_solver(self, scene: Scene) -> MPMSolver:
+        return MPMSolver(
+            mpm_scene.build_mpm_model(scene, self.preset, self.layout, seed=0),
+            cfl=self.preset.cfl,
+            max_substeps_per_frame=self.preset.max_substeps_per_frame,
+        )
 
     @property
     def n_particles(self) -> int:
@@ -84,7 +87,10 @@ class World:
         if [b.name for b in scene.bodies] != [b.name for b in self.scene.bodies]:
             raise ValueError("World.reset needs a scene with the same bodies; build a new World for new geometry")
         self.scene = scene
-        self.solver.set_materials(mpm_scene.material_table(scene)[1])
+        table = mpm_scene.material_table(scene)[1]
+        if not self.solver.accepts(table):  # e.g. viscosity added to an inviscid scene: other kernels
+            self.solver = self._build_solver(scene)
+        self.solver.set_materials(table)
         x, v = mpm_scene.initial_state(scene, self.layout, seed)
         self.solver.reset(x, v)
         self.frame = 0

@@ -58,14 +58,19 @@ Limits
 
 Performance
 -----------
-Struct-of-arrays particle fields; kernels compile once per model, with only the material kinds
-the model has (`set_materials` may change constants, not kinds). Each frame, particles are
-counting-sorted by grid cell, so each chunk is a spatial slab whose scatter stays in cache and
-touches only its own box of nodes; grid loops run over the active box only. A substep is two
-kernels: the grid update (merging chunks) and one fused particle pass doing this substep's G2P
-and the next substep's P2G; stencil sums are separable (one axis at a time) and inviscid
-materials skip the viscous stress. ``benchmarks/bench_mpm_throughput.py`` measures particle-substeps per
-second next to Taichi's own mpm3d example (README).
+Struct-of-arrays particle fields; kernels compile once per model, with only what the model has:
+its material kinds, the Kelvin-Voigt stress only if a material is viscous, muscle stress only if
+it has actuators (`set_materials` may change constants, not these; `accepts` tells). Each frame,
+particles are counting-sorted by grid cell, so each chunk is a spatial slab whose scatter stays
+in cache and touches only its own box of nodes; grid loops run over the active box only. A
+substep is three kernels: P2G, the grid update (merging chunks) and G2P with the particle update.
+The code is shaped for the CPU's SIMD units, which the compiler only uses when all four lanes of
+a 4-vector do the same thing: grid nodes are (v, 0) / (m v, m) 4-vectors on flat arrays indexed
+from one masked base (constant stencil offsets, no per-node address arithmetic); C and F are
+stored transposed with a padding lane, so their columns, the quantities the transfers and the
+F update combine, are 4-lane rows; padding lanes hold runtime zeros the compiler cannot fold.
+Stencil sums are separable (one axis at a time). ``benchmarks/bench_mpm_throughput.py`` measures
+particle-substeps per second next to Taichi's own mpm3d example (README).
 """
 
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
@@ -209,22 +214,21 @@ def _collide(vel, n, mu):
 
 
 @ti.func
-def _quat_to_scaled_matrix(q):
-    """|q|^2 R(q) for any non-zero quaternion q = (w, x, y, z): R(q / |q|) without the division."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    ww, xx, yy, zz = w * w, x * x, y * y, z * z
-    return ti.Matrix(
-        [
-            [ww + xx - yy - zz, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), ww - xx + yy - zz, 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), ww - xx - yy + zz],
-        ]
-    )
+def _block(M):
+    """The leading 3 x 3 block of a lane-padded 3 x 4 matrix."""
+    return ti.Matrix([[M[i, j] for j in ti.static(range(3))] for i in ti.static(range(3))])
 
 
 @ti.func
-def _update_rotation(A, q):
-    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A.
+def _pad(M, lane):
+    """A 3 x 3 matrix as lane-padded 3 x 4 rows, the fourth lane set to `lane`."""
+    return ti.Matrix([[M[i, 0], M[i, 1], M[i, 2], lane] for i in ti.static(range(3))])
+
+
+@ti.func
+def _update_rotation(At, q):
+    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A (given as
+    `At`, whose rows are A's columns: the solver's F^T storage).
 
     With R = R(q) (q a unit quaternion), omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the
     rotation that reduces the misfit; for the small per-substep increments the quaternion update
@@ -234,16 +238,15 @@ def _update_rotation(A, q):
 
     Returns the *unnormalised* update s (q + (0, omega / 2) q) with s = |sum_c R_c . A_c| + 1e-9:
     multiplying by s removes the division from the step, and normalising removes s again, so the
-    rotation is the same up to float rounding. Callers normalise it for storage and build the
-    rotation matrix from it with `_quat_to_scaled_matrix` / |q|^2, so no square root or division
-    is on the way to the stress either.
+    rotation is the same up to float rounding. Callers store it normalised; the stress reads
+    the stored unit quaternion.
     """
     R = _quat_to_matrix(q)
     omega = ti.Vector([0.0, 0.0, 0.0])
     dot = 0.0
     for c in ti.static(range(3)):
         rc = ti.Vector([R[0, c], R[1, c], R[2, c]])
-        ac = ti.Vector([A[0, c], A[1, c], A[2, c]])
+        ac = ti.Vector([At[c, 0], At[c, 1], At[c, 2]])
         omega += rc.cross(ac)
         dot += rc.dot(ac)
     s = ti.abs(dot) + 1e-9
@@ -256,6 +259,10 @@ def _update_rotation(A, q):
             s * q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
         ]
     )
+
+
+def _has_viscosity(table: MPMMaterialTable) -> bool:
+    return bool(np.any(np.asarray(table.shear_viscosity_pa_s) > 0) or np.any(np.asarray(table.bulk_viscosity_pa_s) > 0))
 
 
 def default_private_grids() -> int:
@@ -285,6 +292,7 @@ class MPMSolver:
         self.max_substeps_per_frame = int(max_substeps_per_frame)
         self.n = model.n_particles
         self.kinds = frozenset(int(k) for k in model.materials.kind)  # compiled in: others drop out
+        self.viscous_terms = _has_viscosity(model.materials)  # Kelvin-Voigt stress compiled in only if used
         self.n_chunks = default_private_grids()
         self.private = self.n_chunks > 0
         chunks = max(self.n_chunks, 1)
@@ -296,8 +304,8 @@ class MPMSolver:
         # Particles (struct of arrays) and sort scratch.
         self.x = ti.Vector.field(3, ti.f32, n)
         self.v = ti.Vector.field(3, ti.f32, n)
-        self.C = ti.Matrix.field(3, 3, ti.f32, n)
-        self.F = ti.Matrix.field(3, 3, ti.f32, n)
+        self.Ct = ti.Matrix.field(3, 4, ti.f32, n)  # C transposed, rows padded to 4 lanes (see _gather)
+        self.FT = ti.Matrix.field(3, 4, ti.f32, n)  # F transposed, rows padded to 4 lanes (see _gather)
         self.q = ti.Vector.field(4, ti.f32, n)
         self.mat = ti.field(ti.i32, n)
         self.body = ti.field(ti.i32, n)
@@ -307,15 +315,20 @@ class MPMSolver:
         self.key = ti.field(ti.i32, n)
         self.dest = ti.field(ti.i32, n)
         self.tmp_v3 = ti.Vector.field(3, ti.f32, n)
-        self.tmp_m3 = ti.Matrix.field(3, 3, ti.f32, n)
+        self.tmp_m34 = ti.Matrix.field(3, 4, ti.f32, n)
         self.tmp_v4 = ti.Vector.field(4, ti.f32, n)
         self.tmp_i = ti.field(ti.i32, n)
         n_cells = nx * ny * nz
         self.cell_start = ti.field(ti.i32, n_cells + 1)
 
         # Grid: per-chunk scatter targets (momentum, mass) and the resolved velocity.
-        self.grid_mv = ti.Vector.field(4, ti.f32, (chunks, nx, ny, nz))
-        self.grid_v = ti.Vector.field(4, ti.f32, (nx, ny, nz))  # (v, 0): 16-byte nodes for SIMD loads
+        # Flat node arrays, node (i, j, k) of chunk t at t * n_nodes + (i * ny + j) * nz + k; see `_node_index`.
+        self.n_nodes = nx * ny * nz
+        self.index_mask = (1 << max(1, (chunks * self.n_nodes - 1).bit_length())) - 1
+        if self.index_mask >= 1 << 30:
+            raise ValueError(f"grid of {self.n_nodes} nodes x {chunks} scatter grids is too large for 32-bit indices")
+        self.grid_mv = ti.Vector.field(4, ti.f32, chunks * self.n_nodes)
+        self.grid_v = ti.Vector.field(4, ti.f32, self.n_nodes)  # (v, 0): 16-byte nodes for SIMD loads
         self.col_sdf = ti.field(ti.f32, (nx, ny, nz))
         self.col_n = ti.Vector.field(3, ti.f32, (nx, ny, nz))
         self.col_mu = ti.field(ti.f32, (nx, ny, nz))
@@ -327,6 +340,7 @@ class MPMSolver:
         self.box_lo = ti.Vector.field(3, ti.i32, ())
         self.box_size = ti.Vector.field(3, ti.i32, ())
         self.frame_vmax = ti.field(ti.f32, ())
+        self.lane_zero = ti.field(ti.f32, ())  # 0.0 the compiler cannot fold (see _scatter)
         self.diag = ti.field(ti.f64, (chunks, 10))
 
         # Materials, actuators, scalars.
@@ -372,10 +386,19 @@ class MPMSolver:
         self._upload_constants(origin_gravity, sdf, normal, friction, fibre, stress)
         self.set_materials(m.materials)
 
+    def accepts(self, table: MPMMaterialTable) -> bool:
+        """Whether `set_materials(table)` can run on these kernels: the same material kinds, and
+        viscosity only if the kernels were built with the viscous stress."""
+        same_kinds = np.array_equal(np.asarray(table.kind), self.model.materials.kind)
+        return same_kinds and (self.viscous_terms or not _has_viscosity(table))
+
     def set_materials(self, table: MPMMaterialTable) -> None:
-        """Replace material constants (same count and kinds); used for parameter overrides at reset."""
-        if not np.array_equal(np.asarray(table.kind), self.model.materials.kind):
-            raise ValueError("material kinds are compiled into the solver's kernels; build a new solver to change them")
+        """Replace material constants; used for parameter overrides at reset (see `accepts`)."""
+        if not self.accepts(table):
+            raise ValueError(
+                "material kinds, and whether any material is viscous, are compiled into the solver's kernels; "
+                "build a new solver for this material table"
+            )
         self.materials = table
         columns = (
             table.mu_pa,
@@ -406,7 +429,7 @@ class MPMSolver:
         self._load_particles(np.ascontiguousarray(x, np.float32), np.ascontiguousarray(v, np.float32), ids)
         if C is not None:
             self._load_deformation(*(np.ascontiguousarray(a, np.float32) for a in (C, F, q)))
-        self._sort_and_box()
+        self._sort()
 
     def set_actuation(self, muscle_levels: np.ndarray, body_accel_m_s2: np.ndarray) -> None:
         """Muscle activations in [-1, 1] per actuator and an extra acceleration per body."""
@@ -438,7 +461,7 @@ class MPMSolver:
         n_sub = self.substeps_for_frame(frame_dt, extra_speed_m_s)
         dt = frame_dt / n_sub
         if self.private:
-            self._sort_and_box()
+            self._sort()
         self.frame_vmax[None] = 0.0
         self._run(dt, n_sub)
         return self._stats(n_sub, dt)
@@ -446,7 +469,7 @@ class MPMSolver:
     def run_substeps(self, dt: float, count: int) -> None:
         """Run `count` substeps of a fixed dt (benchmarks and tests; no CFL adaptation)."""
         if self.private:
-            self._sort_and_box()
+            self._sort()
         self._run(dt, count)
 
     def positions(self) -> np.ndarray:
@@ -467,8 +490,8 @@ class MPMSolver:
         return {
             "x": self.x.to_numpy()[order],
             "v": self.v.to_numpy()[order],
-            "C": self.C.to_numpy()[order],
-            "F": self.F.to_numpy()[order],
+            "C": np.swapaxes(self.Ct.to_numpy()[order][:, :, :3], 1, 2),
+            "F": np.swapaxes(self.FT.to_numpy()[order][:, :, :3], 1, 2),
             "q": self.q.to_numpy()[order],
         }
 
@@ -477,20 +500,14 @@ class MPMSolver:
         self._load(state["x"], state["v"], state["C"], state["F"], state["q"])
 
     def _run(self, dt: float, count: int) -> None:
-        """`count` substeps: P2G once, then (grid update, fused G2P + next P2G) per substep.
+        """`count` substeps of (P2G, grid update, G2P), three kernels each.
 
-        The last scatter of the run prepares a substep that never comes; the next run starts
-        from a fresh P2G because sorting reassigns particles to scatter grids.
+        The chunk boxes P2G clears and scatters into come from the last sort or G2P.
         """
-        self._p2g(dt)
         for _ in range(count):
+            self._p2g(dt)
             self._grid_update(dt)
-            self._g2p_p2g(dt)
-            self._union_box()
-
-    def _sort_and_box(self) -> None:
-        self._sort()
-        self._union_box()
+            self._g2p(dt)
 
     def _stats(self, n_sub: int, dt: float) -> FrameStats:
         self._diagnostics()
@@ -569,8 +586,8 @@ class MPMSolver:
             self.mat[p] = ids[p, 0]
             self.body[p] = ids[p, 1]
             self.act[p] = ids[p, 2]
-            self.C[p] = ti.Matrix.zero(ti.f32, 3, 3)
-            self.F[p] = ti.Matrix.identity(ti.f32, 3)
+            self.Ct[p] = ti.Matrix.zero(ti.f32, 3, 4)
+            self.FT[p] = _pad(ti.Matrix.identity(ti.f32, 3), 0.0)
             self.q[p] = ti.Vector([1.0, 0.0, 0.0, 0.0])
             self.pid[p] = p
             self.slot[p] = p
@@ -585,8 +602,11 @@ class MPMSolver:
         """Canonical-order C, F and rotation q (restoring a checkpoint; slots are still canonical)."""
         for p in self.x:
             for i, j in ti.static(ti.ndrange(3, 3)):
-                self.C[p][i, j] = C[p, i, j]
-                self.F[p][i, j] = F[p, i, j]
+                self.Ct[p][j, i] = C[p, i, j]
+                self.FT[p][j, i] = F[p, i, j]
+            for d in ti.static(range(3)):
+                self.Ct[p][d, 3] = 0.0
+                self.FT[p][d, 3] = 0.0
             for c in ti.static(range(4)):
                 self.q[p][c] = q[p, c]
 
@@ -647,7 +667,7 @@ class MPMSolver:
         """Move every per-particle field to its sorted slot (`dest`), then update `slot`."""
         for src, tmp in ti.static(
             (
-                (self.x, self.tmp_v3), (self.v, self.tmp_v3), (self.C, self.tmp_m3), (self.F, self.tmp_m3),
+                (self.x, self.tmp_v3), (self.v, self.tmp_v3), (self.Ct, self.tmp_m34), (self.FT, self.tmp_m34),
                 (self.q, self.tmp_v4), (self.mat, self.tmp_i), (self.body, self.tmp_i), (self.act, self.tmp_i),
                 (self.pid, self.tmp_i),
             )
@@ -681,8 +701,9 @@ class MPMSolver:
             self.chunk_lo[t] = lo
             self.chunk_hi[t] = hi
 
-    @ti.kernel
+    @ti.func
     def _union_box(self):
+        """Active node box: the union of the chunks' stencil boxes (serial; a few chunks)."""
         for _ in range(1):
             lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
             hi = ti.Vector([-1, -1, -1])
@@ -712,34 +733,51 @@ class MPMSolver:
         return result
 
     @ti.func
-    def _kirchhoff(self, p, C, F, q, scale):
-        """scale * Kirchhoff stress of particle p for velocity gradient C, deformation F, rotation
-        R(q / |q|); `scale` is folded into the scalar coefficients (no extra matrix multiply)."""
+    def _stress_columns(self, p, Ct, FT, q, scale):
+        """Columns of scale * Kirchhoff stress of particle p, as the lane-padded rows of tau^T.
+
+        Inputs in the solver's storage: `Ct` and `FT` hold the columns of C and F as rows (see
+        `_gather`), q the stored unit quaternion of the rotation R. Every term is built from 4-lane
+        rows whose fourth lane is a runtime zero (see `_scatter`); `scale` is folded into the
+        scalar coefficients.
+        """
         m = self.mat[p]
+        F = _block(FT).transpose()
         J = F.determinant()
+        z = self.lane_zero[None]
         eye = ti.Matrix.identity(ti.f32, 3)
-        tau = ti.Matrix.zero(ti.f32, 3, 3)
-        eta = self.m_eta[m]
-        zeta = self.m_zeta[m]
-        if eta != 0.0 or zeta != 0.0:  # skipped for inviscid materials (it would add exact zeros)
-            D = 0.5 * (C + C.transpose())
-            trD = D.trace()
-            tau = (scale * J) * (2.0 * eta * (D - trD / 3.0 * eye) + zeta * trD * eye)
+        tau_t = ti.Matrix.zero(ti.f32, 3, 4)
+        if ti.static(self.viscous_terms):
+            eta = self.m_eta[m]
+            zeta = self.m_zeta[m]
+            if eta != 0.0 or zeta != 0.0:  # skipped for inviscid materials (it would add exact zeros)
+                Cb = _block(Ct)
+                D = 0.5 * (Cb + Cb.transpose())  # sym(C) = sym(C^T)
+                trD = D.trace()
+                tau_t = _pad((scale * J) * (2.0 * eta * (D - trD / 3.0 * eye) + zeta * trD * eye), z)  # symmetric
+        volumetric = 0.0
         if self._is_kind(m, KIND_VISCOUS):
-            bulk = self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0
-            tau += (scale * bulk * (J - 1.0) * J) * eye
+            volumetric = (self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0) * (J - 1.0) * J
         else:
-            # R = Rs / n2 with Rs = |q|^2 R(q): 2 mu (F - R) F^T = (2 mu / n2) (n2 F - Rs) F^T, the
-            # division off the critical path (q need not be normalised).
-            n2 = q.dot(q)
-            Rs = _quat_to_scaled_matrix(q)
-            tau += (scale * 2.0 * self.m_mu[m] / n2) * ((n2 * F - Rs) @ F.transpose())
-            tau += (scale * self.m_lam[m] * (J - 1.0) * J) * eye
-        a = self.act[p]
-        if a >= 0:
-            fibre = F @ self.a_fibre[a]
-            tau += (scale * self.a_level[a] * self.a_stress[a]) * fibre.outer_product(fibre)
-        return tau
+            # 2 mu (F - R) F^T: its column d is 2 mu sum_c (F - R)[:, c] F[d, c], so
+            # tau^T = 2 mu F (F^T - R^T), row c of F^T - R^T being column c of F - R.
+            R = _quat_to_matrix(q)
+            tau_t += (scale * 2.0 * self.m_mu[m]) * (F @ (FT - _pad(R.transpose(), z)))
+            volumetric = self.m_lam[m] * (J - 1.0) * J
+        for d in ti.static(range(3)):
+            tau_t[d, d] += scale * volumetric
+        if ti.static(self.model.n_actuators > 0):
+            a = self.act[p]
+            if a >= 0:  # s (F d)(F d)^T is symmetric: its column e is (F d)_e (F d)
+                d = self.a_fibre[a]
+                fibre = d[0] * ti.Vector([FT[0, 0], FT[0, 1], FT[0, 2], FT[0, 3]])
+                fibre += d[1] * ti.Vector([FT[1, 0], FT[1, 1], FT[1, 2], FT[1, 3]])
+                fibre += d[2] * ti.Vector([FT[2, 0], FT[2, 1], FT[2, 2], FT[2, 3]])
+                s_a = scale * self.a_level[a] * self.a_stress[a]
+                for e in ti.static(range(3)):
+                    for l in ti.static(range(4)):
+                        tau_t[e, l] += (s_a * fibre[e]) * fibre[l]
+        return tau_t
 
     @ti.func
     def _weights(self, xp, base):
@@ -752,21 +790,26 @@ class MPMSolver:
         return fx, [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
 
     @ti.func
-    def _scatter(self, p, t, dt, xp, vp, C, F, q, base):
+    def _scatter(self, p, t, dt, xp, vp, Ct, FT, q, base):
         """P2G of one particle (state passed in) into scatter grid t (atomics on the GPU path).
 
         Node base + (i, j, k) receives w_ijk (P + i A0 + j A1 + k A2) with P = (momentum, mass)
-        and A_d = dx (affine column d, 0), factored axis by axis: two 4-wide operations a node.
+        and A_d = dx (column d of the affine matrix m C + scaled stress, 0), factored axis by
+        axis: two 4-wide operations a node. With the columns of C and of the stress held as
+        4-lane rows, A_d is one row operation. Padding lanes are runtime zeros (`lane_zero`, or
+        loaded from padded storage), never literal ones the compiler could fold away: all four
+        lanes then compute alike and compile to one SIMD instruction per row.
         """
         fx, w = self._weights(xp, base)
         m = self.m_rho[self.mat[p]] * self.p_vol
         inv_dx = 1.0 / self.dx
-        affine = self._kirchhoff(p, C, F, q, -dt * self.p_vol * 4.0 * inv_dx * inv_dx) + m * C
-        mom = m * (vp + dt * self.body_accel[self.body[p]]) - affine @ (fx * self.dx)
-        P = ti.Vector([mom[0], mom[1], mom[2], m])
-        A0 = ti.Vector([affine[0, 0], affine[1, 0], affine[2, 0], 0.0]) * self.dx
-        A1 = ti.Vector([affine[0, 1], affine[1, 1], affine[2, 1], 0.0]) * self.dx
-        A2 = ti.Vector([affine[0, 2], affine[1, 2], affine[2, 2], 0.0]) * self.dx
+        A = self.dx * (m * Ct + self._stress_columns(p, Ct, FT, q, -dt * self.p_vol * 4.0 * inv_dx * inv_dx))
+        A0 = ti.Vector([A[0, 0], A[0, 1], A[0, 2], A[0, 3]])
+        A1 = ti.Vector([A[1, 0], A[1, 1], A[1, 2], A[1, 3]])
+        A2 = ti.Vector([A[2, 0], A[2, 1], A[2, 2], A[2, 3]])
+        v4 = vp + dt * self.body_accel[self.body[p]]
+        P = m * ti.Vector([v4[0], v4[1], v4[2], 1.0]) - (fx[0] * A0 + fx[1] * A1 + fx[2] * A2)
+        b = self._node_index(t, base)
         for i in ti.static(range(3)):
             P_i = w[i][0] * (P + i * A0)
             A1_i = w[i][0] * A1
@@ -776,61 +819,80 @@ class MPMSolver:
                 A2_ij = w[j][1] * A2_i
                 for k in ti.static(range(3)):
                     contribution = w[k][2] * (P_ij + k * A2_ij)
-                    node = base + ti.Vector([i, j, k])
+                    node = b + ti.static((i * self.grid_shape[1] + j) * self.grid_shape[2] + k)
                     if ti.static(self.private):
-                        self.grid_mv[t, node] = self.grid_mv[t, node] + contribution
+                        self.grid_mv[node] = self.grid_mv[node] + contribution
                     else:
-                        self.grid_mv[0, node] += contribution
+                        self.grid_mv[node] += contribution
 
     @ti.func
-    def _clear_scatter_grid(self, t, margin):
-        """Zero scatter grid t over its chunk's stencil box grown by `margin` nodes (clamped)."""
-        nx, ny, nz = ti.static(self.grid_shape)
-        lo = ti.max(self.chunk_lo[t] - margin, 0)
-        hi = ti.min(self.chunk_hi[t] + 3 + margin, ti.Vector([nx, ny, nz]))
-        size = ti.max(hi - lo, 0)
-        for flat in range(size[0] * size[1] * size[2]):
-            k = flat % size[2]
-            j = (flat // size[2]) % size[1]
-            i = flat // (size[1] * size[2])
-            self.grid_mv[t, lo + ti.Vector([i, j, k])] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+    def _node_index(self, t, node):
+        """Flat index of `node` in scatter grid t (t = 0 for grid_v), masked to its known range.
+
+        The mask is a no-op on valid indices; it tells the compiler that the index is small and
+        non-negative, so index + constant stencil offset cannot overflow and the 27 stencil
+        addresses become one base register plus constant displacements.
+        """
+        _, ny, nz = ti.static(self.grid_shape)
+        return (t * ti.static(self.n_nodes) + (node[0] * ny + node[1]) * nz + node[2]) & ti.static(self.index_mask)
+
+    @ti.func
+    def _clear_scatter_grid(self, t):
+        """Zero scatter grid t over its chunk's stencil box, the only nodes the grid update reads."""
+        lo = self.chunk_lo[t]
+        size = ti.max(self.chunk_hi[t] + 3 - lo, 0)
+        zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        if ti.static(self.private):  # serial within the chunk's task: plain loops, rows contiguous in k
+            for i in range(size[0]):
+                for j in range(size[1]):
+                    row = self._node_index(t, lo + ti.Vector([i, j, 0]))
+                    for k in range(size[2]):
+                        self.grid_mv[row + k] = zero
+        else:  # top-level parallel loop on the GPU
+            for flat in range(size[0] * size[1] * size[2]):
+                k = flat % size[2]
+                j = (flat // size[2]) % size[1]
+                i = flat // (size[1] * size[2])
+                self.grid_mv[self._node_index(t, lo + ti.Vector([i, j, k]))] = zero
 
     @ti.kernel
     def _p2g(self, dt: ti.f32):
-        """Standalone P2G from the stored state (first substep of a frame, after sorting)."""
+        """P2G from the stored state into each chunk's scatter grid (atomics into one grid on the GPU)."""
         if ti.static(self.private):
             for lane in range(CHUNK_STRIDE * self.n_chunks):
                 if lane % CHUNK_STRIDE != 0:
                     continue
                 t = lane // CHUNK_STRIDE
-                self._clear_scatter_grid(t, 0)
+                self._clear_scatter_grid(t)
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
                     inside, base = self._cell_of(self.x[p])
                     if inside:
-                        self._scatter(p, t, dt, self.x[p], self.v[p], self.C[p], self.F[p], self.q[p], base)
+                        self._scatter(p, t, dt, self.x[p], self.v[p], self.Ct[p], self.FT[p], self.q[p], base)
         else:
-            self._clear_scatter_grid(0, 0)
+            self._clear_scatter_grid(0)
             for p in range(self.n):
                 inside, base = self._cell_of(self.x[p])
                 if inside:
-                    self._scatter(p, 0, dt, self.x[p], self.v[p], self.C[p], self.F[p], self.q[p], base)
+                    self._scatter(p, 0, dt, self.x[p], self.v[p], self.Ct[p], self.FT[p], self.q[p], base)
 
     @ti.kernel
     def _grid_update(self, dt: ti.f32):
+        """Merge the chunks' scatter grids over the active box, then velocity, gravity, contact."""
+        self._union_box()
         n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
         for flat in range(n_box):
             node = self._box_node(flat)
             acc = ti.Vector([0.0, 0.0, 0.0, 0.0])
             for t in ti.static(range(max(self.n_chunks, 1))):  # only chunks whose stencils reach the node
                 if all(node >= self.chunk_lo[t]) and all(node <= self.chunk_hi[t] + 2):
-                    acc += self.grid_mv[t, node]
+                    acc += self.grid_mv[self._node_index(t, node)]
             vel = ti.Vector([0.0, 0.0, 0.0])
             if acc[3] > 0.0:
                 vel = ti.Vector([acc[0], acc[1], acc[2]]) / acc[3] + dt * self.gravity[None]
                 if self.col_sdf[node] < 0.0:
                     vel = _collide(vel, self.col_n[node], self.col_mu[node])
-            self.grid_v[node] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
+            self.grid_v[self._node_index(0, node)] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
 
     @ti.func
     def _inside_elastic_range(self, F, m):
@@ -856,17 +918,16 @@ class MPMSolver:
 
     @ti.func
     def _gather(self, p, dt):
-        """G2P for one particle: stores and returns its new (x, v, C, F, q); the returned q is not normalised."""
+        """G2P and update of one particle: stores its new (x, v, C, F, q) and returns (x, v)."""
         xp = self.x[p]
         vp = self.v[p]
-        C = self.C[p]
-        F = self.F[p]
         q = self.q[p]
         inside, base = self._cell_of(xp)
         if inside:
             # v_p = sum w_ijk v_ijk and the first moments s_d = sum w_ijk v_ijk o_d of the stencil
             # offsets o = (i, j, k), summed along k, then j, then i (4-wide: grid_v is (v, 0)).
             fx, w = self._weights(xp, base)
+            b = self._node_index(0, base)
             zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
             v4, s0, s1, s2 = zero, zero, zero, zero
             for i in ti.static(range(3)):
@@ -874,7 +935,7 @@ class MPMSolver:
                 for j in ti.static(range(3)):
                     v_ij, s2_ij = zero, zero
                     for k in ti.static(range(3)):
-                        g = self.grid_v[base + ti.Vector([i, j, k])]
+                        g = self.grid_v[b + ti.static((i * self.grid_shape[1] + j) * self.grid_shape[2] + k)]
                         v_ij += w[k][2] * g
                         if ti.static(k > 0):
                             s2_ij += (k * w[k][2]) * g
@@ -888,26 +949,33 @@ class MPMSolver:
                 s1 += w[i][0] * s1_i
                 s2 += w[i][0] * s2_i
             vp = ti.Vector([v4[0], v4[1], v4[2]])
-            inv_dx = 1.0 / self.dx
-            S = ti.Matrix([[s0[0], s1[0], s2[0]], [s0[1], s1[1], s2[1]], [s0[2], s1[2], s2[2]]])
-            C = 4.0 * inv_dx * (S - vp.outer_product(fx))
+            # C = (4 / dx^2) sum w v (x_i - x_p)^T = (4 / dx) (S - v fx^T), S's columns the moments
+            # s_d. C and F are stored transposed (their columns as rows) with a fourth lane
+            # (zero, carried by grid_v's zero lane): C's columns are then the 4-wide moment sums
+            # s_d - fx_d v, F's update column b <- column b + dt sum_c F[c, b] (column c of C) is
+            # three row operations, and the compiler vectorises along lanes instead of shuffling.
+            c = 4.0 / self.dx
+            Ct = ti.Matrix.rows([c * (s0 - fx[0] * v4), c * (s1 - fx[1] * v4), c * (s2 - fx[2] * v4)])
             xp = xp + dt * vp
-            F = (ti.Matrix.identity(ti.f32, 3) + dt * C) @ F
+            FT = self.FT[p]
+            FT = FT + dt * (_block(FT) @ Ct)  # F <- (I + dt C) F
             m = self.mat[p]
             viscous = self._is_kind(m, KIND_VISCOUS)
             if viscous:
-                J = ti.max(F.determinant(), 1e-6)
-                F = ti.Matrix.identity(ti.f32, 3) * ti.pow(J, 1.0 / 3.0)
-            elif self._is_kind(m, KIND_CHUNKY) and not self._inside_elastic_range(F, m):
-                U, sig, V = ti.svd(F)
-                for d in ti.static(range(3)):
-                    sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
-                F = U @ sig @ V.transpose()
+                J = ti.max(_block(FT).determinant(), 1e-6)
+                FT = _pad(ti.Matrix.identity(ti.f32, 3) * ti.pow(J, 1.0 / 3.0), 0.0)
+            elif self._is_kind(m, KIND_CHUNKY):
+                F = _block(FT).transpose()
+                if not self._inside_elastic_range(F, m):
+                    U, sig, V = ti.svd(F)
+                    for d in ti.static(range(3)):
+                        sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
+                    FT = _pad((U @ sig @ V.transpose()).transpose(), 0.0)
             if not viscous:
-                q = _update_rotation(F, q)  # unnormalised: the stress below uses it as is
+                q = _update_rotation(FT, q)
                 self.q[p] = q * ti.rsqrt(q.dot(q))
-            self.C[p] = C
-            self.F[p] = F
+            self.Ct[p] = Ct
+            self.FT[p] = FT
         else:  # ballistic outside the grid (open boundary)
             vp = vp + dt * (self.gravity[None] + self.body_accel[self.body[p]])
             xp = xp + dt * vp
@@ -919,34 +987,28 @@ class MPMSolver:
                     vp = _collide(vp, normal, plane[2])
         self.x[p] = xp
         self.v[p] = vp
-        return xp, vp, C, F, q
+        return xp, vp
 
     @ti.kernel
-    def _g2p_p2g(self, dt: ti.f32):
-        """G2P of this substep fused with P2G of the next one (one pass over the particles).
-
-        Each chunk's scatter grid is cleared over its previous stencil box grown by one node: with
-        the CFL number below 1 no particle's stencil moves further (a realised CFL above 1 is
-        reported as divergence), and the grid update reads each chunk only inside its new box.
-        """
+    def _g2p(self, dt: ti.f32):
+        """G2P and particle update; records each chunk's new stencil box (what the next P2G clears
+        and fills) and the frame's max speed."""
         if ti.static(self.private):
             for lane in range(CHUNK_STRIDE * self.n_chunks):
                 if lane % CHUNK_STRIDE != 0:
                     continue
                 t = lane // CHUNK_STRIDE
-                self._clear_scatter_grid(t, 1)
                 lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
                 hi = ti.Vector([-1, -1, -1])
                 vmax2 = 0.0  # max |v|^2 (sqrt is monotonic: one square root a chunk)
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
-                    xp, vp, C, F, q = self._gather(p, dt)
+                    xp, vp = self._gather(p, dt)
                     vmax2 = ti.max(vmax2, vp.dot(vp))
                     inside, base = self._cell_of(xp)
                     if inside:
                         lo = ti.min(lo, base)
                         hi = ti.max(hi, base)
-                        self._scatter(p, t, dt, xp, vp, C, F, q, base)
                 self.chunk_lo[t] = lo
                 self.chunk_hi[t] = hi
                 self.chunk_vmax[t] = ti.sqrt(vmax2)
@@ -954,17 +1016,15 @@ class MPMSolver:
                 for t in range(self.n_chunks):
                     self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
         else:
-            self._clear_scatter_grid(0, 1)
             self.chunk_lo[0] = ti.Vector([1 << 30, 1 << 30, 1 << 30])
             self.chunk_hi[0] = ti.Vector([-1, -1, -1])
             for p in range(self.n):
-                xp, vp, C, F, q = self._gather(p, dt)
+                xp, vp = self._gather(p, dt)
                 ti.atomic_max(self.frame_vmax[None], vp.norm())
                 inside, base = self._cell_of(xp)
                 if inside:
                     ti.atomic_min(self.chunk_lo[0], base)
                     ti.atomic_max(self.chunk_hi[0], base)
-                    self._scatter(p, 0, dt, xp, vp, C, F, q, base)
 
     @ti.kernel
     def _reduce_vmax(self):
@@ -1004,7 +1064,7 @@ class MPMSolver:
             for p in range(start, end):
                 m = ti.cast(self.m_rho[self.mat[p]] * self.p_vol, ti.f64)
                 v = self.v[p]
-                J = self.F[p].determinant()
+                J = _block(self.FT[p]).determinant()
                 finite = True
                 for d in ti.static(range(3)):
                     finite = finite and not ti.math.isnan(self.x[p][d]) and not ti.math.isinf(self.x[p][d])
