@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from physgaia_env.quality import PRESETS
+from physgaia_env.solvers import mpm_scene
 from physgaia_env.world import World
 
 from conftest import block_scene
@@ -148,3 +149,27 @@ def test_substeps_follow_the_cfl_rule():
         counts[name] = stats.substeps
     # wave speed ~ sqrt(E): 100x stiffer -> about 10x the substeps
     assert 7 <= counts["stiff"] / counts["soft"] <= 11
+
+
+def test_an_override_that_adds_viscosity_rebuilds_the_kernels_and_damps():
+    """Kelvin-Voigt stress is compiled only into solvers whose materials are viscous; a reset
+    that adds viscosity to an inviscid scene gets a solver that has it (and damps the bounce)."""
+    scene = block_scene(youngs_modulus_pa=2e4, centre=(0.0, 0.15, 0.0), velocity=(0.0, -1.0, 0.0))
+    world = World(scene, DRAFT)
+    assert not world.solver.viscous_terms
+
+    def mean_kinetic_energy_after_impact() -> float:  # frames 6-11: the block rings on the floor
+        energies = []
+        for _ in range(12):
+            world.advance(NO_ACTION)
+            energies.append(world.last_stats.kinetic_energy_j)
+        return float(np.mean(energies[6:]))
+
+    world.reset(scene, seed=0)
+    inviscid = mean_kinetic_energy_after_impact()
+    viscous_scene = scene.with_parameters({"block": {"shear_viscosity_pa_s": 50.0}})
+    with pytest.raises(ValueError, match="compiled into the solver's kernels"):
+        world.solver.set_materials(mpm_scene.material_table(viscous_scene)[1])
+    world.reset(viscous_scene, seed=0)
+    assert world.solver.viscous_terms
+    assert mean_kinetic_energy_after_impact() < 0.5 * inviscid
