@@ -173,3 +173,53 @@ def test_an_override_that_adds_viscosity_rebuilds_the_kernels_and_damps():
     world.reset(viscous_scene, seed=0)
     assert world.solver.viscous_terms
     assert mean_kinetic_energy_after_impact() < 0.5 * inviscid
+
+
+def polar_rotation(F: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(F)
+    return U @ Vt
+
+
+def test_the_rotation_step_converges_to_the_polar_rotation_from_any_start():
+    """The per-substep rotation tracker, iterated on a fixed F, reaches polar(F) (the rotation the
+    fixed-corotated stress needs) from a rest start and from a start rotated half a turn away."""
+    import taichi as ti
+
+    from physgaia_env.solvers.mpm import _quat_to_scaled_matrix, _rotation_step
+
+    rng = np.random.default_rng(3)
+    n = 256
+    axis = rng.standard_normal((n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(0.0, 3.0, n)
+    K = np.zeros((n, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    K -= np.transpose(K, (0, 2, 1))
+    R = np.eye(3) + np.sin(angle)[:, None, None] * K + (1 - np.cos(angle))[:, None, None] * (K @ K)
+    A = rng.uniform(-0.2, 0.2, (n, 3, 3))
+    F = R @ (np.eye(3) + 0.5 * (A + np.transpose(A, (0, 2, 1))))  # rotation times a +-20 % stretch
+    FT = ti.Matrix.field(3, 4, ti.f32, n)
+    padded = np.zeros((n, 3, 4), np.float32)
+    padded[:, :, :3] = np.transpose(F, (0, 2, 1))
+    FT.from_numpy(padded)
+    q = ti.Vector.field(4, ti.f32, n)
+    out = ti.Matrix.field(3, 3, ti.f32, n)
+
+    @ti.kernel
+    def step():
+        for p in range(n):
+            q[p] = _rotation_step(FT[p], q[p])
+
+    @ti.kernel
+    def rotations():
+        for p in range(n):
+            out[p] = _quat_to_scaled_matrix(q[p]) / q[p].dot(q[p])
+
+    for start in (np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.6, 0.0, 0.8])):
+        q.from_numpy(np.tile(start, (n, 1)).astype(np.float32))
+        for _ in range(30):
+            step()
+        rotations()
+        np.testing.assert_allclose(out.to_numpy(), polar_rotation(F), atol=2e-4)
+        # q is kept near unit length without a square root: it must end there
+        np.testing.assert_allclose(np.linalg.norm(q.to_numpy(), axis=1), 1.0, atol=1e-4)

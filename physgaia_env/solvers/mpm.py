@@ -19,8 +19,9 @@ Kirchhoff stress tau = P F^T, with mu = E / (2 (1 + nu)), lambda from nu capped 
 D = sym(C) the strain rate and J = det F:
 - elastic (fixed corotated, Stomakhin et al. 2012) + Kelvin-Voigt viscosity:
   tau = 2 mu (F - R) F^T + lambda (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I),
-  R the rotation of F's polar decomposition, tracked per particle with the warm-started
-  iteration of Mueller et al. 2016 (one step a substep; no SVD on the hot path).
+  R the rotation of F's polar decomposition, tracked per particle as a unit quaternion with one
+  warm-started power-iteration step a substep on Davenport's matrix (no SVD on the hot path;
+  see `_rotation_step`).
 - viscous (honey): tau = K (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I), K = lambda + 2 mu / 3;
   F is reset to J^(1/3) I after each step (no shear memory: the material flows).
 - chunky (pancakes): elastic law on the elastic part of F; after each step F's singular values
@@ -183,19 +184,6 @@ class FrameStats:
 
 
 @ti.func
-def _quat_to_matrix(q):
-    """Rotation matrix of the unit quaternion q = (w, x, y, z)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ti.Matrix(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-@ti.func
 def _collide(vel, n, mu):
     """Velocity after contact with a static surface of outward normal n and Coulomb coefficient mu.
 
@@ -226,39 +214,58 @@ def _pad(M, lane):
 
 
 @ti.func
-def _update_rotation(At, q):
-    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A (given as
-    `At`, whose rows are A's columns: the solver's F^T storage).
-
-    With R = R(q) (q a unit quaternion), omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the
-    rotation that reduces the misfit; for the small per-substep increments the quaternion update
-    q <- normalize(q + (0, omega / 2) q) is the exponential map to first order. The fixed point
-    (omega = 0, R = polar rotation of A) does not depend on that approximation, and warm starting
-    keeps one step per substep accurate.
-
-    Returns the *unnormalised* update s (q + (0, omega / 2) q) with s = |sum_c R_c . A_c| + 1e-9:
-    multiplying by s removes the division from the step, and normalising removes s again, so the
-    rotation is the same up to float rounding. Callers store it normalised; the stress reads
-    the stored unit quaternion.
-    """
-    R = _quat_to_matrix(q)
-    omega = ti.Vector([0.0, 0.0, 0.0])
-    dot = 0.0
-    for c in ti.static(range(3)):
-        rc = ti.Vector([R[0, c], R[1, c], R[2, c]])
-        ac = ti.Vector([At[c, 0], At[c, 1], At[c, 2]])
-        omega += rc.cross(ac)
-        dot += rc.dot(ac)
-    s = ti.abs(dot) + 1e-9
-    h = 0.5 * omega
-    return ti.Vector(
+def _quat_to_scaled_matrix(q):
+    """|q|^2 R(q / |q|) for any non-zero quaternion q = (w, x, y, z): no division."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    return ti.Matrix(
         [
-            s * q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
-            s * q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
-            s * q[2] - h[0] * q[3] + h[1] * q[0] + h[2] * q[1],
-            s * q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
+            [ww + xx - yy - zz, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), ww - xx + yy - zz, 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), ww - xx - yy + zz],
         ]
     )
+
+
+@ti.func
+def _rotation_step(At, q):
+    """One warm-started step towards the rotation of A's polar decomposition, as a unit quaternion.
+
+    `At` holds A's columns as rows (the solver's F^T storage). The polar rotation R maximises
+    tr(R^T A) over rotations, and tr(R(q)^T A) = q^T K q with Davenport's symmetric 4 x 4 matrix K
+    (the quaternion method for Wahba's / the orthogonal Procrustes problem), so R's quaternion is
+    K's top eigenvector. K's eigenvalues are s1 + s2 + s3 and s_i - s_j - s_k for A's singular
+    values s (det A > 0), so every other eigenvalue is below the top one in magnitude and the
+    shifted power iteration q <- (K + c I) q / |.| converges; c = |A|_F^2 / 3 (rotation
+    invariant, 1 at rest) puts the others near zero for moderate strain, where one step cuts the
+    error by a factor of order the strain. Warm-started from the last substep's q, one step a
+    substep tracks R.
+
+    q need not be a unit quaternion (the stress uses |q|^2 R(q / |q|), see `_quat_to_scaled_matrix`),
+    so instead of a square root and a division on the critical path the norm is kept near 1
+    cheaply: with n2 = |q|^2 and the Rayleigh quotient mu = q . (K + c I) q (about lambda n2 for
+    q near the eigenvector, q_new about lambda q), q_new (1 + n2) / (2 mu) has norm about
+    (1 + n2) / (2 |q|) >= 1, which converges to 1 quadratically. mu is bounded below by
+    c n2 / 2 (c > 0), which bounds a step's change of |q| when q is far off.
+    """
+    F00, F01, F02 = At[0, 0], At[1, 0], At[2, 0]  # F[a, b] = At[b, a]
+    F10, F11, F12 = At[0, 1], At[1, 1], At[2, 1]
+    F20, F21, F22 = At[0, 2], At[1, 2], At[2, 2]
+    c = (F00 * F00 + F01 * F01 + F02 * F02 + F10 * F10 + F11 * F11 + F12 * F12 + F20 * F20 + F21 * F21 + F22 * F22) / 3.0
+    k_wx, k_wy, k_wz = F21 - F12, F02 - F20, F10 - F01
+    k_xy, k_xz, k_yz = F01 + F10, F02 + F20, F12 + F21
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    q_new = ti.Vector(
+        [
+            (F00 + F11 + F22 + c) * w + k_wx * x + k_wy * y + k_wz * z,
+            k_wx * w + (F00 - F11 - F22 + c) * x + k_xy * y + k_xz * z,
+            k_wy * w + k_xy * x + (F11 - F00 - F22 + c) * y + k_yz * z,
+            k_wz * w + k_xz * x + k_yz * y + (F22 - F00 - F11 + c) * z,
+        ]
+    )
+    n2 = q.dot(q)
+    mu = ti.max(q.dot(q_new), 0.5 * c * n2)
+    return q_new * ((1.0 + n2) / (2.0 * mu))
 
 
 def _has_viscosity(table: MPMMaterialTable) -> bool:
@@ -737,9 +744,9 @@ class MPMSolver:
         """Columns of scale * Kirchhoff stress of particle p, as the lane-padded rows of tau^T.
 
         Inputs in the solver's storage: `Ct` and `FT` hold the columns of C and F as rows (see
-        `_gather`), q the stored unit quaternion of the rotation R. Every term is built from 4-lane
-        rows whose fourth lane is a runtime zero (see `_scatter`); `scale` is folded into the
-        scalar coefficients.
+        `_gather`), q the stored (not necessarily unit) quaternion of the rotation R. Every term is
+        built from 4-lane rows whose fourth lane is a runtime zero (see `_scatter`); `scale` is
+        folded into the scalar coefficients.
         """
         m = self.mat[p]
         F = _block(FT).transpose()
@@ -760,9 +767,12 @@ class MPMSolver:
             volumetric = (self.m_lam[m] + 2.0 * self.m_mu[m] / 3.0) * (J - 1.0) * J
         else:
             # 2 mu (F - R) F^T: its column d is 2 mu sum_c (F - R)[:, c] F[d, c], so
-            # tau^T = 2 mu F (F^T - R^T), row c of F^T - R^T being column c of F - R.
-            R = _quat_to_matrix(q)
-            tau_t += (scale * 2.0 * self.m_mu[m]) * (F @ (FT - _pad(R.transpose(), z)))
+            # tau^T = 2 mu F (F^T - R^T), row c of F^T - R^T being column c of F - R. With
+            # Rs = |q|^2 R and n2 = |q|^2 that is (2 mu / n2) F (n2 F^T - Rs^T): the division
+            # goes into a scalar, off the critical path.
+            n2 = q.dot(q)
+            Rs = _quat_to_scaled_matrix(q)
+            tau_t += (scale * 2.0 * self.m_mu[m] / n2) * (F @ (n2 * FT - _pad(Rs.transpose(), z)))
             volumetric = self.m_lam[m] * (J - 1.0) * J
         for d in ti.static(range(3)):
             tau_t[d, d] += scale * volumetric
@@ -972,8 +982,7 @@ class MPMSolver:
                         sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
                     FT = _pad((U @ sig @ V.transpose()).transpose(), 0.0)
             if not viscous:
-                q = _update_rotation(FT, q)
-                self.q[p] = q * ti.rsqrt(q.dot(q))
+                self.q[p] = _rotation_step(FT, q)
             self.Ct[p] = Ct
             self.FT[p] = FT
         else:  # ballistic outside the grid (open boundary)
