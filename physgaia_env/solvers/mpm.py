@@ -19,9 +19,8 @@ Kirchhoff stress tau = P F^T, with mu = E / (2 (1 + nu)), lambda from nu capped 
 D = sym(C) the strain rate and J = det F:
 - elastic (fixed corotated, Stomakhin et al. 2012) + Kelvin-Voigt viscosity:
   tau = 2 mu (F - R) F^T + lambda (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I),
-  R the rotation of F's polar decomposition, tracked per particle as a unit quaternion with one
-  warm-started power-iteration step a substep on Davenport's matrix (no SVD on the hot path;
-  see `_rotation_step`).
+  R the rotation of F's polar decomposition, tracked per particle with the warm-started
+  iteration of Mueller et al. 2016 (one step a substep; no SVD on the hot path).
 - viscous (honey): tau = K (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I), K = lambda + 2 mu / 3;
   F is reset to J^(1/3) I after each step (no shear memory: the material flows).
 - chunky (pancakes): elastic law on the elastic part of F; after each step F's singular values
@@ -229,43 +228,44 @@ def _quat_to_scaled_matrix(q):
 
 @ti.func
 def _rotation_step(At, q):
-    """One warm-started step towards the rotation of A's polar decomposition, as a unit quaternion.
+    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A (given as
+    `At`, whose rows are A's columns: the solver's F^T storage).
 
-    `At` holds A's columns as rows (the solver's F^T storage). The polar rotation R maximises
-    tr(R^T A) over rotations, and tr(R(q)^T A) = q^T K q with Davenport's symmetric 4 x 4 matrix K
-    (the quaternion method for Wahba's / the orthogonal Procrustes problem), so R's quaternion is
-    K's top eigenvector. K's eigenvalues are s1 + s2 + s3 and s_i - s_j - s_k for A's singular
-    values s (det A > 0), so every other eigenvalue is below the top one in magnitude and the
-    shifted power iteration q <- (K + c I) q / |.| converges; c = |A|_F^2 / 3 (rotation
-    invariant, 1 at rest) puts the others near zero for moderate strain, where one step cuts the
-    error by a factor of order the strain. Warm-started from the last substep's q, one step a
-    substep tracks R.
+    With R = R(q / |q|), omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the rotation that
+    reduces the misfit; for the small per-substep increments the quaternion update
+    q <- q + (0, omega / 2) q is the exponential map to first order. The fixed point (omega = 0,
+    R = polar rotation of A) does not depend on that approximation, and warm starting keeps one
+    step per substep accurate. Tracking the nearest fixed point keeps R continuous in time; a
+    method that jumps to the global optimum (power iteration on Davenport's quaternion matrix
+    was tried) flips R when strongly compressed particles' singular values cross, and the
+    stress jump kept colliding jellies from coming to rest.
 
     q need not be a unit quaternion (the stress uses |q|^2 R(q / |q|), see `_quat_to_scaled_matrix`),
-    so instead of a square root and a division on the critical path the norm is kept near 1
-    cheaply: with n2 = |q|^2 and the Rayleigh quotient mu = q . (K + c I) q (about lambda n2 for
-    q near the eigenvector, q_new about lambda q), q_new (1 + n2) / (2 mu) has norm about
-    (1 + n2) / (2 |q|) >= 1, which converges to 1 quadratically. mu is bounded below by
-    c n2 / 2 (c > 0), which bounds a step's change of |q| when q is far off.
+    so the norm is kept near 1 without a square root on the critical path: with n2 = |q|^2 the
+    step is scaled by (1 + n2) / (2 n2), which maps a norm n to about (1 + n^2) / (2 n) >= 1:
+    back to 1 quadratically (the step itself lengthens q only to second order in the small
+    rotation, (0, h) q being orthogonal to q). Sums use Rs = n2 R, so the one division is last.
     """
-    F00, F01, F02 = At[0, 0], At[1, 0], At[2, 0]  # F[a, b] = At[b, a]
-    F10, F11, F12 = At[0, 1], At[1, 1], At[2, 1]
-    F20, F21, F22 = At[0, 2], At[1, 2], At[2, 2]
-    c = (F00 * F00 + F01 * F01 + F02 * F02 + F10 * F10 + F11 * F11 + F12 * F12 + F20 * F20 + F21 * F21 + F22 * F22) / 3.0
-    k_wx, k_wy, k_wz = F21 - F12, F02 - F20, F10 - F01
-    k_xy, k_xz, k_yz = F01 + F10, F02 + F20, F12 + F21
-    w, x, y, z = q[0], q[1], q[2], q[3]
+    n2 = q.dot(q)
+    R = _quat_to_scaled_matrix(q)  # n2 R: omega, dot and s below carry the factor n2
+    omega = ti.Vector([0.0, 0.0, 0.0])
+    dot = 0.0
+    for c in ti.static(range(3)):
+        rc = ti.Vector([R[0, c], R[1, c], R[2, c]])
+        ac = ti.Vector([At[c, 0], At[c, 1], At[c, 2]])
+        omega += rc.cross(ac)
+        dot += rc.dot(ac)
+    s = ti.abs(dot) + 1e-9
+    h = 0.5 * omega
     q_new = ti.Vector(
         [
-            (F00 + F11 + F22 + c) * w + k_wx * x + k_wy * y + k_wz * z,
-            k_wx * w + (F00 - F11 - F22 + c) * x + k_xy * y + k_xz * z,
-            k_wy * w + k_xy * x + (F11 - F00 - F22 + c) * y + k_yz * z,
-            k_wz * w + k_xz * x + k_yz * y + (F22 - F00 - F11 + c) * z,
+            s * q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
+            s * q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
+            s * q[2] - h[0] * q[3] + h[1] * q[0] + h[2] * q[1],
+            s * q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
         ]
     )
-    n2 = q.dot(q)
-    mu = ti.max(q.dot(q_new), 0.5 * c * n2)
-    return q_new * ((1.0 + n2) / (2.0 * mu))
+    return q_new * ((1.0 + n2) / (2.0 * s * n2))  # q_new = n2 s (q + (0, omega / (2 s)) q)
 
 
 def _has_viscosity(table: MPMMaterialTable) -> bool:
