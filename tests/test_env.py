@@ -102,7 +102,7 @@ def test_checkpoint_restore_reproduces_the_branch(jelly_env):
 
 
 def test_action_moves_the_pushed_body():
-    env = gym.make("PhysGaia/JellyParty-v0", config_overrides={"n_jellies": 2, "spread_radius_m": 0.3}, **SMALL)
+    env = gym.make("PhysGaia/JellyParty-v0", config_overrides={"n_jellies": 2, "base_radius_m": 0.3}, **SMALL)
     still = rollout(env, seed=4, steps=3)
     env.reset(seed=4)
     for _ in range(3):

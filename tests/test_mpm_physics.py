@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from physgaia_env.quality import PRESETS
+from physgaia_env.scenes import default_config, load_scene
 from physgaia_env.solvers import mpm_scene
 from physgaia_env.world import World
 
@@ -223,3 +224,19 @@ def test_the_rotation_step_converges_to_the_polar_rotation_from_any_start():
         np.testing.assert_allclose(out.to_numpy(), polar_rotation(F), atol=2e-4)
         # q is kept near unit length without a square root: it must end there
         np.testing.assert_allclose(np.linalg.norm(q.to_numpy(), axis=1), 1.0, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_jelly_party_falls_into_a_pile_and_comes_to_rest():
+    """The scene's promise: jellies fall, land on each other and settle as a pile (draft preset)."""
+    scene = load_scene("JellyParty")
+    world = World(scene, DRAFT)
+    world.reset(scene, seed=0)
+    for _ in range(int(scene.duration_s * scene.fps)):
+        world.advance(NO_ACTION)
+    snap = world.snapshot()
+    size = default_config("JellyParty").jelly_size_m
+    heights = np.array([snap.positions_m[snap.body_id == b, 1].mean() for b in range(len(scene.bodies))])
+    assert (heights > 1.2 * size).sum() >= 2, f"jelly centroid heights {np.round(heights, 3)}: no pile"
+    assert world.last_stats.particles_outside_grid == 0
+    assert world.last_stats.kinetic_energy_j < 1e-3 * world.last_stats.mass_kg * 9.81 * size
