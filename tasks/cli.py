@@ -9,13 +9,15 @@
 
 File layouts: `physgaia_env.tasks.prediction_files`. Outputs go to ``--out`` (default: the
 prediction's folder) as ``<name>.json`` and, for forecasts, ``<name>_outliers.png``; ``<name>``
-defaults to the prediction file's stem. Exit codes: 0 scored, 2 invalid arguments or an invalid
-prediction (the message says what is wrong).
+defaults to the prediction file's stem. Exit codes: 0 scored, 1 the simulated ground truth failed
+(`physgaia_env.world.SimulationError`; the message names the scene, the frame and the likely cause),
+2 invalid arguments or an invalid prediction (the message says what is wrong).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from physgaia_env.cli import UsageError, resolve_scene
@@ -62,11 +64,18 @@ def _add_common(parser) -> None:
     parser.add_argument("--name", help="output file stem (default: the prediction file's stem)")
 
 
+def _simulation_failed(error: Exception) -> int:
+    print(f"physgaia evaluate: the simulated ground truth failed: {error}", file=sys.stderr)
+    return 1
+
+
 def _outputs(args) -> tuple[Path, str]:
     return (args.out or args.prediction.parent), (args.name or args.prediction.stem)
 
 
 def forecast_command(args: argparse.Namespace) -> int:
+    from physgaia_env.world import SimulationError
+
     from .forecasting import ForecastTask
     from .prediction_files import read_forecast
     from .protocols import forecast_protocol
@@ -93,6 +102,8 @@ def forecast_command(args: argparse.Namespace) -> int:
         result = task.score(pred["positions"], model=pred["model"] or args.prediction.stem).to_dict()
     except ValueError as error:
         raise UsageError(str(error)) from None
+    except SimulationError as error:
+        return _simulation_failed(error)
     out, name = _outputs(args)
     json_path = save_json(result, out / f"{name}.json")
     plot_path = save_outlier_plot(result, out / f"{name}_outliers.png")
@@ -103,6 +114,8 @@ def forecast_command(args: argparse.Namespace) -> int:
 
 
 def parameters_command(args: argparse.Namespace) -> int:
+    from physgaia_env.world import SimulationError
+
     from .inference import InferenceTask
     from .prediction_files import read_parameters
     from .results import save_json
@@ -121,6 +134,8 @@ def parameters_command(args: argparse.Namespace) -> int:
         result = task.score(pred["params"], model=pred["model"] or args.prediction.stem).to_dict()
     except ValueError as error:
         raise UsageError(str(error)) from None
+    except SimulationError as error:
+        return _simulation_failed(error)
     out, name = _outputs(args)
     json_path = save_json(result, out / f"{name}.json")
     overall = {k: v for k, v in result["metrics"]["overall"].items() if v is not None}

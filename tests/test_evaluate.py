@@ -125,3 +125,17 @@ def test_image_context_gives_training_views_and_cameras_but_no_particles(tmp_pat
     state = ForecastTask.from_episode(path, "state-context/1")
     np.testing.assert_array_equal(state.ground_truth(), task.ground_truth())
     assert state.context().positions_m.shape[0] == 12
+
+
+def test_evaluate_reports_a_failed_reference_simulation_with_exit_code_1(tmp_path, monkeypatch, capsys):
+    from physgaia_env.tasks import ForecastTask
+    from physgaia_env.world import SimulationError
+
+    def diverge(*args, **kwargs):
+        raise SimulationError("BouncingBalls frame 7: particle velocities are not finite (likely cause: ...)")
+
+    write_forecast(tmp_path / "p.npz", np.zeros((48, 4, 3), np.float32), model="m", protocol="state-context/1")
+    monkeypatch.setattr(ForecastTask, "simulate", diverge)
+    assert main(["evaluate", "forecast", str(tmp_path / "p.npz"), "--scene", "BouncingBalls", "--seed", "0"]) == 1
+    assert "simulated ground truth failed: BouncingBalls frame 7" in capsys.readouterr().err
+    assert not (tmp_path / "p.json").exists()
