@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -129,3 +130,21 @@ def test_unwritable_folder_still_gives_the_layout(monkeypatch, tmp_path, make_bl
     blocker.write_text("a file where the folder should be")
     monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE", str(blocker / "layouts"))
     assert len(mpm_scene.particle_layout(make_block_scene(), get_preset("draft")).lattice_m) > 0
+
+
+def test_cache_is_pruned_to_its_size_cap_least_recently_used_first(cache, monkeypatch):
+    megabyte = {"a": np.zeros(2**18, np.float32)}  # 1 MiB of payload per entry
+    for i, key in enumerate(["k0", "k1", "k2"]):
+        layout_cache.store(key, megabyte)
+        os.utime(cache / f"{key}.npz", (1000.0 + i, 1000.0 + i))  # k0 oldest
+    assert layout_cache.load("k0") is not None  # a hit makes k0 the most recently used
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "2.5")
+    layout_cache.store("k3", megabyte)
+    assert [p.stem for p in entries(cache)] == ["k0", "k3"]  # k1, k2 were least recently used
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "0")
+    layout_cache.store("k4", megabyte)
+    assert [p.stem for p in entries(cache)] == ["k4"]  # the entry just written always stays
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "lots")
+    with pytest.raises(ValueError, match="PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number"):
+        layout_cache.store("k5", megabyte)
+    assert [p.stem for p in entries(cache)] == ["k4"]  # nothing written under a bad setting

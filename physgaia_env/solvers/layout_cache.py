@@ -21,6 +21,11 @@ folder) only costs the next process the sampling time.
 The folder is ``PHYSGAIA_LAYOUT_CACHE`` if set, else ``physgaia-layouts`` inside
 ``PHYSGAIA_KERNEL_CACHE`` (next to Taichi's kernel cache) if that is set, else
 ``$XDG_CACHE_HOME/physgaia-env/layouts`` (``~/.cache/physgaia-env/layouts``).
+
+Size: since every code change keys new entries, old ones would pile up (a reference-preset
+collider grid is about 50 MB). After each write the folder is pruned to
+``PHYSGAIA_LAYOUT_CACHE_MAX_MB`` (default 1024) by deleting the least recently used entries
+(a hit refreshes an entry's modification time); the entry just written is kept.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ from ..atomic import write_atomic
 
 #: Bump when the entry format changes.
 FORMAT_VERSION = 1
+#: Default size cap of the cache folder, in megabytes (see `max_bytes`).
+DEFAULT_MAX_MB = 1024
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 
@@ -59,6 +66,20 @@ def cache_dir() -> Path:
         return Path(kernels) / "physgaia-layouts"
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "physgaia-env" / "layouts"
+
+
+def max_bytes() -> int:
+    """The cache's size cap: ``PHYSGAIA_LAYOUT_CACHE_MAX_MB`` megabytes (default `DEFAULT_MAX_MB`)."""
+    text = os.environ.get("PHYSGAIA_LAYOUT_CACHE_MAX_MB")
+    if text is None:
+        return DEFAULT_MAX_MB * 2**20
+    try:
+        megabytes = float(text)
+    except ValueError:
+        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number of megabytes, got {text!r}") from None
+    if not megabytes >= 0:
+        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be >= 0, got {text!r}")
+    return int(megabytes * 2**20)
 
 
 @functools.lru_cache(maxsize=None)
@@ -138,19 +159,52 @@ def load(key: str) -> dict[str, np.ndarray] | None:
     stored = arrays.pop("_key", None)
     if stored is None or str(stored) != key:
         return None
+    try:
+        os.utime(path)  # recently used: the last to be pruned
+    except OSError:
+        pass
     return arrays
 
 
 def store(key: str, arrays: Mapping[str, np.ndarray]) -> None:
-    """Write `arrays` under `key` atomically; an unwritable cache folder is silently skipped."""
+    """Write `arrays` under `key` atomically, then prune the folder to its size cap; an unwritable
+    cache folder is silently skipped."""
     folder = cache_dir()
+    limit = max_bytes()
     buffer = io.BytesIO()
     np.savez(buffer, _key=np.array(key), **arrays)
     try:
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(folder / f"{key}.npz", buffer.getvalue())
     except OSError:
-        pass
+        return
+    prune(folder, limit, keep=folder / f"{key}.npz")
+
+
+def prune(folder: Path, limit_bytes: int, keep: Path | None = None) -> None:
+    """Delete the least recently used entries of `folder` until they total at most `limit_bytes`.
+
+    `keep` is never deleted. Entries another process removes meanwhile, or that cannot be
+    deleted, are skipped: a reader that loses an entry just recomputes it.
+    """
+    entries = []
+    for path in folder.glob("*.npz"):
+        try:
+            info = path.stat()
+        except OSError:
+            continue
+        entries.append((info.st_mtime, info.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    for _, size, path in sorted(entries, key=lambda entry: entry[0]):
+        if total <= limit_bytes:
+            break
+        if path == keep:
+            continue
+        try:
+            path.unlink()
+        except OSError:
+            continue
+        total -= size
 
 
 def cached(parts, compute: Callable[[], dict[str, np.ndarray]], accept: Callable[[dict[str, np.ndarray]], T | None]) -> T:
