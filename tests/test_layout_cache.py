@@ -148,3 +148,7 @@ def test_cache_is_pruned_to_its_size_cap_least_recently_used_first(cache, monkey
     with pytest.raises(ValueError, match="PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number"):
         layout_cache.store("k5", megabyte)
     assert [p.stem for p in entries(cache)] == ["k4"]  # nothing written under a bad setting
+    for bad in ("inf", "nan", "-1"):
+        monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", bad)
+        with pytest.raises(ValueError, match="finite number >= 0"):
+            layout_cache.store("k5", megabyte)

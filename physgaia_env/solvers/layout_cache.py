@@ -34,6 +34,7 @@ import functools
 import hashlib
 import inspect
 import io
+import math
 import os
 import types
 import zipfile
@@ -77,8 +78,8 @@ def max_bytes() -> int:
         megabytes = float(text)
     except ValueError:
         raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number of megabytes, got {text!r}") from None
-    if not megabytes >= 0:
-        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be >= 0, got {text!r}")
+    if not (math.isfinite(megabytes) and megabytes >= 0):
+        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a finite number >= 0 of megabytes, got {text!r}")
     return int(megabytes * 2**20)
 
 
