@@ -91,8 +91,7 @@ class World:
         if not self.solver.accepts(table):  # e.g. viscosity added to an inviscid scene: other kernels
             self.solver = self._build_solver(scene)
         self.solver.set_materials(table)
-        x, v = mpm_scene.initial_state(scene, self.layout, seed)
-        self.solver.reset(x, v)
+        self.solver.reset(*mpm_scene.initial_state(scene, self.layout, seed))
         self.frame = 0
         self.last_stats = None
 

@@ -50,11 +50,12 @@ Limits
   applied to the rest, as on the grid nodes; bounded colliders exist only inside the grid.
 - Explicit integration: stiff or very viscous materials cost substeps in proportion to
   sqrt(E) and eta; the step limit turns an impractical run into a clear error.
-- Determinism: on the CPU the P2G scatter goes to one grid per particle chunk (two chunks per
-  core, no float atomics; chunks are merged in a fixed order) and particles are counting-sorted by
-  cell at every frame (in canonical id order within a cell), so a run is bit-for-bit reproducible
-  on one machine (the chunk count follows the core count). On CUDA, P2G uses float atomics, whose order
-  varies: runs agree statistically, not bitwise.
+- Determinism: on the CPU the P2G scatter goes to one grid per particle chunk (a fixed number
+  of chunks, `CPU_SCATTER_GRIDS`, whatever the core or thread count; no float atomics; chunks are
+  merged in a fixed order) and particles are counting-sorted by cell at every frame (in canonical
+  id order within a cell), so a run is bit-for-bit reproducible on one machine with any number of
+  threads (the compiled code, and so the last bits, may differ between CPU models). On CUDA, P2G
+  uses float atomics, whose order varies: runs agree statistically, not bitwise.
 
 Performance
 -----------
@@ -75,7 +76,6 @@ particle-substeps per second next to Taichi's own mpm3d example (README).
 
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
 import math
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,8 +87,10 @@ KIND_CHUNKY = 2
 
 #: Cap on nu in the volumetric (lambda) term; see `Material.lame_lambda_pa`.
 NU_CAP = 0.49
-#: At most this many per-chunk scatter grids on the CPU backend (memory: one grid each).
-MAX_PRIVATE_GRIDS = 8
+#: Per-chunk scatter grids on the CPU backend. Fixed, not derived from the core count, so the
+#: order of the floating-point sums (and so every bit of a run) does not depend on the machine's
+#: cores or Taichi's thread count; eight chunks also keep a few cores busy when one is loaded.
+CPU_SCATTER_GRIDS = 8
 #: Taichi's CPU backend gives each thread-pool task at least 512 loop iterations, so a loop over
 #: a handful of chunks would run on one thread. Chunk loops therefore iterate over
 #: CHUNK_STRIDE * n_chunks lanes and let only every CHUNK_STRIDE-th lane work: one chunk a task.
@@ -152,6 +154,7 @@ class MPMModel:
     collider_friction: np.ndarray | None  # grid_shape float32: Coulomb coefficient of the nearest collider
     ground_planes: tuple = ()  # ((normal xyz, offset m, friction), ...): unbounded planes, also outside the grid
     gravity_m_s2: np.ndarray = field(default_factory=lambda: np.array([0.0, -9.81, 0.0]))
+    affine_velocity_1_s: np.ndarray | None = None  # (N, 3, 3) float32 initial APIC C (grad v); None: zero
 
     @property
     def n_particles(self) -> int:
@@ -256,8 +259,14 @@ def _rotation_step(At, q):
         omega += rc.cross(ac)
         dot += rc.dot(ac)
     s = ti.abs(dot) + 1e-9
-    h = 0.5 * omega
-    q_new = ti.Vector(
+    q_new = _quat_increment(q, s, 0.5 * omega)
+    return q_new * ((1.0 + n2) / (2.0 * s * n2))  # q_new = n2 s (q + (0, omega / (2 s)) q)
+
+
+@ti.func
+def _quat_increment(q, s, h):
+    """s q + (0, h) q: q turned by the small rotation vector 2 h / s, scaled by s (quaternion product)."""
+    return ti.Vector(
         [
             s * q[0] - h[0] * q[1] - h[1] * q[2] - h[2] * q[3],
             s * q[1] + h[0] * q[0] + h[1] * q[3] - h[2] * q[2],
@@ -265,7 +274,6 @@ def _rotation_step(At, q):
             s * q[3] + h[0] * q[2] - h[1] * q[1] + h[2] * q[0],
         ]
     )
-    return q_new * ((1.0 + n2) / (2.0 * s * n2))  # q_new = n2 s (q + (0, omega / (2 s)) q)
 
 
 def _has_viscosity(table: MPMMaterialTable) -> bool:
@@ -275,12 +283,11 @@ def _has_viscosity(table: MPMMaterialTable) -> bool:
 def default_private_grids() -> int:
     """Number of scatter grids (particle chunks) on the CPU backend; 0 means atomics (GPU).
 
-    Two chunks per core let the thread pool balance load when a core is busy with other work;
-    chunks are spatial slabs (particles are sorted), so each writes and clears only its box.
+    Chunks are spatial slabs (particles are sorted), so each writes and clears only its box.
     """
     if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64):
         return 0
-    return max(1, min(2 * (os.cpu_count() or 1), MAX_PRIVATE_GRIDS))
+    return CPU_SCATTER_GRIDS
 
 
 @ti.data_oriented
@@ -423,10 +430,19 @@ class MPMSolver:
         rho = table.density_kg_m3[present]
         self._viscous_dt = float(np.min(np.where(viscosity > 0, rho * self.dx**2 / (6.0 * np.maximum(viscosity, 1e-30)), np.inf)))
 
-    def reset(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> None:
-        """Load the model's initial state (or the given positions/velocities, canonical order)."""
+    def reset(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None,
+              affine_velocities: np.ndarray | None = None) -> None:
+        """Load the model's initial state, or the given canonical-order positions, velocities and
+        APIC matrices C (zero if not given), at rest deformation F = I, R = I."""
         m = self.model
-        self._load(m.positions_m if positions is None else positions, m.velocities_m_s if velocities is None else velocities)
+        if positions is None:
+            positions, velocities, affine_velocities = m.positions_m, m.velocities_m_s, m.affine_velocity_1_s
+        if affine_velocities is None:
+            self._load(positions, velocities)
+        else:
+            rest_F = np.broadcast_to(np.eye(3, dtype=np.float32), (self.n, 3, 3))
+            unit_q = np.broadcast_to(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (self.n, 4))
+            self._load(positions, velocities, affine_velocities, rest_F, unit_q)
         self.set_actuation(np.zeros(max(m.n_actuators, 1)), np.zeros((max(m.n_bodies, 1), 3)))
 
     def _load(self, x, v, C=None, F=None, q=None) -> None:
@@ -982,7 +998,10 @@ class MPMSolver:
                         sig[d, d] = ti.min(ti.max(sig[d, d], 1.0 - self.m_crit_c[m]), 1.0 + self.m_crit_s[m])
                     FT = _pad((U @ sig @ V.transpose()).transpose(), 0.0)
             if not viscous:
-                self.q[p] = _rotation_step(FT, q)
+                # Predict R with the substep's spin, the skew part of C (exact for a rigid rotation),
+                # then correct towards the polar rotation of the new F (see `_rotation_step`).
+                spin = ti.Vector([Ct[1, 2] - Ct[2, 1], Ct[2, 0] - Ct[0, 2], Ct[0, 1] - Ct[1, 0]])
+                self.q[p] = _rotation_step(FT, _quat_increment(q, 1.0, (0.25 * dt) * spin))
             self.Ct[p] = Ct
             self.FT[p] = FT
         else:  # ballistic outside the grid (open boundary)

@@ -175,16 +175,31 @@ def _layout_from_arrays(arrays: dict[str, np.ndarray], spacing: float, n_bodies:
     return layout
 
 
-def initial_state(scene: Scene, layout: ParticleLayout, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """Jittered rest positions and initial velocities (v0 + omega x (x - centroid)) for a seed."""
+def initial_state(scene: Scene, layout: ParticleLayout, seed: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Jittered rest positions, initial velocities and APIC affine matrices for a seed.
+
+    Each body moves rigidly: v = v0 + omega x (x - centroid), whose velocity gradient is the
+    skew matrix [omega]_x. APIC's C_p approximates grad v, so it starts at [omega]_x: with C = 0
+    the first transfer would see a spinning body as locally translating particles and lose
+    part of its rotational energy.
+    """
     rng = np.random.default_rng(seed)
     jitter = (rng.random(layout.lattice_m.shape) - 0.5) * (JITTER_FRACTION * layout.spacing_m)
     x = layout.lattice_m + jitter
     v = np.zeros_like(x)
+    C = np.zeros((len(x), 3, 3))
     for body, part in zip(scene.bodies, layout.body_slices):
+        omega = np.asarray(body.initial_angular_velocity_rad_s, np.float64)
         centroid = layout.lattice_m[part].mean(axis=0)
-        v[part] = np.asarray(body.initial_velocity_m_s) + np.cross(np.asarray(body.initial_angular_velocity_rad_s), x[part] - centroid)
-    return x.astype(np.float32), v.astype(np.float32)
+        v[part] = np.asarray(body.initial_velocity_m_s) + np.cross(omega, x[part] - centroid)
+        C[part] = skew(omega)
+    return x.astype(np.float32), v.astype(np.float32), C.astype(np.float32)
+
+
+def skew(omega: np.ndarray) -> np.ndarray:
+    """The matrix [omega]_x with [omega]_x r = omega x r."""
+    wx, wy, wz = omega
+    return np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
 
 
 def collider_fields(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
@@ -236,7 +251,7 @@ def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout,
     _, table = material_table(scene)
     sdf, normal, friction = collider_fields(scene, origin, dx, shape)
     muscles = [a for a in scene.actuators if isinstance(a, Muscle)]
-    x, v = initial_state(scene, layout, seed)
+    x, v, C = initial_state(scene, layout, seed)
     return MPMModel(
         grid_origin_m=origin,
         dx_m=dx,
@@ -244,6 +259,7 @@ def build_mpm_model(scene: Scene, preset: QualityPreset, layout: ParticleLayout,
         particle_volume_m3=layout.spacing_m**3,
         positions_m=x,
         velocities_m_s=v,
+        affine_velocity_1_s=C,
         material_id=layout.material_id,
         body_id=layout.body_id,
         actuator_id=layout.actuator_id,
