@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from physgaia_env.geometry import Box, HalfSpace, Sphere, Transformed
+from physgaia_env.materials import ElasticMaterial
 from physgaia_env.quality import PRESETS
+from physgaia_env.render.camera import CameraRig
+from physgaia_env.render.primitives import PointLight
+from physgaia_env.scene import Body, BodyForce, Collider, Scene
 from physgaia_env.scenes import default_config, load_scene
 from physgaia_env.solvers import mpm_scene
 from physgaia_env.world import World
@@ -240,3 +245,148 @@ def test_jelly_party_falls_into_a_pile_and_comes_to_rest():
     assert (heights > 1.2 * size).sum() >= 2, f"jelly centroid heights {np.round(heights, 3)}: no pile"
     assert world.last_stats.particles_outside_grid == 0
     assert world.last_stats.kinetic_energy_j < 1e-3 * world.last_stats.mass_kg * 9.81 * size
+
+
+# ---------------------------------------------------------------- rotational motion
+
+def spinning_box_scene(omega_rad_s: float = 2.0 * np.pi) -> Scene:
+    """A free elastic box (0.21 x 0.105 x 0.15 m, E 1e5 Pa, nu 0.3, no damping) in zero gravity,
+    spinning about y, its axis of largest inertia: it must keep turning at constant energy."""
+    return Scene(
+        name="SpinningBox",
+        materials={"box": ElasticMaterial(1e5, 0.3, 1000.0, 0.0)},
+        bodies=(Body("box", Transformed(Box((0.105, 0.0525, 0.075)), (0.0, 0.3, 0.0)), "box",
+                     initial_angular_velocity_rad_s=(0.0, omega_rad_s, 0.0)),),
+        colliders=(),
+        actuators=(BodyForce("push", "box"),),
+        camera_rig=CameraRig(target=(0.0, 0.3, 0.0), radius_m=1.2, height_m=0.5, fov_y_deg=40.0),
+        lights=(PointLight((1.0, 2.0, 1.0), intensity=4.0),),
+        domain_lo_m=(-0.3, 0.0, -0.3),
+        domain_hi_m=(0.3, 0.6, 0.3),
+        gravity_m_s2=(0.0, 0.0, 0.0),
+        duration_s=10.0,
+    )
+
+
+def rigid_motion(world: World) -> dict:
+    """Kinetic energy, total APIC angular momentum about the centre of mass, and positions
+    relative to it, from the checkpoint state (canonical order, float64).
+
+    APIC's angular momentum includes each particle's affine part, (dx^2 / 4) m eps : C^T for
+    quadratic B-splines: that, with the particles' own x x m v, is what the transfers conserve.
+    """
+    state = world.get_state()
+    x, v, C = (state[k].astype(np.float64) for k in ("x", "v", "C"))
+    m = world.solver.model.particle_mass_kg.astype(np.float64)
+    centre = (m[:, None] * x).sum(0) / m.sum()
+    rel = x - centre
+    axial = np.stack([C[:, 2, 1] - C[:, 1, 2], C[:, 0, 2] - C[:, 2, 0], C[:, 1, 0] - C[:, 0, 1]], axis=1)
+    affine = (world.solver.dx**2 / 4.0) * (m[:, None] * axial).sum(0)
+    return {
+        "ke": 0.5 * float((m * (v * v).sum(1)).sum()),
+        "L": (m[:, None] * np.cross(rel, v)).sum(0) + affine,
+        "rel": rel,
+        "F": state["F"].astype(np.float64),
+        "q": state["q"].astype(np.float64),
+    }
+
+
+def turn_about_y(before: np.ndarray, after: np.ndarray) -> float:
+    """Angle (rad) of the best-fit rotation about y taking one point set to the other."""
+    cross = (before[:, 2] * after[:, 0] - before[:, 0] * after[:, 2]).sum()
+    dot = (before[:, 0] * after[:, 0] + before[:, 2] * after[:, 2]).sum()
+    return float(np.arctan2(cross, dot))
+
+
+def quaternion_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def test_a_spinning_body_starts_with_the_rigid_velocity_gradient():
+    """APIC's C approximates grad v: for v = omega x r it is [omega]_x from the first substep."""
+    world = World(spinning_box_scene(), DRAFT)
+    world.reset(world.scene, seed=0)
+    C = world.get_state()["C"]
+    expected = mpm_scene.skew(np.array([0.0, 2.0 * np.pi, 0.0]))
+    np.testing.assert_allclose(C, np.broadcast_to(expected, C.shape), atol=1e-6)
+
+
+# Measured over 2 s (two turns): kinetic energy lost 0.25 % (draft) and 0.21 % (default), total
+# angular momentum kept to 1.6e-4 and 1.6e-5 of its value, the tracked rotation within 1e-7 rad
+# of polar(F). The bounds allow a few times that (the aims were 10 % and 5 % of the energy).
+@pytest.mark.slow
+@pytest.mark.parametrize("quality", ["draft", "default"])
+def test_a_spinning_elastic_body_keeps_its_energy_and_angular_momentum(quality):
+    scene = spinning_box_scene()
+    world = World(scene, PRESETS[quality])
+    world.reset(scene, seed=0)
+    start = rigid_motion(world)
+    previous, turned = start["rel"], 0.0
+    frames = round(2 * scene.fps)  # 2 s at 1 turn/s
+    for _ in range(frames):
+        world.advance(NO_ACTION)
+        now = rigid_motion(world)
+        turned += turn_about_y(previous, now["rel"])
+        previous = now["rel"]
+    assert 1.0 - now["ke"] / start["ke"] < 0.01
+    np.testing.assert_allclose(now["L"], start["L"], rtol=0, atol=1e-3 * np.linalg.norm(start["L"]))
+    # two full turns, not stopped (a little less: the spinning body stretches, raising its inertia)
+    assert turned == pytest.approx(2.0 * 2.0 * np.pi, rel=0.01)
+    # the stress's rotation tracks polar(F): no lag that would act as a braking torque
+    trace = np.einsum("nij,nij->n", quaternion_matrix(now["q"]), polar_rotation(now["F"]))
+    assert np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)).max() < 1e-4
+
+
+def rolling_ball_scene(radius_m: float, spin_rad_s: float) -> Scene:
+    """An elastic ball set spinning about z just above a rough floor (friction 0.5), at rest."""
+    return Scene(
+        name="RollingBall",
+        materials={"ball": ElasticMaterial(2e5, 0.3, 1000.0, 0.0)},
+        bodies=(Body("ball", Transformed(Sphere(radius_m), (-0.13, radius_m + 0.003, 0.0)), "ball",
+                     initial_angular_velocity_rad_s=(0.0, 0.0, -spin_rad_s)),),
+        colliders=(Collider("ground", HalfSpace((0.0, 1.0, 0.0), 0.0), friction=0.5),),
+        actuators=(BodyForce("push", "ball"),),
+        camera_rig=CameraRig(target=(0.0, 0.1, 0.0), radius_m=1.2, height_m=0.5, fov_y_deg=40.0),
+        lights=(PointLight((1.0, 2.0, 1.0), intensity=4.0),),
+        domain_lo_m=(-0.25, -0.02, -0.12),
+        domain_hi_m=(0.25, 0.25, 0.12),
+        duration_s=10.0,
+    )
+
+
+@pytest.mark.slow
+def test_a_spinning_ball_dropped_on_a_rough_floor_rolls_away():
+    """Friction turns spin into rolling: angular momentum about the contact point is conserved,
+    I w0 = (I + m r^2) w, so a solid sphere rolls off at v = (2/7) w0 r and keeps rolling
+    (distance = r x angle turned). Before the rotation fix the spin died within a frame."""
+    radius, spin = 0.06, 10.0  # 7.7 cells across the radius at the default preset
+    scene = rolling_ball_scene(radius, spin)
+    world = World(scene, PRESETS["default"])
+    world.reset(scene, seed=0)
+    m = world.solver.model.particle_mass_kg.astype(np.float64)
+
+    def centre_and_rel():
+        x = world.snapshot().positions_m.astype(np.float64)
+        c = (m[:, None] * x).sum(0) / m.sum()
+        return c, x - c
+
+    for _ in range(4):  # landed, slipping over: rolling after v / (mu g) = 0.035 s
+        world.advance(NO_ACTION)
+    c0, previous = centre_and_rel()
+    turned = 0.0
+    frames = 20
+    for _ in range(frames):
+        world.advance(NO_ACTION)
+        c, rel = centre_and_rel()
+        cross = (previous[:, 0] * rel[:, 1] - previous[:, 1] * rel[:, 0]).sum()  # turn about z
+        turned += float(np.arctan2(cross, (previous[:, 0] * rel[:, 0] + previous[:, 1] * rel[:, 1]).sum()))
+        previous = rel
+    distance = c[0] - c0[0]
+    speed = distance / (frames * scene.frame_dt_s)
+    assert speed == pytest.approx(2.0 / 7.0 * spin * radius, rel=0.25)
+    assert -turned * radius == pytest.approx(distance, rel=0.15)  # rolling, not sliding
