@@ -19,8 +19,7 @@ Kirchhoff stress tau = P F^T, with mu = E / (2 (1 + nu)), lambda from nu capped 
 D = sym(C) the strain rate and J = det F:
 - elastic (fixed corotated, Stomakhin et al. 2012) + Kelvin-Voigt viscosity:
   tau = 2 mu (F - R) F^T + lambda (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I),
-  R the rotation of F's polar decomposition, tracked per particle with the warm-started
-  iteration of Mueller et al. 2016 (one step a substep; no SVD on the hot path).
+  R the rotation of F's polar decomposition, tracked per particle without an SVD (below).
 - viscous (honey): tau = K (J - 1) J I + J (2 eta dev(D) + zeta tr(D) I), K = lambda + 2 mu / 3;
   F is reset to J^(1/3) I after each step (no shear memory: the material flows).
 - chunky (pancakes): elastic law on the elastic part of F; after each step F's singular values
@@ -28,6 +27,23 @@ D = sym(C) the strain rate and J = det F:
   every singular value is inside the range), the excess is plastic.
 - muscle actuation (the cow): tau += a s (F d)(F d)^T with activation a in [-1, 1], peak stress s
   and fibre direction d of the particle's actuator group.
+
+Rotation tracking and angular momentum
+--------------------------------------
+(F - R) F^T is symmetric only if R is F's polar rotation; any lag of R behind it leaves an
+antisymmetric part, a torque that brakes rotation. Each substep first predicts R with the
+substep's spin, q <- q + (dt / 2) (0, w) q with w the axial vector of skew(C) (exact for a rigid
+rotation, where F turns by exp(dt [w]_x)), then takes one warm-started corrector step of Mueller
+et al. 2016 towards polar(F) (`_rotation_step`); the corrector's fixed point is polar(F)
+(tested from rest and half-turn starts). Without the predictor, one corrector step a substep
+lagged polar(F) by about omega dt / 2 in steady rotation, and a free spinning box lost 20-80 %
+(reference to draft) of its kinetic energy in the first frame and nearly all of it within 2 s. With it, the lag is second order in omega dt: a free
+elastic box spinning at 1 turn/s (tests/test_mpm_physics.py) stays within 1e-7 rad of polar(F),
+keeps its total APIC angular momentum (particles' x x m v plus the affine part
+(dx^2 / 4) m eps : C^T) to 2e-4 (draft) and 2e-5 (default) and loses 0.25 % (draft) and 0.21 %
+(default) of its kinetic energy over two turns; the tests bound these at 1e-3 and 1 %. A body's
+initial C is its rigid velocity gradient [omega]_x (a spinning body is not a translating one).
+The remaining energy loss is the transfers' and the explicit step's, not a torque.
 
 Time-step rule (CFL)
 --------------------
@@ -106,7 +122,16 @@ class DivergenceError(SolverError):
 
 
 class SubstepLimitError(SolverError):
-    """The CFL rule asks for more substeps per frame than allowed."""
+    """The CFL rule asks for more substeps per frame than allowed.
+
+    `cause` names the term that set the step: "stiffness" (elastic wave speed), "viscosity"
+    (explicit viscous limit), "motion" (particles' current speed) or "forcing" (the speed gravity
+    and the frame's actuation can add), so that callers can advise the right fix.
+    """
+
+    def __init__(self, message: str, cause: str):
+        super().__init__(message)
+        self.cause = cause
 
 
 @dataclass(frozen=True)
@@ -231,8 +256,10 @@ def _quat_to_scaled_matrix(q):
 
 @ti.func
 def _rotation_step(At, q):
-    """One warm-started step of Mueller et al. 2016 towards the rotation closest to A (given as
-    `At`, whose rows are A's columns: the solver's F^T storage).
+    """One warm-started corrector step of Mueller et al. 2016 towards the rotation closest to A
+    (given as `At`, whose rows are A's columns: the solver's F^T storage). `_gather` first
+    predicts q with the substep's spin (module docstring), so the step corrects a second-order
+    residual; alone, one step a substep removes only about two thirds of each substep's turn.
 
     With R = R(q / |q|), omega = sum_c R_c x A_c / |sum_c R_c . A_c| is the rotation that
     reduces the misfit; for the small per-substep increments the quaternion update
@@ -304,6 +331,7 @@ class MPMSolver:
         self.model = model
         self.cfl = float(cfl)
         self.max_substeps_per_frame = int(max_substeps_per_frame)
+        self.limiting_term = "stiffness"  # set by each substeps_for_frame
         self.n = model.n_particles
         self.kinds = frozenset(int(k) for k in model.materials.kind)  # compiled in: others drop out
         self.viscous_terms = _has_viscosity(model.materials)  # Kelvin-Voigt stress compiled in only if used
@@ -462,7 +490,10 @@ class MPMSolver:
         )
 
     def substeps_for_frame(self, frame_dt: float, extra_speed_m_s: float = 0.0) -> int:
-        """Substeps the CFL rule asks for this frame (raises SubstepLimitError past the cap)."""
+        """Substeps the CFL rule asks for this frame (raises SubstepLimitError past the cap).
+
+        Also sets `limiting_term`, the term that set the step (see SubstepLimitError.cause).
+        """
         self._reduce_vmax()
         vmax = float(self.frame_vmax[None])
         if not math.isfinite(vmax):
@@ -471,17 +502,22 @@ class MPMSolver:
         dt_cfl = self.cfl * self.dx / (self._wave_speed + vmax + gain)
         dt = min(dt_cfl, self.cfl * self._viscous_dt)
         n = max(1, math.ceil(frame_dt / dt - 1e-9))
+        speeds = {"stiffness": self._wave_speed, "motion": vmax, "forcing": gain}
+        self.limiting_term = "viscosity" if self.cfl * self._viscous_dt < dt_cfl else max(speeds, key=speeds.get)
         if n > self.max_substeps_per_frame:
             raise SubstepLimitError(
                 f"the CFL rule needs {n} substeps per frame (wave speed {self._wave_speed:.3g} m/s, "
-                f"max speed {vmax:.3g} m/s, dx {self.dx:.3g} m, viscous step limit {self._viscous_dt:.3g} s), "
-                f"more than max_substeps_per_frame={self.max_substeps_per_frame}"
+                f"max speed {vmax:.3g} m/s, speed gravity and actuation can add this frame {gain:.3g} m/s, "
+                f"dx {self.dx:.3g} m, viscous step limit {self._viscous_dt:.3g} s), "
+                f"more than max_substeps_per_frame={self.max_substeps_per_frame}",
+                self.limiting_term,
             )
         return n
 
-    def advance(self, frame_dt: float, extra_speed_m_s: float = 0.0) -> FrameStats:
-        """Advance one frame of length `frame_dt` in CFL-sized equal substeps."""
-        n_sub = self.substeps_for_frame(frame_dt, extra_speed_m_s)
+    def advance(self, frame_dt: float, extra_speed_m_s: float = 0.0, substeps: int | None = None) -> FrameStats:
+        """Advance one frame of length `frame_dt` in equal substeps: `substeps` if given (from
+        `substeps_for_frame`, called once by a caller that plans the frame), else the CFL count."""
+        n_sub = self.substeps_for_frame(frame_dt, extra_speed_m_s) if substeps is None else int(substeps)
         dt = frame_dt / n_sub
         if self.private:
             self._sort()
