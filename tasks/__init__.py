@@ -1,6 +1,6 @@
 """Benchmark tasks for PhysGaia-Env, shipped as ``physgaia_env.tasks``.
 
-* :mod:`~physgaia_env.tasks.metrics` (pure numpy): Trajectory Distance, outlier curves and AUOP
+* :mod:`~physgaia_env.tasks.metrics` (numpy, scipy k-d tree): Trajectory Distance, outlier curves and AUOP
   over relative thresholds (:func:`score_trajectories`, :func:`oracle_score`), physical-parameter
   error (:func:`parameter_error`), PSNR and SSIM (:func:`score_images`). Every result carries
   :data:`METRIC_VERSION`.

@@ -1,8 +1,8 @@
 """PhysGaia metrics: trajectory distance, outlier AUOP, parameter error, PSNR and SSIM.
 
-Pure numpy. Every function validates its inputs and raises ``ValueError`` with a message that
-names the problem (shape, frame count, non-finite values, dtype, unknown parameter) instead of
-returning a score for a malformed prediction.
+Numpy, and scipy's k-d tree for the nearest-neighbour match. Every function validates its inputs
+and raises ``ValueError`` with a message that names the problem (shape, frame count, non-finite
+values, dtype, unknown parameter) instead of returning a score for a malformed prediction.
 
 Trajectory protocol (PhysGaia, section 4)
 -----------------------------------------
@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
+from scipy.spatial import KDTree
 
 METRIC_VERSION = "1.0"
 
@@ -74,11 +75,7 @@ log10 relative error ``|log10(pred / true)|`` (orders of magnitude), bounded one
 the snow plasticity strains) by the absolute error ``|pred - true|``."""
 
 _FRAME_CHUNK = 16  # frames per block when scanning trajectories for non-finite values
-_QUERY_CHUNK = 8192  # queries per block in the grid search
-_PAIR_BUDGET = 1 << 20  # (query, candidate) pairs evaluated at once in the grid search
-_BRUTE_BLOCK = 1 << 22  # distance matrix entries evaluated at once in the brute-force search
-_TARGET_OCCUPANCY = 2.0  # point-weighted mean number of ground-truth points per grid cell
-_OFFSETS = np.stack(np.meshgrid(*([np.arange(-1, 2)] * 3), indexing="ij"), -1).reshape(27, 3)
+_TIE_RTOL = 1e-9  # relative distance gap below which two neighbours are checked as a possible tie
 
 _SSIM_WINDOW = 11
 _SSIM_SIGMA = 1.5
@@ -183,135 +180,47 @@ def match_to_ground_truth(pred_first, gt_first) -> np.ndarray:
     Returns an ``(M,)`` int64 array ``j`` with ``gt_first[j[i]]`` nearest to ``pred_first[i]``;
     ties go to the smallest index.
 
-    The search is a uniform grid hash (no scipy): the cell size is chosen so that the cell of a
-    ground-truth point holds about two points on average, and each query scans its 3x3x3 block. A
-    neighbour found at distance below the cell size is provably the nearest, because every point
-    outside the block is at least one cell size away. Queries left unresolved are retried on a
-    grid with twice the cell size, and those still unresolved once the cell spans the whole cloud
-    are searched by brute force. Memory stays bounded by evaluating queries in blocks. The search
-    is fastest when predictions lie near the ground truth (the normal case at the first scored
-    frame); it is exact for any input.
+    The search is a k-d tree (:class:`scipy.spatial.KDTree`), whose cost does not depend on how
+    far the predictions lie from the ground truth or how clustered either cloud is. The tree's own
+    order among equidistant points is unspecified, so the tie rule is applied explicitly: repeated
+    ground-truth positions are merged into their smallest index before the tree is built, and a
+    query whose second-nearest distinct position is within a relative 1e-9 of its nearest gets
+    every position within that radius compared by exact squared distance, the smallest index
+    winning among equals.
     """
     return _nearest(_points(pred_first, "pred_first"), _points(gt_first, "gt_first"))
 
 
 def _nearest(q: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Exact nearest neighbours of the float64 queries ``q`` among ``g`` (see the caller)."""
-    out = np.empty(len(q), dtype=np.int64)
-    todo = np.arange(len(q))
-    lo = g.min(axis=0)
-    side = float((g.max(axis=0) - lo).max())
-    if side > 0:
-        h = _initial_cell_size(g, lo, side)
-        while todo.size and h <= side:
-            idx, d2 = _grid_nearest(q[todo], g, lo, h)
-            ok = d2 < h * h
-            out[todo[ok]] = idx[ok]
-            todo = todo[~ok]
-            h *= 2.0
-    if todo.size:
-        out[todo] = _brute_nearest(q[todo], g)
+    positions, first_index = np.unique(g, axis=0, return_index=True)  # first occurrence per position
+    first_index = first_index.astype(np.int64)
+    if len(positions) == 1:
+        return np.full(len(q), first_index[0], dtype=np.int64)
+    tree = KDTree(positions)
+    dist, idx = tree.query(q, k=2)
+    out = first_index[idx[:, 0]]
+    radius = np.nextafter(dist[:, 0] * (1.0 + _TIE_RTOL), np.inf)
+    near_tie = np.flatnonzero(dist[:, 1] <= radius)
+    if near_tie.size:
+        out[near_tie] = _resolve_ties(q[near_tie], positions, first_index, tree, radius[near_tie])
     return out
 
 
-def _cell_keys(cells: np.ndarray, dims: np.ndarray) -> np.ndarray:
-    """Linear key of integer cell coordinates (last axis) in a grid of ``dims`` cells."""
-    return cells[..., 0] + dims[0] * (cells[..., 1] + dims[1] * cells[..., 2])
+def _resolve_ties(q, positions, first_index, tree, radius) -> np.ndarray:
+    """Smallest ground-truth index at the least squared distance among positions within ``radius``.
 
-
-def _initial_cell_size(g: np.ndarray, lo: np.ndarray, side: float) -> float:
-    """Cell size whose point-weighted mean occupancy is about ``_TARGET_OCCUPANCY``.
-
-    Bisection on log2(h / side) in [-20, 0]; occupancy, not volume, drives the choice so that flat
-    (cloth) or thin (rope) point clouds get cells as small as their density needs.
+    Squared distances are computed as ``sum((q - g)**2)``, exactly as a brute-force search would,
+    so near-equal distances that the tree ordered by rounding are decided the same way.
     """
-    lo_e, hi_e = -20.0, 0.0
-    for _ in range(10):
-        mid = 0.5 * (lo_e + hi_e)
-        cells = np.floor((g - lo) / (side * 2.0**mid)).astype(np.int64)
-        _, counts = np.unique(_cell_keys(cells, cells.max(axis=0) + 1), return_counts=True)
-        if np.dot(counts, counts) / len(g) > _TARGET_OCCUPANCY:
-            hi_e = mid
-        else:
-            lo_e = mid
-    return side * 2.0 ** (0.5 * (lo_e + hi_e))
-
-
-def _grid_nearest(q: np.ndarray, g: np.ndarray, lo: np.ndarray, h: float):
-    """Nearest point of ``g`` within the 3x3x3 cell block around each query, cell size ``h``.
-
-    Returns (indices, squared distances); queries whose block is empty get (-1, inf).
-    """
-    cells = np.floor((g - lo) / h).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    keys = _cell_keys(cells, dims)
-    order = np.argsort(keys, kind="stable")
-    ukeys, starts, counts = np.unique(keys[order], return_index=True, return_counts=True)
-    g_sorted = g[order]
-    best = np.full(len(q), -1, dtype=np.int64)
-    best_d2 = np.full(len(q), np.inf)
-    for s in range(0, len(q), _QUERY_CHUNK):
-        qc = q[s : s + _QUERY_CHUNK]
-        cq = np.clip(np.floor((qc - lo) / h), -2, dims + 1).astype(np.int64)
-        nb = cq[:, None, :] + _OFFSETS
-        valid = np.all((nb >= 0) & (nb < dims), axis=2)
-        k = _cell_keys(np.where(valid[..., None], nb, 0), dims)
-        pos = np.minimum(np.searchsorted(ukeys, k), len(ukeys) - 1)
-        hit = valid & (ukeys[pos] == k)
-        start = np.where(hit, starts[pos], 0)
-        count = np.where(hit, counts[pos], 0)
-        for a, b in _budget_ranges(count.sum(axis=1), _PAIR_BUDGET):
-            idx, d2 = _scan_pairs(qc[a:b], start[a:b], count[a:b], g_sorted, order)
-            best[s + a : s + b], best_d2[s + a : s + b] = idx, d2
-    return best, best_d2
-
-
-def _budget_ranges(sizes: np.ndarray, budget: int) -> Iterator[tuple[int, int]]:
-    """Consecutive index ranges whose ``sizes`` sum to at most ``budget`` (or one item each)."""
-    cum = np.cumsum(sizes)
-    a = 0
-    while a < len(sizes):
-        done = int(cum[a - 1]) if a else 0
-        b = max(int(np.searchsorted(cum, done + budget, side="right")), a + 1)
-        yield a, b
-        a = b
-
-
-def _scan_pairs(q, start, count, g_sorted, order):
-    """Evaluate every (query, candidate) pair listed as runs ``start:start+count`` per cell.
-
-    Returns per query the candidate with the smallest squared distance (smallest original index
-    on ties) and that squared distance; (-1, inf) where a query has no candidate.
-    """
-    per_query = count.sum(axis=1)
-    best = np.full(len(q), -1, dtype=np.int64)
-    best_d2 = np.full(len(q), np.inf)
-    if per_query.sum() == 0:
-        return best, best_d2
-    c = count.ravel()
-    run_offset = np.repeat(start.ravel() - (np.cumsum(c) - c), c)
-    cand = run_offset + np.arange(c.sum())
-    owner = np.repeat(np.arange(len(q)), per_query)
-    diff = g_sorted[cand] - q[owner]
-    d2 = np.einsum("ij,ij->i", diff, diff)
-    has = per_query > 0
-    seg = (np.cumsum(per_query) - per_query)[has]
-    dmin = np.minimum.reduceat(d2, seg)
-    tied = np.where(d2 == np.repeat(dmin, per_query[has]), order[cand], np.iinfo(np.int64).max)
-    best[has] = np.minimum.reduceat(tied, seg)
-    best_d2[has] = dmin
-    return best, best_d2
-
-
-def _brute_nearest(q: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Exact nearest neighbours by blocks of the full distance matrix (first index on ties)."""
-    out = np.empty(len(q), dtype=np.int64)
-    step = max(1, _BRUTE_BLOCK // len(g))
-    for s in range(0, len(q), step):
-        qc = q[s : s + step]
-        d2 = sum((qc[:, None, k] - g[None, :, k]) ** 2 for k in range(3))
-        out[s : s + step] = d2.argmin(axis=1)
-    return out
+    candidates = tree.query_ball_point(q, radius)
+    counts = np.fromiter(map(len, candidates), dtype=np.int64, count=len(candidates))
+    flat = np.concatenate(candidates).astype(np.int64)
+    starts = np.cumsum(counts) - counts
+    d2 = np.square(positions[flat] - np.repeat(q, counts, axis=0)).sum(axis=1)
+    least = np.repeat(np.minimum.reduceat(d2, starts), counts)
+    index = np.where(d2 == least, first_index[flat], np.iinfo(np.int64).max)
+    return np.minimum.reduceat(index, starts)
 
 
 # --------------------------------------------------------------------------------------------

@@ -134,22 +134,48 @@ def test_matching_is_exact_nearest_neighbour(make):
     np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
 
 
-def test_matching_is_exact_with_tiny_work_blocks(monkeypatch):
-    """Force the block splitting paths (query blocks, pair budget, brute-force blocks)."""
-    from physgaia_env.tasks import metrics
-
-    monkeypatch.setattr(metrics, "_QUERY_CHUNK", 7)
-    monkeypatch.setattr(metrics, "_PAIR_BUDGET", 5)
-    monkeypatch.setattr(metrics, "_BRUTE_BLOCK", 50)
-    rng = np.random.default_rng(8)
-    g, q = rng.random((200, 3)), rng.normal(0.5, 0.4, (150, 3))
-    np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
+def test_matching_equals_brute_force_on_grid_valued_points_full_of_ties():
+    """Coordinates on a coarse grid, repeated ground-truth positions: most queries are ties."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        g = rng.integers(0, 4, (rng.integers(1, 80), 3)) * 0.5
+        q = rng.integers(0, 8, (rng.integers(1, 80), 3)) * 0.25
+        np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
 
 
-def test_matching_ties_go_to_smallest_index():
-    g = np.array([[1.0, 0, 0], [0.0, 0, 0], [0.0, 0, 0], [-1.0, 0, 0]])
+def test_matching_repeated_ground_truth_positions_go_to_the_first_copy():
+    g = np.array([[2.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0], [0.0, 0, 0], [2.0, 0, 0], [0.0, 0, 0]])
+    q = np.array([[0.1, 0, 0], [1.9, 0, 0], [1.0, 0, 0], [4.0, 0, 0]])
+    np.testing.assert_array_equal(match_to_ground_truth(q, g), [1, 0, 0, 2])
+    np.testing.assert_array_equal(match_to_ground_truth(q, np.zeros((5, 3))), [0, 0, 0, 0])
+
+
+def test_matching_separates_neighbours_one_ulp_apart():
+    """A distance gap of one rounding step is not a tie: the truly nearest point wins."""
+    x = 0.3
+    g = np.array([[-x, 0, 0], [np.nextafter(x, 0.0), 0, 0], [x, 0, 0]])
     np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g), [1])
-    np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g[[1, 2]]), [0])
+    np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g[[0, 2]]), [0])
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        # clustered ground truth: 20 clusters of 1 mm in a 1 m cube, predictions jittered by 2 mm
+        lambda r, g: g + r.normal(0, 0.002, g.shape),
+        lambda r, g: 1000.0 * g,  # the prediction in millimetres
+        lambda r, g: g + 5.0,  # shifted by 5 m
+        lambda r, g: g.mean(0) + 3.0 * (g - g.mean(0)),  # spread 3x wider
+    ],
+)
+def test_matching_is_exact_on_clustered_and_offset_predictions(make):
+    """The cases that made a grid search quadratic (clustered truth, far or spread predictions)."""
+    rng = np.random.default_rng(11)
+    centres = rng.random((20, 3))
+    g = centres[rng.integers(0, 20, 3000)] + rng.normal(0, 0.001, (3000, 3))
+    q = make(rng, g[rng.permutation(3000)[:2000]])
+    expected = np.concatenate([brute_nearest(block, g) for block in np.array_split(q, 8)])
+    np.testing.assert_array_equal(match_to_ground_truth(q, g), expected)
 
 
 # --- trajectory validation ------------------------------------------------------------------
