@@ -9,7 +9,7 @@
 
 File layouts: `physgaia_env.tasks.prediction_files`. Outputs go to ``--out`` (default: the
 prediction's folder) as ``<name>.json`` and, for forecasts, ``<name>_outliers.png``; ``<name>``
-defaults to the prediction file's stem. Exit codes: 0 scored, 1 the simulated ground truth failed
+defaults to the prediction file's stem and must be a plain file name. Exit codes: 0 scored, 1 the simulated ground truth failed
 (`physgaia_env.world.SimulationError`; the message names the scene, the frame and the likely cause),
 2 invalid arguments or an invalid prediction (the message says what is wrong).
 """
@@ -61,7 +61,17 @@ def add_subcommands(subparsers) -> None:
 def _add_common(parser) -> None:
     parser.add_argument("--quality", choices=QUALITIES, default="draft", help="preset of a simulated reference (default: %(default)s)")
     parser.add_argument("--out", type=Path, help="output folder (default: the prediction file's folder)")
-    parser.add_argument("--name", help="output file stem (default: the prediction file's stem)")
+    parser.add_argument("--name", type=_output_name, help="output file stem (default: the prediction file's stem)")
+
+
+def _output_name(value: str) -> str:
+    """A ``--name`` that keeps the outputs inside ``--out``: one plain file name, no path."""
+    if value in ("", ".", "..") or any(sep in value for sep in ("/", "\\", "\0")):
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not a plain file name: leave out path separators, '.' and '..' "
+            "(the outputs go inside --out; choose the folder with --out)"
+        )
+    return value
 
 
 def _simulation_failed(error: Exception) -> int:
@@ -77,12 +87,12 @@ def forecast_command(args: argparse.Namespace) -> int:
     from physgaia_env.world import SimulationError
 
     from .forecasting import ForecastTask
-    from .prediction_files import read_forecast
+    from .prediction_files import forecast_info, read_forecast
     from .protocols import forecast_protocol
     from .results import save_json, save_outlier_plot
 
     try:
-        pred = read_forecast(args.prediction)
+        pred = forecast_info(args.prediction)
         protocol = forecast_protocol(args.protocol or pred["protocol"] or "state-context")
         if pred["protocol"] is not None and forecast_protocol(pred["protocol"]).id != protocol.id:
             raise ValueError(f"{args.prediction} was made for protocol {pred['protocol']!r}, evaluated as {protocol.id!r}")
@@ -99,7 +109,8 @@ def forecast_command(args: argparse.Namespace) -> int:
             if args.seed is None:
                 raise ValueError("--scene needs --seed: the reset seed of the ground-truth simulation")
             task = ForecastTask.simulate(resolve_scene(args.scene), seed=args.seed, quality=args.quality, protocol=protocol)
-        result = task.score(pred["positions"], model=pred["model"] or args.prediction.stem).to_dict()
+        positions = read_forecast(args.prediction, frames=protocol.horizon_frames, n_particles=task.truth.n_particles)["positions"]
+        result = task.score(positions, model=pred["model"] or args.prediction.stem).to_dict()
     except ValueError as error:
         raise UsageError(str(error)) from None
     except SimulationError as error:

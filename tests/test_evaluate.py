@@ -139,3 +139,15 @@ def test_evaluate_reports_a_failed_reference_simulation_with_exit_code_1(tmp_pat
     assert main(["evaluate", "forecast", str(tmp_path / "p.npz"), "--scene", "BouncingBalls", "--seed", "0"]) == 1
     assert "simulated ground truth failed: BouncingBalls frame 7" in capsys.readouterr().err
     assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize("name", ["../../escaped", "sub/name", "/tmp/abs", "..", ".", "", "a\\b"])
+def test_evaluate_refuses_output_names_that_leave_the_out_folder(tmp_path, capsys, name):
+    write_forecast(tmp_path / "p.npz", np.zeros((48, 4, 3), np.float32))
+    out = tmp_path / "deep" / "out"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "forecast", str(tmp_path / "p.npz"), "--scene", "BouncingBalls", "--seed", "0",
+              "--out", str(out), "--name", name])
+    assert exit_info.value.code == 2
+    assert f"argument --name: {name!r} is not a plain file name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["p.npz"]
