@@ -4,6 +4,8 @@
   over relative thresholds (:func:`score_trajectories`, :func:`oracle_score`), physical-parameter
   error (:func:`parameter_error`), PSNR and SSIM (:func:`score_images`). Every result carries
   :data:`METRIC_VERSION`.
+* :mod:`~physgaia_env.tasks.perceptual`: LPIPS through the optional ``lpips`` package (:func:`score_images`
+  with ``lpips_net``), with a clear error when the package or its backbone weights are missing.
 * :mod:`~physgaia_env.tasks.protocols`: the named, versioned protocols (``state-context/1``,
   ``image-context/1``, ``state-observed/1``, ``image-observed/1``).
 * :mod:`~physgaia_env.tasks.forecasting`: :class:`ForecastTask` (context in, forecast scored on

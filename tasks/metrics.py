@@ -38,7 +38,8 @@ per image, then the mean over a camera's frames, then the mean over cameras. The
 for ``uint8`` images and 1.0 for floating-point images (which must lie in [0, 1]). SSIM uses a
 Gaussian window of 11 taps with sigma 1.5, K1 = 0.01, K2 = 0.03, computed per colour channel over
 the valid region (no padding) with variances clipped at zero and the covariance clipped to
-``+-sqrt(var_x var_y)``, then averaged over pixels and channels.
+``+-sqrt(var_x var_y)``, then averaged over pixels and channels. LPIPS, which needs a network, is
+in :mod:`physgaia_env.tasks.perceptual` (``score_images(..., lpips_net="alex")``).
 """
 
 from __future__ import annotations
@@ -585,12 +586,17 @@ def ssim(pred, gt) -> float:
 
 @dataclass(frozen=True)
 class ImageScore:
-    """Result of :func:`score_images`: means over frames per camera, then over cameras."""
+    """Result of :func:`score_images`: means over frames per camera, then over cameras.
+
+    ``lpips`` is ``None`` unless :func:`score_images` was asked for it (``lpips_net``).
+    """
 
     psnr_db: float
     ssim: float
     per_camera: dict[str, dict[str, float]]
     n_frames: dict[str, int]
+    lpips: float | None = None
+    lpips_net: str | None = None
     metric_version: str = METRIC_VERSION
 
     def to_dict(self) -> dict:
@@ -599,23 +605,32 @@ class ImageScore:
             "metric_version": self.metric_version,
             "psnr_db": self.psnr_db,
             "ssim": self.ssim,
+            "lpips": self.lpips,
+            "lpips_net": self.lpips_net,
             "per_camera": {c: dict(v) for c, v in self.per_camera.items()},
             "n_frames": dict(self.n_frames),
         }
 
 
-def score_images(pred: Mapping, gt: Mapping) -> ImageScore:
-    """PSNR and SSIM of rendered test views, PhysGaia protocol.
+def score_images(pred: Mapping, gt: Mapping, *, lpips_net: str | None = None) -> ImageScore:
+    """PSNR and SSIM (and LPIPS, if ``lpips_net`` is given) of rendered test views, PhysGaia protocol.
 
     ``pred`` and ``gt`` map each test camera name to a stack of frames (T, H, W) or (T, H, W, C)
-    with matching shapes. Each frame is scored with :func:`psnr` and :func:`ssim`; the scores are
-    averaged over a camera's frames, then over cameras.
+    with matching shapes. Each frame is scored with :func:`psnr` and :func:`ssim` (and
+    :func:`physgaia_env.tasks.perceptual.lpips` with backbone ``lpips_net``, e.g. ``"alex"``; RGB
+    frames only, needs the ``lpips`` extra and the backbone weights); the scores are averaged over a
+    camera's frames, then over cameras.
     """
     if not isinstance(pred, Mapping) or not isinstance(gt, Mapping):
         raise ValueError("pred and gt must be mappings {camera: frames (T, H, W[, C])}")
     if not gt:
         raise ValueError("gt has no cameras")
     _same_keys(pred, gt, "cameras")
+    metrics = {"psnr_db": psnr, "ssim": ssim}
+    if lpips_net is not None:
+        from .perceptual import lpips
+
+        metrics["lpips"] = lambda a, b: lpips(a, b, net=lpips_net)
     per_camera, n_frames = {}, {}
     for cam in sorted(gt):
         p, g = np.asarray(pred[cam]), np.asarray(gt[cam])
@@ -628,13 +643,15 @@ def score_images(pred: Mapping, gt: Mapping) -> ImageScore:
                 f"camera {cam!r}: expected a non-empty stack (T, H, W[, C]), got {g.shape}"
             )
         per_camera[cam] = {
-            "psnr_db": float(np.mean([psnr(a, b) for a, b in zip(p, g)])),
-            "ssim": float(np.mean([ssim(a, b) for a, b in zip(p, g)])),
+            key: float(np.mean([metric(a, b) for a, b in zip(p, g)])) for key, metric in metrics.items()
         }
         n_frames[cam] = len(g)
+    means = {key: float(np.mean([v[key] for v in per_camera.values()])) for key in metrics}
     return ImageScore(
-        psnr_db=float(np.mean([v["psnr_db"] for v in per_camera.values()])),
-        ssim=float(np.mean([v["ssim"] for v in per_camera.values()])),
+        psnr_db=means["psnr_db"],
+        ssim=means["ssim"],
         per_camera=per_camera,
         n_frames=n_frames,
+        lpips=means.get("lpips"),
+        lpips_net=lpips_net,
     )

@@ -1,9 +1,12 @@
 """Hand-computable checks of physgaia_env.tasks.metrics."""
 
 import json
+from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from physgaia_env.tasks import (
     METRIC_VERSION,
@@ -343,6 +346,45 @@ def test_uint8_and_float_ssim_agree():
     img = np.random.default_rng(7).integers(0, 256, (20, 20, 3), dtype=np.uint8)
     other = np.clip(img.astype(int) + 20, 0, 255).astype(np.uint8)
     assert ssim(img, other) == pytest.approx(ssim(img / 255.0, other / 255.0), rel=1e-12)
+
+
+GALLERY = Path(__file__).resolve().parents[1] / "docs" / "images"
+
+
+def rendered_frame_pair(name: str, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction, ground truth): real rendered frames of a gallery PNG, a 2 x 3 sheet of 240 x 270
+    frames (two cameras, three instants). ``next``: the next instant of one camera; ``camera``: the
+    other camera at the same instant; ``blur``: a frame against a 2 x 2 box blur of itself (a close
+    prediction)."""
+    sheet = iio.imread(GALLERY / f"{name}.png")
+    assert sheet.shape == (540, 720, 3) and sheet.dtype == np.uint8
+    frame = {(r, c): sheet[270 * r : 270 * (r + 1), 240 * c : 240 * (c + 1)] for r in (0, 1) for c in (0, 1, 2)}
+    if kind == "next":
+        return frame[0, 1], frame[0, 0]
+    if kind == "camera":
+        return frame[1, 2], frame[0, 2]
+    a = frame[0, 0].astype(float)
+    blurred = (a + np.roll(a, 1, 0) + np.roll(a, 1, 1) + np.roll(np.roll(a, 1, 0), 1, 1)) / 4
+    return np.round(blurred).astype(np.uint8), frame[0, 0]
+
+
+@pytest.mark.parametrize("kind", ["next", "camera", "blur"])
+@pytest.mark.parametrize("name", ["BouncingBalls", "Cow", "JellyParty", "Pancake"])
+def test_psnr_and_ssim_match_scikit_image_on_rendered_frames(name, kind):
+    pred, gt = rendered_frame_pair(name, kind)
+
+    def reference_ssim(p, g, data_range, **kw):
+        return structural_similarity(
+            g, p, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=data_range, **kw
+        )
+
+    assert psnr(pred, gt) == pytest.approx(peak_signal_noise_ratio(gt, pred, data_range=255), abs=1e-8)
+    assert ssim(pred, gt) == pytest.approx(reference_ssim(pred, gt, 255, channel_axis=-1), abs=1e-8)
+    pf, gf = pred / 255.0, gt / 255.0
+    assert psnr(pf, gf) == pytest.approx(peak_signal_noise_ratio(gf, pf, data_range=1.0), abs=1e-8)
+    assert ssim(pf, gf) == pytest.approx(reference_ssim(pf, gf, 1.0, channel_axis=-1), abs=1e-8)
+    assert ssim(pred[..., 1], gt[..., 1]) == pytest.approx(reference_ssim(pred[..., 1], gt[..., 1], 255), abs=1e-8)
+    assert 0.0 < ssim(pred, gt) < 1.0 and 10.0 < psnr(pred, gt) < 60.0  # real, imperfect predictions
 
 
 def test_score_images_averages_frames_then_cameras():
