@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import sys
 from pathlib import Path
@@ -10,8 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from physgaia_env.tasks import score_images
-from physgaia_env.tasks import perceptual
+from physgaia_env.tasks import perceptual, score_images
 from physgaia_env.tasks.perceptual import BACKBONE_WEIGHTS, LpipsUnavailable, backbone_weights_path, lpips
 
 SHEET = Path(__file__).resolve().parents[1] / "docs" / "images" / "Cow.png"
@@ -27,7 +27,7 @@ def lpips_importable() -> bool:
     if importlib.util.find_spec("lpips") is None:
         return False
     try:
-        import lpips as _  # noqa: F401  (imports torchvision, which fails when its build does not match torch)
+        importlib.import_module("lpips")  # imports torchvision, which fails when its build does not match torch
     except (ImportError, RuntimeError, OSError):
         return False
     return True
