@@ -1,9 +1,12 @@
 """Hand-computable checks of physgaia_env.tasks.metrics."""
 
 import json
+from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from physgaia_env.tasks import (
     METRIC_VERSION,
@@ -134,22 +137,48 @@ def test_matching_is_exact_nearest_neighbour(make):
     np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
 
 
-def test_matching_is_exact_with_tiny_work_blocks(monkeypatch):
-    """Force the block splitting paths (query blocks, pair budget, brute-force blocks)."""
-    from physgaia_env.tasks import metrics
-
-    monkeypatch.setattr(metrics, "_QUERY_CHUNK", 7)
-    monkeypatch.setattr(metrics, "_PAIR_BUDGET", 5)
-    monkeypatch.setattr(metrics, "_BRUTE_BLOCK", 50)
-    rng = np.random.default_rng(8)
-    g, q = rng.random((200, 3)), rng.normal(0.5, 0.4, (150, 3))
-    np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
+def test_matching_equals_brute_force_on_grid_valued_points_full_of_ties():
+    """Coordinates on a coarse grid, repeated ground-truth positions: most queries are ties."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        g = rng.integers(0, 4, (rng.integers(1, 80), 3)) * 0.5
+        q = rng.integers(0, 8, (rng.integers(1, 80), 3)) * 0.25
+        np.testing.assert_array_equal(match_to_ground_truth(q, g), brute_nearest(q, g))
 
 
-def test_matching_ties_go_to_smallest_index():
-    g = np.array([[1.0, 0, 0], [0.0, 0, 0], [0.0, 0, 0], [-1.0, 0, 0]])
+def test_matching_repeated_ground_truth_positions_go_to_the_first_copy():
+    g = np.array([[2.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0], [0.0, 0, 0], [2.0, 0, 0], [0.0, 0, 0]])
+    q = np.array([[0.1, 0, 0], [1.9, 0, 0], [1.0, 0, 0], [4.0, 0, 0]])
+    np.testing.assert_array_equal(match_to_ground_truth(q, g), [1, 0, 0, 2])
+    np.testing.assert_array_equal(match_to_ground_truth(q, np.zeros((5, 3))), [0, 0, 0, 0])
+
+
+def test_matching_separates_neighbours_one_ulp_apart():
+    """A distance gap of one rounding step is not a tie: the truly nearest point wins."""
+    x = 0.3
+    g = np.array([[-x, 0, 0], [np.nextafter(x, 0.0), 0, 0], [x, 0, 0]])
     np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g), [1])
-    np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g[[1, 2]]), [0])
+    np.testing.assert_array_equal(match_to_ground_truth(np.zeros((1, 3)), g[[0, 2]]), [0])
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        # clustered ground truth: 20 clusters of 1 mm in a 1 m cube, predictions jittered by 2 mm
+        lambda r, g: g + r.normal(0, 0.002, g.shape),
+        lambda r, g: 1000.0 * g,  # the prediction in millimetres
+        lambda r, g: g + 5.0,  # shifted by 5 m
+        lambda r, g: g.mean(0) + 3.0 * (g - g.mean(0)),  # spread 3x wider
+    ],
+)
+def test_matching_is_exact_on_clustered_and_offset_predictions(make):
+    """The cases that made a grid search quadratic (clustered truth, far or spread predictions)."""
+    rng = np.random.default_rng(11)
+    centres = rng.random((20, 3))
+    g = centres[rng.integers(0, 20, 3000)] + rng.normal(0, 0.001, (3000, 3))
+    q = make(rng, g[rng.permutation(3000)[:2000]])
+    expected = np.concatenate([brute_nearest(block, g) for block in np.array_split(q, 8)])
+    np.testing.assert_array_equal(match_to_ground_truth(q, g), expected)
 
 
 # --- trajectory validation ------------------------------------------------------------------
@@ -317,6 +346,45 @@ def test_uint8_and_float_ssim_agree():
     img = np.random.default_rng(7).integers(0, 256, (20, 20, 3), dtype=np.uint8)
     other = np.clip(img.astype(int) + 20, 0, 255).astype(np.uint8)
     assert ssim(img, other) == pytest.approx(ssim(img / 255.0, other / 255.0), rel=1e-12)
+
+
+GALLERY = Path(__file__).resolve().parents[1] / "docs" / "images"
+
+
+def rendered_frame_pair(name: str, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction, ground truth): real rendered frames of a gallery PNG, a 2 x 3 sheet of 240 x 270
+    frames (two cameras, three instants). ``next``: the next instant of one camera; ``camera``: the
+    other camera at the same instant; ``blur``: a frame against a 2 x 2 box blur of itself (a close
+    prediction)."""
+    sheet = iio.imread(GALLERY / f"{name}.png")
+    assert sheet.shape == (540, 720, 3) and sheet.dtype == np.uint8
+    frame = {(r, c): sheet[270 * r : 270 * (r + 1), 240 * c : 240 * (c + 1)] for r in (0, 1) for c in (0, 1, 2)}
+    if kind == "next":
+        return frame[0, 1], frame[0, 0]
+    if kind == "camera":
+        return frame[1, 2], frame[0, 2]
+    a = frame[0, 0].astype(float)
+    blurred = (a + np.roll(a, 1, 0) + np.roll(a, 1, 1) + np.roll(np.roll(a, 1, 0), 1, 1)) / 4
+    return np.round(blurred).astype(np.uint8), frame[0, 0]
+
+
+@pytest.mark.parametrize("kind", ["next", "camera", "blur"])
+@pytest.mark.parametrize("name", ["BouncingBalls", "Cow", "JellyParty", "Pancake"])
+def test_psnr_and_ssim_match_scikit_image_on_rendered_frames(name, kind):
+    pred, gt = rendered_frame_pair(name, kind)
+
+    def reference_ssim(p, g, data_range, **kw):
+        return structural_similarity(
+            g, p, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=data_range, **kw
+        )
+
+    assert psnr(pred, gt) == pytest.approx(peak_signal_noise_ratio(gt, pred, data_range=255), abs=1e-8)
+    assert ssim(pred, gt) == pytest.approx(reference_ssim(pred, gt, 255, channel_axis=-1), abs=1e-8)
+    pf, gf = pred / 255.0, gt / 255.0
+    assert psnr(pf, gf) == pytest.approx(peak_signal_noise_ratio(gf, pf, data_range=1.0), abs=1e-8)
+    assert ssim(pf, gf) == pytest.approx(reference_ssim(pf, gf, 1.0, channel_axis=-1), abs=1e-8)
+    assert ssim(pred[..., 1], gt[..., 1]) == pytest.approx(reference_ssim(pred[..., 1], gt[..., 1], 255), abs=1e-8)
+    assert 0.0 < ssim(pred, gt) < 1.0 and 10.0 < psnr(pred, gt) < 60.0  # real, imperfect predictions
 
 
 def test_score_images_averages_frames_then_cameras():
