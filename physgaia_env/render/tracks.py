@@ -1,0 +1,81 @@
+"""Per-camera point tracks: where each ground-truth point lands in an image, and whether it is seen.
+
+What and why
+------------
+4D-reconstruction and point-tracking methods are scored against 2D tracks with visibility
+(TAP-Vid, PointOdyssey). The renderer's depth buffer makes them exact here: for every camera and
+frame, each point (particle) gets
+
+* ``uv_px`` (N, 2) float32: its projection through the camera's intrinsics, in the library's
+  pixel convention (`camera.py`: u right, v down, the centre of pixel (row i, column j) at
+  (j + 0.5, i + 0.5)), the convention of ``info["cameras"]``;
+* ``depth_m`` (N,) float32: its camera z (OpenCV axes, positive in front);
+* ``visible`` (N,) bool: in front of the camera (z > 0), inside the image (0 <= u < W,
+  0 <= v < H) and not occluded. Occlusion compares z with the rendered depth d at the point's
+  pixel: the point is visible if nothing was drawn there (d = 0: no surface in front of it) or
+  if z - d <= ``tolerance_m``. A particle is drawn as a sphere of the snapshot's splat radius r,
+  so its own surface lies at z - r; the default tolerance 2 r lets the outermost particle layer
+  be seen and hides the layers beneath (one lattice spacing, 1.33 r, further in). Translucent
+  colliders (the fish bowl) write no depth: points behind them count as visible.
+
+A seeded query set (`query_points`) subsamples the points per camera for cheap storage, as the
+TAP-Vid datasets do; the full set is a query set of every point.
+
+Cost: one projection and one gather per camera, a few milliseconds for 1e5 points (the depth
+image must be rendered, which envs that ask for tracks do even without a depth observation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Camera
+
+#: Default occlusion tolerance, in splat radii (see the module docstring).
+DEPTH_TOLERANCE_RADII = 2.0
+
+
+@dataclass(frozen=True)
+class PointTracks:
+    """One camera's view of a point set at one frame (arrays in the query set's order)."""
+
+    uv_px: np.ndarray  # (N, 2) float32
+    depth_m: np.ndarray  # (N,) float32
+    visible: np.ndarray  # (N,) bool
+
+
+def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m: float) -> PointTracks:
+    """Project world points (N, 3) into `camera` and decide their visibility against
+    `depth_image` (H, W), the rendered camera-z depth of this frame (0 where nothing was drawn)."""
+    depth_image = np.asarray(depth_image)
+    if depth_image.shape != (camera.height, camera.width):
+        raise ValueError(
+            f"depth image of camera {camera.name!r} has shape {depth_image.shape}, expected {(camera.height, camera.width)}"
+        )
+    if not (np.isfinite(tolerance_m) and tolerance_m >= 0):
+        raise ValueError(f"tolerance_m must be a finite non-negative number of metres, got {tolerance_m!r}")
+    uv, depth = camera.project(points_m)
+    in_front = depth > 0
+    with np.errstate(invalid="ignore"):
+        inside = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    col = np.where(inside, uv[:, 0], 0).astype(np.int64)
+    row = np.where(inside, uv[:, 1], 0).astype(np.int64)
+    drawn = depth_image[row, col].astype(np.float64)
+    unoccluded = (drawn == 0.0) | (depth - drawn <= tolerance_m)
+    return PointTracks(
+        uv_px=np.where(in_front[:, None], uv, np.nan).astype(np.float32),
+        depth_m=depth.astype(np.float32),
+        visible=inside & unoccluded,
+    )
+
+
+def query_points(n_points: int, count: int | None, seed: int, camera_index: int) -> np.ndarray:
+    """Sorted ids of the points tracked in one camera: `count` drawn without replacement from
+    `n_points`, seeded by (seed, camera_index) so that cameras get independent query sets and an
+    episode always the same ones; every point when `count` is None or at least `n_points`."""
+    if count is None or count >= n_points:
+        return np.arange(n_points, dtype=np.int64)
+    rng = np.random.default_rng([int(seed), int(camera_index)])
+    return np.sort(rng.choice(n_points, size=int(count), replace=False)).astype(np.int64)

@@ -1,0 +1,105 @@
+"""Per-camera point tracks (projection, visibility) and the TAP-Vid metrics on hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from physgaia_env.render.camera import Camera
+from physgaia_env.render.tracks import query_points, track_points
+from physgaia_env.tasks.point_tracking import score_point_tracks, tapvid_metrics
+
+
+def camera(width=64, height=48) -> Camera:
+    return Camera.from_look_at("cam", eye=(0.0, 0.0, 2.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0, width=width, height=height)
+
+
+def test_tracks_project_like_the_camera_and_see_only_unoccluded_points():
+    cam = camera()
+    points = np.array([
+        [0.0, 0.0, 0.5],    # 1.5 m in front of the camera, in front of the wall drawn at 1.6 m: visible
+        [0.1, 0.0, -0.5],   # 2.5 m: behind the wall: occluded
+        [0.0, 0.05, 0.41],  # 1.59 m: just in front of the surface drawn at its pixel: visible
+        [5.0, 0.0, 0.0],    # outside the image
+        [0.0, 0.0, 3.0],    # behind the camera
+    ])
+    depth = np.full((48, 64), 1.6, np.float32)
+    tracks = track_points(points, cam, depth, tolerance_m=0.02)
+    uv, z = cam.project(points)
+    np.testing.assert_allclose(tracks.uv_px[:4], uv[:4], atol=1e-4)
+    np.testing.assert_allclose(tracks.depth_m, z, rtol=1e-6)
+    assert tracks.visible.tolist() == [True, False, True, False, False]
+    assert np.isnan(tracks.uv_px[4]).all()  # no projection behind the camera
+
+
+def test_a_point_where_nothing_was_drawn_is_visible_and_the_tolerance_counts():
+    cam = camera()
+    points = np.array([[0.0, 0.0, 0.0]])  # 2 m away
+    assert track_points(points, cam, np.zeros((48, 64)), 0.0).visible[0]  # background: nothing in front
+    assert track_points(points, cam, np.full((48, 64), 1.95), 0.06).visible[0]
+    assert not track_points(points, cam, np.full((48, 64), 1.95), 0.04).visible[0]
+    with pytest.raises(ValueError, match="depth image of camera 'cam' has shape"):
+        track_points(points, cam, np.zeros((10, 10)), 0.0)
+
+
+def test_query_sets_are_seeded_per_camera_and_the_full_set_on_request():
+    a = query_points(10_000, 1024, seed=3, camera_index=0)
+    assert len(a) == 1024 and len(np.unique(a)) == 1024 and (np.diff(a) > 0).all()
+    np.testing.assert_array_equal(a, query_points(10_000, 1024, seed=3, camera_index=0))
+    assert not np.array_equal(a, query_points(10_000, 1024, seed=3, camera_index=1))
+    assert not np.array_equal(a, query_points(10_000, 1024, seed=4, camera_index=0))
+    np.testing.assert_array_equal(query_points(500, None, 0, 0), np.arange(500))
+    np.testing.assert_array_equal(query_points(500, 1024, 0, 0), np.arange(500))
+
+
+def one_point(positions, occluded):
+    return np.asarray(positions, np.float64)[None], np.asarray(occluded, bool)[None]
+
+
+def test_tapvid_metrics_on_a_hand_computed_track():
+    """Query at frame 0; frame 1 off by 0.5 px, frame 2 by 3 px, frame 3 exact but predicted occluded.
+
+    occlusion accuracy 2/3; within 1 and 2 px: frames 1 and 3 (2/3), within 4-16 px: all (1);
+    Jaccard_1,2 = TP 1 / (3 visible + FP 1) = 1/4, Jaccard_4,8,16 = 2 / (3 + 0) = 2/3.
+    """
+    gt, gt_occ = one_point([[10, 10]] * 4, [False] * 4)
+    pred, pred_occ = one_point([[10, 10], [10.5, 10], [13, 10], [10, 10]], [False, False, False, True])
+    m = tapvid_metrics(gt, gt_occ, pred, pred_occ, np.array([0]))
+    assert m["occlusion_accuracy"] == pytest.approx(2 / 3)
+    assert [m[f"pts_within_{d}"] for d in (1, 2, 4, 8, 16)] == pytest.approx([2 / 3, 2 / 3, 1, 1, 1])
+    assert [m[f"jaccard_{d}"] for d in (1, 2, 4, 8, 16)] == pytest.approx([1 / 4, 1 / 4, 2 / 3, 2 / 3, 2 / 3])
+    assert m["average_pts_within_thresh"] == pytest.approx(13 / 15)
+    assert m["average_jaccard"] == pytest.approx(0.5)
+
+
+def test_an_occluded_point_predicted_visible_is_a_false_positive_and_the_query_frame_is_not_scored():
+    gt, gt_occ = one_point([[5, 5], [6, 5], [7, 5]], [False, False, True])
+    pred, pred_occ = one_point([[50, 50], [6, 5], [7, 5]], [True, False, False])  # frame 0 (query) wrong
+    m = tapvid_metrics(gt, gt_occ, pred, pred_occ, np.array([0]))
+    assert m["occlusion_accuracy"] == pytest.approx(0.5)
+    assert m["average_pts_within_thresh"] == pytest.approx(1.0)
+    assert m["average_jaccard"] == pytest.approx(0.5)  # TP 1 / (1 visible + FP 1)
+
+
+def test_thresholds_are_strict_and_perfect_tracks_score_one():
+    gt, gt_occ = one_point([[0, 0], [0, 0]], [False, False])
+    pred, pred_occ = one_point([[0, 0], [1, 0]], [False, False])  # exactly 1 px off at frame 1
+    m = tapvid_metrics(gt, gt_occ, pred, pred_occ, np.array([0]))
+    assert m["pts_within_1"] == 0.0 and m["pts_within_2"] == 1.0
+    perfect = score_point_tracks(gt, gt_occ, gt, gt_occ, image_size=(64, 48))
+    assert all(value == 1.0 for value in perfect.values())
+
+
+def test_score_point_tracks_rescales_to_256_and_drops_points_never_seen():
+    gt = np.zeros((2, 3, 2))
+    gt[0, :, 0] = [10, 20, 30]
+    occ = np.array([[False, False, False], [True, True, True]])
+    pred = gt.copy()
+    pred[0, 1, 0] += 1.5  # 1.5 px in a 512-wide image is 0.75 px at 256
+    m = score_point_tracks(gt, occ, pred, occ.copy(), image_size=(512, 512))
+    assert m["pts_within_1"] == 1.0
+    assert score_point_tracks(gt, occ, pred, occ.copy(), image_size=(512, 512), resize_to=None)["pts_within_1"] == 0.5
+    with pytest.raises(ValueError, match="is ever visible"):
+        score_point_tracks(gt[1:], occ[1:], pred[1:], occ[1:], image_size=(512, 512))
+    with pytest.raises(ValueError, match="boolean"):
+        tapvid_metrics(gt, occ.astype(int), pred, occ, np.array([0, 0]))
