@@ -103,3 +103,21 @@ def test_score_point_tracks_rescales_to_256_and_drops_points_never_seen():
         score_point_tracks(gt[1:], occ[1:], pred[1:], occ[1:], image_size=(512, 512))
     with pytest.raises(ValueError, match="boolean"):
         tapvid_metrics(gt, occ.astype(int), pred, occ, np.array([0, 0]))
+
+
+def test_tapvid_export_has_the_davis_layout(tmp_path):
+    import pickle
+
+    from physgaia_env.data.tapvid import tapvid_video, write_tapvid
+
+    video = np.zeros((3, 48, 64, 3), np.uint8)
+    uv = np.array([[[32.0, 24.0], [np.nan, np.nan]]] * 3)  # (T, N, 2): point 1 behind the camera
+    visible = np.array([[True, False]] * 3)
+    path = write_tapvid(tmp_path / "tracks.pkl", {"Ep/test_1": tapvid_video(video, uv, visible)})
+    loaded = pickle.loads(path.read_bytes())
+    entry = loaded["Ep/test_1"]
+    assert entry["points"].shape == (2, 3, 2) and entry["points"].dtype == np.float32
+    np.testing.assert_allclose(entry["points"][0], [[0.5, 0.5]] * 3)
+    assert entry["occluded"].tolist() == [[False] * 3, [True] * 3] and np.isfinite(entry["points"]).all()
+    with pytest.raises(ValueError, match="tracks must be"):
+        tapvid_video(video, uv[:2], visible[:2])
