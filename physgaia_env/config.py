@@ -43,8 +43,13 @@ class SceneConfig(Mapping[str, Any]):
 
     def replace(self, overrides: Mapping[str, Any] | None) -> "SceneConfig":
         """A copy with `overrides` applied; unknown keys and wrong types raise `ConfigError`."""
-        if not overrides:
+        if overrides is None:
             return self
+        if not isinstance(overrides, Mapping):
+            raise ConfigError(
+                f"{self._scene} config overrides must be a mapping of key -> value like {{'duration_s': 2.0}}, "
+                f"got {type(overrides).__name__} {overrides!r}; valid keys: {sorted(self._values)}"
+            )
         values = dict(self._values)
         for key, value in overrides.items():
             if key not in values:

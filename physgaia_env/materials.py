@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, ClassVar, Mapping
 
@@ -44,10 +45,14 @@ class ParameterSpec:
 
 
 def _check(owner: str, field: str, value: Any, spec: ParameterSpec) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{owner}.{field} must be a number in [{spec.low:g}, {spec.high:g}] {spec.unit}, got {value!r}") from None
+    # A bool is an int to Python (True would pass as 1 Pa) and a numeric string would parse:
+    # both are typos, not values, so only real numbers are accepted.
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(
+            f"{owner}.{field} must be a number in [{spec.low:g}, {spec.high:g}] {spec.unit}, "
+            f"got {value!r} ({type(value).__name__}); pass an int or float"
+        )
+    number = float(value)
     if not math.isfinite(number) or not spec.low <= number <= spec.high:
         raise ParameterError(
             f"{owner}.{field} = {number!r} is outside its valid range [{spec.low:g}, {spec.high:g}] {spec.unit} "

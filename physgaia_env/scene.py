@@ -250,6 +250,11 @@ class Scene:
             raise SceneError(f"{owner}.fps = {self.fps!r} must be in [1, 1000]")
         if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
             raise SceneError(f"{owner}.duration_s = {self.duration_s!r} must be in (0, 3600]")
+        if self.n_frames < 1:
+            raise SceneError(
+                f"{owner}.duration_s = {self.duration_s!r} is shorter than one frame ({self.frame_dt_s:.4g} s at "
+                f"{self.fps:g} fps); an episode needs at least one frame: use duration_s >= {self.frame_dt_s:.4g}"
+            )
         lo, hi = np.asarray(self.domain_lo_m), np.asarray(self.domain_hi_m)
         if not (hi > lo).all():
             raise SceneError(f"{owner}: domain_hi_m {self.domain_hi_m} must exceed domain_lo_m {self.domain_lo_m} on every axis")

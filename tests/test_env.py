@@ -8,7 +8,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import physgaia_env
+from physgaia_env.config import ConfigError
 from physgaia_env.materials import ParameterError
+from physgaia_env.scene import SceneError
 from physgaia_env.scenes import SCENES
 
 gym.register_envs(physgaia_env)
@@ -153,12 +155,41 @@ def test_cow_is_a_180_degree_scene_with_muscle_actions():
         (dict(quality="ultra"), ValueError, "draft"),
         (dict(cameras=["train_9"]), ValueError, "rig"),
         (dict(observations=("rgb", "normals")), ValueError, "subset"),
+        (dict(observations="rgbd"), ValueError, r"\['rgbd'\] not in it"),
+        (dict(cameras=5), ValueError, "a name or a list of names"),
+        (dict(cameras=["train_0", "train_0"]), ValueError, "more than once"),
+        (dict(cameras=[]), ValueError, "non-empty"),
+        (dict(render_camera=0), ValueError, "render_camera"),
+        (dict(width=True), ValueError, "width"),
+        (dict(params={"jelly": {"youngs_modulus_pa": True}}), ParameterError, r"got True \(bool\)"),
+        (dict(params={"jelly": {"poissons_ratio": "0.3"}}), ParameterError, "pass an int or float"),
+        (dict(config_overrides={"duration_s": 1e-3}), SceneError, "shorter than one frame"),
+        (dict(config_overrides=[("n_jellies", 2)]), ConfigError, "must be a mapping"),
+        (dict(scene=3), TypeError, "scene must be"),
     ],
 )
 def test_bad_arguments_are_rejected_with_clear_errors(kwargs, error, match):
     args = {**SMALL, **kwargs}
     with pytest.raises(error, match=match):
         gym.make("PhysGaia/JellyParty-v0", **args)
+
+
+def test_a_single_camera_or_observation_name_is_one_name():
+    env = gym.make("PhysGaia/JellyParty-v0", cameras="test_1", observations="depth", **SMALL)
+    assert env.unwrapped.camera_names == ("test_1",) and env.unwrapped.observation_kinds == ("depth",)
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"depth"} and set(obs["depth"]) == {"test_1"}
+    env.close()
+
+
+def test_registry_declares_episode_length():
+    for name in SCENES:
+        spec = gym.spec(f"PhysGaia/{name}-v0")
+        assert spec.max_episode_steps == physgaia_env.scenes.load_scene(name).n_frames == 120
+        assert spec.nondeterministic is False
+    env = gym.make("PhysGaia/Cow-v0", **SMALL)
+    assert isinstance(env, gym.wrappers.TimeLimit) and env.spec.max_episode_steps == 120
+    env.close()
 
 
 def test_unknown_scene_id_is_rejected():
