@@ -9,11 +9,14 @@ entry-point string: no Taichi or MuJoCo import happens until an env is made::
     env = gym.make("PhysGaia/JellyParty-v0", quality="draft", width=160, height=180)
 
 Only scenes that are implemented end to end are registered (`physgaia_env.scenes.SCENES`).
+Each id registers ``max_episode_steps`` = the default scene's duration in frames (Gymnasium
+adds its ``TimeLimit`` wrapper; the env truncates there itself too), so a ``duration_s``
+override longer than the default also needs ``max_episode_steps=`` in ``gym.make``.
 """
 
 from gymnasium.envs.registration import register, registry
 
-from .scenes import SCENES
+from .scenes import SCENES, load_scene
 
 __version__ = "0.1.0"
 ENV_IDS = tuple(f"PhysGaia/{name}-v0" for name in SCENES)
@@ -21,6 +24,12 @@ ENV_IDS = tuple(f"PhysGaia/{name}-v0" for name in SCENES)
 for _name in SCENES:
     _id = f"PhysGaia/{_name}-v0"
     if _id not in registry:
-        register(id=_id, entry_point="physgaia_env.env:PhysGaiaEnv", kwargs={"scene": _name})
+        register(
+            id=_id,
+            entry_point="physgaia_env.env:PhysGaiaEnv",
+            kwargs={"scene": _name},
+            max_episode_steps=load_scene(_name).n_frames,  # building a scene description starts no simulator
+            nondeterministic=False,  # same seed, same trajectory (CPU backend, fixed thread count)
+        )
 
 __all__ = ["ENV_IDS", "SCENES", "__version__"]

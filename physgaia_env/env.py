@@ -27,6 +27,14 @@ Reward is always 0: scores live in `physgaia_env.tasks`. The episode truncates a
 scene's duration (``scene.n_frames`` steps). ``reset(seed=s)`` seeds the particle sampling;
 ``reset(options={"params": {...}})`` overrides physical parameters for that episode, so the
 same seed with one parameter changed is a counterfactual run.
+
+Lifecycle: the Taichi-backed World and renderer are built (or taken from a closed env of the
+same configuration, `physgaia_env.env_pool`) at the first reset, not at construction, so
+making an env only to read its spaces starts no Taichi runtime and a process can still fork
+afterwards. ``close()`` hands them back to that pool; a closed env refuses every further call.
+An env pickles (and deep-copies) as its constructor arguments plus its simulation state
+(`get_state`), the current episode's parameters and its random generator: the copy continues
+bit for bit.
 """
 
 from __future__ import annotations
@@ -37,8 +45,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from . import env_pool
 from .quality import QualityPreset, get_preset
-from .runtime import ensure_taichi
+from .runtime import check_arch, ensure_taichi
 from .scene import Scene, describe_actions
 from .scenes import load_scene
 
@@ -66,49 +75,135 @@ class PhysGaiaEnv(gym.Env):
         render_camera: str | None = None,
         arch: str | None = None,
     ):
+        self._init_args = dict(
+            scene=scene, quality=quality, width=width, height=height, cameras=cameras, observations=observations,
+            params=params, config_overrides=config_overrides, render_mode=render_mode, render_camera=render_camera,
+            arch=arch,
+        )  # what a pickled env is rebuilt from
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if isinstance(scene, Scene):
             if config_overrides:
                 raise ValueError("config_overrides apply to registered scenes; edit your Scene instead")
             base = scene
-        else:
+        elif isinstance(scene, str):
             base = load_scene(scene, config_overrides)
+        else:
+            raise TypeError(f"scene must be a registered scene name or a Scene, got {type(scene).__name__}")
         self.preset = get_preset(quality)
         for name, value in (("width", width), ("height", height)):
-            if not isinstance(value, (int, np.integer)) or not 8 <= value <= 4096:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 8 <= value <= 4096:
                 raise ValueError(f"{name} must be an int in [8, 4096], got {value!r}")
-        unknown = sorted(set(observations) - set(OBSERVATION_KINDS))
-        if unknown or not observations:
-            raise ValueError(f"observations must be a non-empty subset of {OBSERVATION_KINDS}, got {tuple(observations)}")
+        kinds = _names("observations", observations, OBSERVATION_KINDS)
         self.base_scene = base.with_parameters(params)  # make-time params persist across resets
         self.scene = self.base_scene
+        self._episode_params: Mapping[str, Any] | None = None
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         rig_names = base.camera_rig.camera_names
-        self.camera_names = tuple(rig_names if cameras is None else cameras)
-        bad = sorted(set(self.camera_names) - set(rig_names))
-        if bad or not self.camera_names:
-            raise ValueError(f"cameras {bad or '[]'} not in this scene's rig {list(rig_names)}")
+        self.camera_names = rig_names if cameras is None else _names("cameras", cameras, rig_names)
+        if render_camera is not None and not isinstance(render_camera, str):
+            raise ValueError(f"render_camera must be one camera name of the rig {list(rig_names)}, got {render_camera!r}")
         self.render_camera = render_camera or self.camera_names[0]
         if self.render_camera not in rig_names:
             raise ValueError(f"render_camera {self.render_camera!r} not in this scene's rig {list(rig_names)}")
-        self.observation_kinds = tuple(k for k in OBSERVATION_KINDS if k in observations)
+        self.observation_kinds = tuple(k for k in OBSERVATION_KINDS if k in kinds)
         self.metadata = {**self.metadata, "render_fps": self.scene.fps}
 
-        ensure_taichi(arch)
-        from .render.scene_view import SceneRenderer  # taichi-backed: imported after init
-        from .world import World
+        from .world import IMPLEMENTED_SOLVERS  # imports Taichi's module, starts no runtime
 
-        self.world = World(self.scene, self.preset)
-        self.renderer = SceneRenderer(self.scene, self.width, self.height, self.world.n_particles)
-        self.body_names = self.renderer.body_names
-        self.material_names = tuple(self.world.material_names)
+        missing = self.scene.solvers - IMPLEMENTED_SOLVERS
+        if missing:
+            raise NotImplementedError(
+                f"scene {self.scene.name!r} needs solver(s) {sorted(missing)}, which are not implemented yet; "
+                f"implemented: {sorted(IMPLEMENTED_SOLVERS)}"
+            )
+        self._arch = check_arch(arch)
+        self._arch_requested = arch
+        from .solvers.mpm_scene import material_table
+
+        self.body_names = tuple(b.name for b in self.scene.bodies) + tuple(c.name for c in self.scene.colliders)
+        self.material_names = tuple(material_table(self.scene)[0])
         self.action_labels = tuple(describe_actions(self.scene.actuators))
         self.action_space = spaces.Box(-1.0, 1.0, (self.scene.action_size,), np.float32)
         self.observation_space = self._make_observation_space()
+        self._pool_key = env_pool.pool_key(self.base_scene, self.preset, self.width, self.height)
+        self._parts: tuple[Any, Any] | None = None  # (World, SceneRenderer), built on first use
         self._frame_obs: dict | None = None
         self._needs_reset = True
+        self._closed = False
+
+    # ------------------------------------------------------------------ Taichi-backed parts
+    @property
+    def world(self):
+        """The scene's `World` (built, or taken from the pool, on first use)."""
+        return self._acquire()[0]
+
+    @property
+    def renderer(self):
+        """The `SceneRenderer` drawing this env's cameras (built with the world)."""
+        return self._acquire()[1]
+
+    def _acquire(self) -> tuple[Any, Any]:
+        self._check_open()
+        if self._parts is None:
+            ensure_taichi(self._arch_requested)
+            parts = env_pool.take(self._pool_key)
+            if parts is None:
+                from .render.scene_view import SceneRenderer  # taichi-backed: imported after init
+                from .world import World
+
+                world = World(self.base_scene, self.preset)
+                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_particles))
+            else:  # a closed env's parts: put them in the state a new World starts in
+                parts[0].reset(self.base_scene, 0)
+            self._parts = parts
+        return self._parts
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(
+                "this PhysGaia env is closed (its simulation was released); make a new one with gym.make(...), "
+                "and use get_state()/set_state() before close() to carry a simulation over"
+            )
+
+    def close(self) -> None:
+        """Release the World and renderer to the per-process pool (`physgaia_env.env_pool`); idempotent."""
+        if self._parts is not None:
+            env_pool.give_back(self._pool_key, *self._parts)
+            self._parts = None
+        self._frame_obs = None
+        self._closed = True
+        super().close()
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        self._check_open()
+        state = None
+        if self._parts is not None:
+            state = self.world.get_state()
+        return {
+            "init_args": self._init_args,
+            "episode_params": self._episode_params,
+            "simulation": state,
+            "needs_reset": self._needs_reset,
+            "np_random": self._np_random,
+            "np_random_seed": self._np_random_seed,
+            "frame_obs": self._frame_obs,
+            "spec": self.spec,
+        }
+
+    def __setstate__(self, saved: dict) -> None:
+        self.__init__(**saved["init_args"])
+        self._np_random, self._np_random_seed = saved["np_random"], saved["np_random_seed"]
+        self._episode_params = saved["episode_params"]
+        self.scene = self.base_scene.with_parameters(self._episode_params)
+        if saved["simulation"] is not None:
+            self.world.reset(self.scene, 0)
+            self.world.set_state(saved["simulation"])
+        self._needs_reset = saved["needs_reset"]
+        self._frame_obs = saved["frame_obs"]
+        self.spec = saved["spec"]
 
     # ------------------------------------------------------------------ spaces
     def _make_observation_space(self) -> spaces.Dict:
@@ -129,7 +224,9 @@ class PhysGaiaEnv(gym.Env):
         params = options.pop("params", None)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; supported: ['params']")
+        self._check_open()
         self.scene = self.base_scene.with_parameters(params)
+        self._episode_params = params
         particle_seed = int(self.np_random.integers(0, 2**31 - 1))
         self.world.reset(self.scene, particle_seed)
         self._needs_reset = False
@@ -137,6 +234,7 @@ class PhysGaiaEnv(gym.Env):
         return self._observe(snapshot), self._info(snapshot)
 
     def step(self, action):
+        self._check_open()
         if self._needs_reset:
             raise RuntimeError("the episode is over (or never started): call env.reset() before env.step()")
         action = np.asarray(action, dtype=np.float64)
@@ -155,6 +253,7 @@ class PhysGaiaEnv(gym.Env):
         return self._observe(snapshot), 0.0, False, truncated, self._info(snapshot)
 
     def render(self):
+        self._check_open()
         if self.render_mode != "rgb_array":
             return None
         if self._frame_obs is None:
@@ -205,3 +304,22 @@ class PhysGaiaEnv(gym.Env):
             "telemetry": self.world.telemetry(),
         }
 
+
+def _names(what: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
+    """`value` as a tuple of distinct names from `allowed`; a single string is one name (``"rgb"``)."""
+    if isinstance(value, str):
+        names: tuple = (value,)
+    else:
+        try:
+            names = tuple(value)
+        except TypeError:
+            raise ValueError(f"{what} must be a name or a list of names from {list(allowed)}, got {value!r}") from None
+    strings = [n for n in names if isinstance(n, str)]
+    unknown = sorted(set(strings) - set(allowed)) + [n for n in names if not isinstance(n, str)]
+    if unknown or not names:
+        where = "this scene's rig " if what == "cameras" else ""
+        raise ValueError(f"{what} must be a non-empty subset of {where}{list(allowed)}; {unknown or '[]'} not in it")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"{what} lists {repeated} more than once; give each name once")
+    return names

@@ -6,28 +6,58 @@ variable, else ``cpu`` (the backend on which runs are bit-for-bit reproducible).
 kernels are cached on disk (Taichi's offline cache, ``PHYSGAIA_KERNEL_CACHE`` to move it), so
 only the first ``gym.make`` of a scene on a machine pays the compile time. Sampled particle
 layouts and collider grids are cached next to it (``physgaia_env.solvers.layout_cache``).
+
+Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
+it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
+reset), so a parent that only made envs to read their spaces (as Gymnasium's async vector env
+does) forks safely; a child of a parent that did run Taichi is refused at once, with the fix.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 
 _ARCHES = ("cpu", "cuda", "gpu")
 _initialised_arch: str | None = None
+_forked_from: int | None = None  # pid of the parent whose initialised Taichi runtime this process inherited
+
+
+def _note_fork() -> None:
+    global _forked_from
+    taichi = sys.modules.get("taichi")
+    if _forked_from is None and taichi is not None and taichi.lang.impl.get_runtime().prog is not None:
+        _forked_from = os.getppid()
+
+
+os.register_at_fork(after_in_child=_note_fork)
+
+
+def check_arch(arch: str | None = None) -> str:
+    """The backend `arch` asks for, validated against this process's Taichi runtime (initialises nothing)."""
+    wanted = arch or os.environ.get("PHYSGAIA_ARCH", "cpu")
+    if wanted not in _ARCHES:
+        raise ValueError(f"arch must be one of {_ARCHES}, got {wanted!r}")
+    if _forked_from is not None:
+        raise RuntimeError(
+            f"this process was forked from process {_forked_from}, which had initialised Taichi, and Taichi's "
+            "runtime does not survive fork (the first kernel would hang). Start worker processes with the 'spawn' "
+            "or 'forkserver' method: gym.make_vec(..., vectorization_mode='async', vector_kwargs={'context': 'spawn'}), "
+            "multiprocessing.get_context('spawn'); or create no env in the parent before forking"
+        )
+    if _initialised_arch is not None and arch is not None and arch != _initialised_arch:
+        raise RuntimeError(
+            f"Taichi already runs on {_initialised_arch!r} in this process; an env cannot switch to {arch!r}. "
+            "Start a new process (or set PHYSGAIA_ARCH before the first env)"
+        )
+    return wanted
 
 
 def ensure_taichi(arch: str | None = None) -> str:
     """Initialise Taichi once (returns the backend in use); a conflicting request raises."""
     global _initialised_arch
-    wanted = arch or os.environ.get("PHYSGAIA_ARCH", "cpu")
-    if wanted not in _ARCHES:
-        raise ValueError(f"arch must be one of {_ARCHES}, got {wanted!r}")
+    wanted = check_arch(arch)
     if _initialised_arch is not None:
-        if arch is not None and arch != _initialised_arch:
-            raise RuntimeError(
-                f"Taichi already runs on {_initialised_arch!r} in this process; an env cannot switch to {arch!r}. "
-                "Start a new process (or set PHYSGAIA_ARCH before the first env)"
-            )
         return _initialised_arch
     import taichi as ti
 
