@@ -82,3 +82,15 @@ def test_select_cameras_rejects_unknown_and_accepts_one_name(env):
     assert set(SelectCameras(env, "test_1").observation_space["rgb"].keys()) == {"test_1"}
     with pytest.raises(TypeError):
         SelectCameras(ParticleObservation(env), ["train_0"])
+
+
+def test_importing_the_wrappers_starts_no_simulator():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import physgaia_env.wrappers; from physgaia_env.wrappers import *; "
+        "print([m for m in ('taichi', 'mujoco', 'torch') if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["[]"]

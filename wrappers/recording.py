@@ -34,7 +34,6 @@ from ..data.writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
 from ..env import PhysGaiaEnv
 from ..geometry import HalfSpace
 from ..render.camera import Camera
-from ..render.scene_view import COLLIDER_MESH_RESOLUTION
 
 BODY_MESH_RESOLUTION = 16  # rest surfaces are for reference and initialisation; the renderer draws particles
 
@@ -201,6 +200,9 @@ def _body_records(scene) -> tuple[BodyRecord, ...]:
             attributes.update(plane_normal=np.asarray(shape.normal, np.float64), plane_offset_m=float(shape.offset))
             records.append(BodyRecord(collider.name, "collider", attributes))
         else:
+            # the renderer's own tessellation; scene_view loads Taichi, so it is imported only here
+            from ..render.scene_view import COLLIDER_MESH_RESOLUTION
+
             vertices, faces = shape.mesh(COLLIDER_MESH_RESOLUTION)
             records.append(BodyRecord(collider.name, "collider", attributes, vertices, faces))
     return tuple(records)
