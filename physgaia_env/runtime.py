@@ -38,13 +38,6 @@ def check_arch(arch: str | None = None) -> str:
     wanted = arch or os.environ.get("PHYSGAIA_ARCH", "cpu")
     if wanted not in _ARCHES:
         raise ValueError(f"arch must be one of {_ARCHES}, got {wanted!r}")
-    if _forked_from is not None:
-        raise RuntimeError(
-            f"this process was forked from process {_forked_from}, which had initialised Taichi, and Taichi's "
-            "runtime does not survive fork (the first kernel would hang). Start worker processes with the 'spawn' "
-            "or 'forkserver' method: gym.make_vec(..., vectorization_mode='async', vector_kwargs={'context': 'spawn'}), "
-            "multiprocessing.get_context('spawn'); or create no env in the parent before forking"
-        )
     if _initialised_arch is not None and arch is not None and arch != _initialised_arch:
         raise RuntimeError(
             f"Taichi already runs on {_initialised_arch!r} in this process; an env cannot switch to {arch!r}. "
@@ -57,6 +50,13 @@ def ensure_taichi(arch: str | None = None) -> str:
     """Initialise Taichi once (returns the backend in use); a conflicting request raises."""
     global _initialised_arch
     wanted = check_arch(arch)
+    if _forked_from is not None:
+        raise RuntimeError(
+            f"this process was forked from process {_forked_from}, which had initialised Taichi, and Taichi's "
+            "runtime does not survive fork (the first kernel would hang). Start worker processes with the 'spawn' "
+            "or 'forkserver' method: gym.make_vec(..., vectorization_mode='async', vector_kwargs={'context': 'spawn'}), "
+            "multiprocessing.get_context('spawn'); or create no env in the parent before forking"
+        )
     if _initialised_arch is not None:
         return _initialised_arch
     import taichi as ti
