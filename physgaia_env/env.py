@@ -118,8 +118,8 @@ class PhysGaiaEnv(gym.Env):
                 f"scene {self.scene.name!r} needs solver(s) {sorted(missing)}, which are not implemented yet; "
                 f"implemented: {sorted(IMPLEMENTED_SOLVERS)}"
             )
-        self._arch = check_arch(arch)
-        self._arch_requested = arch
+        check_arch(arch)  # a bad or conflicting backend fails here; Taichi itself starts at the first reset
+        self._arch = arch
         from .solvers.mpm_scene import material_table
 
         self.body_names = tuple(b.name for b in self.scene.bodies) + tuple(c.name for c in self.scene.colliders)
@@ -147,7 +147,7 @@ class PhysGaiaEnv(gym.Env):
     def _acquire(self) -> tuple[Any, Any]:
         self._check_open()
         if self._parts is None:
-            ensure_taichi(self._arch_requested)
+            ensure_taichi(self._arch)
             parts = env_pool.take(self._pool_key)
             if parts is None:
                 from .render.scene_view import SceneRenderer  # taichi-backed: imported after init
@@ -314,11 +314,12 @@ def _names(what: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
             names = tuple(value)
         except TypeError:
             raise ValueError(f"{what} must be a name or a list of names from {list(allowed)}, got {value!r}") from None
-    strings = [n for n in names if isinstance(n, str)]
-    unknown = sorted(set(strings) - set(allowed)) + [n for n in names if not isinstance(n, str)]
-    if unknown or not names:
-        where = "this scene's rig " if what == "cameras" else ""
-        raise ValueError(f"{what} must be a non-empty subset of {where}{list(allowed)}; {unknown or '[]'} not in it")
+    label = "this scene's rig" if what == "cameras" else "the observation kinds"
+    if not names:
+        raise ValueError(f"{what} must name at least one of {label} {list(allowed)}")
+    unknown = sorted({n for n in names if isinstance(n, str)} - set(allowed)) + [n for n in names if not isinstance(n, str)]
+    if unknown:
+        raise ValueError(f"{what} {unknown} not in {label} {list(allowed)}; {what} must be a subset of it")
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
         raise ValueError(f"{what} lists {repeated} more than once; give each name once")
