@@ -35,13 +35,14 @@ def test_a_closed_env_refuses_every_call():
 
 
 def test_close_hands_the_simulation_to_the_next_env_of_the_same_configuration():
-    first = gym.make("PhysGaia/JellyParty-v0", **TINY)
+    config = {**TINY, "width": 20}  # an image size no other test uses: this test alone fills its pool slot
+    first = gym.make("PhysGaia/JellyParty-v0", **config)
     first.reset(seed=3, options={"params": {"jelly": {"youngs_modulus_pa": 3e5}}})
     run(first, 2)
     world = first.unwrapped.world
     first.close()
-    reused = gym.make("PhysGaia/JellyParty-v0", **TINY)
-    fresh = gym.make("PhysGaia/JellyParty-v0", **TINY)  # the pool is empty again: built anew
+    reused = gym.make("PhysGaia/JellyParty-v0", **config)
+    fresh = gym.make("PhysGaia/JellyParty-v0", **config)  # the pool is empty again: built anew
     assert reused.unwrapped.world is world and fresh.unwrapped.world is not world
     # the reused parts start exactly where new ones do, and run exactly like them
     for key, value in fresh.unwrapped.get_state().items():
