@@ -22,6 +22,12 @@ Info (ground truth; arrays are float32 / int32, particles in a fixed canonical o
   "camera_to_world_opengl" (4, 4), "fov_y_rad", "width", "height", "convention"}}`` for this frame
 - ``telemetry``: substeps, dt_s, max_cfl, kinetic_energy_j, momentum_kg_m_s, mass_kg, ...
 - ``frame``, ``time_s``
+- ``tracks`` (only with ``point_tracks=``): ``{cam: {"ids" (K,) int64 particle ids, "uv_px" (K, 2)
+  float32 pixels (NaN behind the camera), "depth_m" (K,) float32 camera z, "visible" (K,) bool}}``
+  for the camera's query set: ``point_tracks=K`` draws K particles per camera, seeded by the
+  episode (fixed for the episode), ``point_tracks="all"`` tracks every particle. Visibility is
+  decided against the rendered depth (`physgaia_env.render.tracks`); the depth image is rendered
+  for this even when ``depth`` is not an observation. Envs without ``point_tracks`` pay nothing.
 
 Reward is always 0: scores live in `physgaia_env.tasks`. The episode truncates after the
 scene's duration (``scene.n_frames`` steps). ``reset(seed=s)`` seeds the particle sampling;
@@ -47,6 +53,7 @@ from gymnasium import spaces
 
 from . import env_pool
 from .quality import QualityPreset, get_preset
+from .render.tracks import DEPTH_TOLERANCE_RADII, query_points, track_points
 from .runtime import check_arch, ensure_taichi
 from .scene import Scene, describe_actions
 from .scenes import load_scene
@@ -74,11 +81,12 @@ class PhysGaiaEnv(gym.Env):
         render_mode: str | None = None,
         render_camera: str | None = None,
         arch: str | None = None,
+        point_tracks: int | str | None = None,
     ):
         self._init_args = dict(
             scene=scene, quality=quality, width=width, height=height, cameras=cameras, observations=observations,
             params=params, config_overrides=config_overrides, render_mode=render_mode, render_camera=render_camera,
-            arch=arch,
+            arch=arch, point_tracks=point_tracks,
         )  # what a pickled env is rebuilt from
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -108,6 +116,8 @@ class PhysGaiaEnv(gym.Env):
         if self.render_camera not in rig_names:
             raise ValueError(f"render_camera {self.render_camera!r} not in this scene's rig {list(rig_names)}")
         self.observation_kinds = tuple(k for k in OBSERVATION_KINDS if k in kinds)
+        self.point_tracks = _point_tracks(point_tracks)
+        self._track_ids: dict[str, np.ndarray] = {}
         self.metadata = {**self.metadata, "render_fps": self.scene.fps}
 
         from .world import IMPLEMENTED_SOLVERS  # imports Taichi's module, starts no runtime
@@ -229,6 +239,12 @@ class PhysGaiaEnv(gym.Env):
         self._episode_params = params
         particle_seed = int(self.np_random.integers(0, 2**31 - 1))
         self.world.reset(self.scene, particle_seed)
+        if self.point_tracks is not None:
+            count = None if self.point_tracks == "all" else self.point_tracks
+            rig = self.scene.camera_rig.camera_names
+            self._track_ids = {
+                cam: query_points(self.world.n_particles, count, particle_seed, rig.index(cam)) for cam in self.camera_names
+            }
         self._needs_reset = False
         snapshot = self.world.snapshot()
         return self._observe(snapshot), self._info(snapshot)
@@ -283,6 +299,8 @@ class PhysGaiaEnv(gym.Env):
         wanted = set(self.observation_kinds)
         if self.render_mode == "rgb_array":
             wanted.add("rgb")
+        if self.point_tracks is not None:
+            wanted.add("depth")  # visibility is decided against the rendered depth
         names = tuple(dict.fromkeys(self.camera_names + ((self.render_camera,) if self.render_mode else ())))
         views = self.renderer.render(snapshot, self._cameras(names), tuple(wanted))
         self._frame_obs = views
@@ -302,7 +320,27 @@ class PhysGaiaEnv(gym.Env):
             "parameters": self.scene.parameters(),
             "cameras": {name: cam.as_dict() for name, cam in self._cameras(self.scene.camera_rig.camera_names).items()},
             "telemetry": self.world.telemetry(),
+            **({"tracks": self._tracks(snap)} if self.point_tracks is not None else {}),
         }
+
+    def _tracks(self, snap) -> dict:
+        """Each camera's query set projected, with visibility against this frame's depth image."""
+        tolerance = DEPTH_TOLERANCE_RADII * snap.radius_m
+        out = {}
+        for name, camera in self._cameras(self.camera_names).items():
+            ids = self._track_ids[name]
+            tracks = track_points(snap.positions_m[ids], camera, self._frame_obs["depth"][name], tolerance)
+            out[name] = {"ids": ids.copy(), "uv_px": tracks.uv_px, "depth_m": tracks.depth_m, "visible": tracks.visible}
+        return out
+
+
+def _point_tracks(value: Any) -> int | str | None:
+    """`point_tracks` checked: None, "all" or a positive int (query points per camera)."""
+    if value is None or value == "all":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"point_tracks must be None, 'all' or a positive number of points per camera, got {value!r}")
+    return int(value)
 
 
 def _names(what: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:

@@ -121,3 +121,81 @@ def test_tapvid_export_has_the_davis_layout(tmp_path):
     assert entry["occluded"].tolist() == [[False] * 3, [True] * 3] and np.isfinite(entry["points"]).all()
     with pytest.raises(ValueError, match="tracks must be"):
         tapvid_video(video, uv[:2], visible[:2])
+
+
+# ---------------------------------------------------------------- end to end through an env
+
+def occluder_scene():
+    """Two small jelly cubes floating apart (no gravity); an opaque box sits halfway between
+    camera test_1 and cube 0, hiding it from that camera; cube 1 is in plain view."""
+    from physgaia_env.geometry import Box, Transformed
+    from physgaia_env.materials import ElasticMaterial
+    from physgaia_env.render.camera import CameraRig
+    from physgaia_env.render.primitives import PointLight
+    from physgaia_env.scene import Body, BodyForce, Collider, Scene
+
+    rig = CameraRig(target=(0.0, 0.3, 0.0), radius_m=1.2, height_m=0.4, fov_y_deg=40.0)
+    eye = rig.cameras_at(0, 48, 64, 72)["test_1"].position
+    centres = [np.array([-0.2, 0.3, 0.0]), np.array([0.2, 0.3, 0.0])]
+    midpoint = 0.5 * (eye + centres[0])
+    return Scene(
+        name="Occluder",
+        materials={"jelly": ElasticMaterial(2e4, 0.3, 1000.0, 0.0)},
+        bodies=tuple(Body(f"cube{i}", Transformed(Box((0.04,) * 3), tuple(c)), "jelly") for i, c in enumerate(centres)),
+        colliders=(Collider("screen", Transformed(Box((0.05,) * 3), tuple(midpoint))),),
+        actuators=(BodyForce("push", "cube0"),),
+        camera_rig=rig,
+        lights=(PointLight((1.0, 2.0, 1.0), intensity=4.0),),
+        domain_lo_m=(-0.3, 0.15, -0.3),
+        domain_hi_m=(0.3, 0.45, 0.3),
+        gravity_m_s2=(0.0, 0.0, 0.0),
+        duration_s=2.0,
+    )
+
+
+@pytest.fixture(scope="module")
+def occluder_env():
+    from physgaia_env.env import PhysGaiaEnv
+
+    env = PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, cameras=["test_1", "test_2"], point_tracks="all")
+    yield env
+    env.close()
+
+
+def test_a_point_behind_an_opaque_collider_is_invisible_and_one_in_view_is_seen(occluder_env):
+    _, info = occluder_env.reset(seed=0)
+    tracks = info["tracks"]["test_1"]
+    body = info["body_id"][tracks["ids"]]
+    assert not tracks["visible"][body == 0].any()  # hidden behind the screen
+    seen = tracks["visible"][body == 1].mean()
+    assert 0.1 < seen < 0.7  # its outer layer facing the camera, not its interior
+    assert info["tracks"]["test_2"]["visible"][info["body_id"][info["tracks"]["test_2"]["ids"]] == 0].any()
+
+
+def test_tracks_agree_with_the_published_cameras_and_keep_their_ids(occluder_env):
+    _, info = occluder_env.reset(seed=1)
+    ids0 = {cam: t["ids"] for cam, t in info["tracks"].items()}
+    _, _, _, _, info = occluder_env.step(np.zeros(3))
+    for cam, tracks in info["tracks"].items():
+        np.testing.assert_array_equal(tracks["ids"], ids0[cam])
+        K, w2c = info["cameras"][cam]["intrinsics"], info["cameras"][cam]["world_to_camera"]
+        p = info["positions"][tracks["ids"]].astype(np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+        uv = (p @ K.T)[:, :2] / p[:, 2:3]
+        np.testing.assert_allclose(tracks["uv_px"], uv, atol=1e-4)
+        np.testing.assert_allclose(tracks["depth_m"], p[:, 2], rtol=1e-6)
+
+
+def test_query_sets_are_opt_in_and_sized_as_asked():
+    from physgaia_env.env import PhysGaiaEnv
+
+    plain = PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, cameras=["test_1"])
+    _, info = plain.reset(seed=0)
+    assert "tracks" not in info and "depth" not in plain._frame_obs  # nothing rendered or projected for tracks
+    plain.close()
+    sampled = PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, cameras=["test_1"], point_tracks=50)
+    _, info = sampled.reset(seed=0)
+    assert info["tracks"]["test_1"]["ids"].shape == (50,) and info["tracks"]["test_1"]["uv_px"].shape == (50, 2)
+    sampled.close()
+    for bad in (0, -3, True, "some", 2.5):
+        with pytest.raises(ValueError, match="point_tracks must be"):
+            PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, point_tracks=bad)
