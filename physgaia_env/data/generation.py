@@ -13,16 +13,26 @@ episodes, so Taichi compiles once per worker. ``"ray"`` submits one task per epi
 cluster (``ray.init()`` joins the cluster named by ``RAY_ADDRESS``, else starts a local one);
 the output folder must then be on storage all nodes share. Ray is an optional extra.
 
-Interrupting (Ctrl-C, or SIGTERM on the command line) stops the workers: the episodes they
-were recording are discarded, finished files stay, and the same command resumes.
+Interrupting (Ctrl-C, or SIGINT / SIGTERM to the parent process alone) stops the run at once:
+the parent signals every worker, the episodes they were recording are discarded (their partial
+files deleted), episodes not yet started are never started, finished files stay, and the same
+command resumes. Workers also die with their parent when it is killed outright (SIGKILL, OOM):
+on Linux the kernel sends them SIGTERM (``PR_SET_PDEATHSIG``), and on every platform a watchdog
+thread notices the parent is gone within `PARENT_POLL_S` seconds. An orphan therefore never
+finishes an episode that a rerun may be writing; the episode lock (`physgaia_env.data.locking`)
+keeps two writers apart in any case, and resuming checks every finished file's checksums
+(`validate`), recording a damaged one again.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,10 +42,14 @@ import numpy as np
 
 from .episode import Episode, EpisodeFormatError
 from .schema import IMAGE_KINDS
+from .validation import validate
 
 EXECUTORS = ("process", "ray")
 POLICIES = ("zero", "random")
 RAY_MISSING = 'the ray executor needs Ray, an optional dependency: pip install "physgaia-env[ray]"'
+PARENT_POLL_S = 1.0  # how often a worker's watchdog checks that its parent is alive
+STOP_GRACE_S = 10.0  # how long a stopping worker may take to discard its episode before it is ended hard
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 
 
 class GenerationError(RuntimeError):
@@ -113,16 +127,58 @@ def record_episode(task: EpisodeTask) -> str:
     return str(path)
 
 
+_RECORDING = False  # True while a pool worker records an episode (see _stop_worker)
+
+
 def _record_in_worker(task: EpisodeTask) -> str:
     """`record_episode` in a pool worker: an interrupt discards the episode and ends the worker.
 
     A pool worker that merely reported the KeyboardInterrupt would go on with the tasks already
     queued to it; exiting makes the interrupt final (the parent sees a broken pool and stops).
     """
+    global _RECORDING
+    _RECORDING = True
     try:
         return record_episode(task)
     except KeyboardInterrupt:
         os._exit(130)
+    finally:
+        _RECORDING = False
+
+
+def _stop_worker(signum, frame):
+    """SIGINT / SIGTERM in a pool worker: discard the episode being recorded (via KeyboardInterrupt), or
+    exit at once when idle (an exception there would only print a traceback from the pool's queue)."""
+    if _RECORDING:
+        raise KeyboardInterrupt(f"signal {signum}")
+    os._exit(130)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this process stop when `parent_pid` (its parent) dies, even by SIGKILL."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        except (OSError, AttributeError):
+            pass  # no prctl: the watchdog alone does it
+    if os.getppid() != parent_pid:  # the parent died before we could ask
+        os._exit(130)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="physgaia-parent-watchdog", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)  # the main thread discards its episode and exits
+    time.sleep(STOP_GRACE_S)
+    os._exit(130)  # it did not (stuck in native code): the partial file stays hidden and is never renamed
+
+
+def init_worker(parent_pid: int) -> None:
+    """Pool worker initializer: signals discard the current episode, and the worker dies with its parent."""
+    signal.signal(signal.SIGTERM, _stop_worker)
+    signal.signal(signal.SIGINT, _stop_worker)
+    _die_with_parent(parent_pid)
 
 
 def _raise_keyboard_interrupt(signum, frame):
@@ -130,7 +186,7 @@ def _raise_keyboard_interrupt(signum, frame):
 
 
 def install_termination_handler() -> None:
-    """Treat SIGTERM like Ctrl-C, so that schedulers stopping a job leave no partial episode."""
+    """Treat SIGTERM like Ctrl-C in the command's process, so that schedulers stopping a job leave no partial episode."""
     signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
 
 
@@ -182,7 +238,8 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
 
 
 def is_done(task: EpisodeTask) -> bool:
-    """True if the task's file exists with the same settings; raises if it holds another configuration."""
+    """True if the task's file exists with the same settings and valid checksums; raises if it holds
+    another configuration. A damaged or unreadable file is reported and recorded again."""
     path = Path(task.path)
     if not path.exists():
         return False
@@ -197,6 +254,10 @@ def is_done(task: EpisodeTask) -> bool:
             f"{path} was generated with other settings ({recorded}) than this run ({task.settings()}); "
             "use another output folder or delete the file"
         )
+    report = validate(path)
+    if not report.ok:
+        print(f"physgaia generate: {path.name} is damaged, recording it again: " + "; ".join(report.problems), file=sys.stderr)
+        return False
     return True
 
 
@@ -213,13 +274,30 @@ def _run_in_process(tasks, on_done) -> None:
 
 def _run_process_pool(tasks, on_done, workers: int) -> None:
     context = multiprocessing.get_context("spawn")  # Taichi's runtime does not survive a fork
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=install_termination_handler)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker, initargs=(os.getpid(),))
     try:
         futures = {pool.submit(_record_in_worker, task): task for task in tasks}
         for future in as_completed(futures):
             on_done(futures[future], future.exception())
+    except BaseException:  # interrupted: stop now, not after the episodes queued to the workers
+        _stop_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """SIGTERM every worker (each discards its episode and exits), then kill those still alive after the grace time."""
+    processes = list(pool._processes.values())  # the executor has no public handle on its workers before Python 3.14
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+        if process.is_alive():
+            process.kill()
+            process.join()
 
 
 def _import_ray():

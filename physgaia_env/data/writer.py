@@ -3,8 +3,10 @@
 The file is written as ``.<name>.partial`` next to its final path and renamed into place by
 `EpisodeWriter.close` once every frame, checksum and the ``complete`` flag are on disk, so an
 interrupted run never leaves a file under the final name; `abort` (or leaving the ``with``
-block on an exception) deletes the partial file. A partial file left by a killed process is
-overwritten by the next writer of the same episode.
+block on an exception) deletes the partial file. Before the partial file is opened the writer
+takes the episode's `EpisodeLock`, so a second writer of the same episode fails at once
+(`EpisodeLockedError`) instead of emptying the first one's file; a partial file left by a
+killed process (whose lock the kernel released) is overwritten by the next writer.
 
 Frame-wise datasets grow along their first axis with one chunk per frame (images gzip
 compressed, particle arrays shuffled and compressed), and every dataset's SHA-256 is computed
@@ -26,7 +28,8 @@ import numpy as np
 
 from ..render.camera import Camera
 from . import schema
-from .checksums import StreamHash
+from .checksums import StreamHash, metadata_digest
+from .locking import EpisodeLock
 
 IMAGE_DTYPES = {"rgb": np.uint8, "depth": np.float32, "mask": np.int32}
 MAX_PARTICLE_CHUNK_ROWS = 87_381  # (1, rows, 3) float32 chunks of at most 1 MiB
@@ -122,8 +125,10 @@ class EpisodeWriter:
         self._row_labels = {"body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64)}
         self._layout: dict | None = None  # fixed by the first frame: cameras, image kinds, optional datasets
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: h5py.File | None = h5py.File(self.partial, "w")
+        self._lock = EpisodeLock(self.path).acquire()  # before anything is opened for writing
+        self._file: h5py.File | None = None
         try:
+            self._file = h5py.File(self.partial, "w")
             self._write_header()
         except BaseException:
             self.abort()
@@ -374,22 +379,29 @@ class EpisodeWriter:
                     "complete": True,
                 }
             )
+            f.attrs["metadata_sha256"] = metadata_digest(f)  # last: covers every other attribute
             f.close()
             self._file = None
             os.replace(self.partial, self.path)
         except BaseException:
             self.abort()
             raise
+        self._lock.release()
         return self.path
 
     def abort(self) -> None:
         """Discard the episode: close and delete the partial file (safe to call twice)."""
-        if self._file is not None:
-            try:
-                self._file.close()
-            finally:
-                self._file = None
-        self.partial.unlink(missing_ok=True)
+        if not self._lock.held:
+            return  # closed or aborted already: the partial file may be another writer's now
+        try:
+            if self._file is not None:
+                try:
+                    self._file.close()
+                finally:
+                    self._file = None
+            self.partial.unlink(missing_ok=True)
+        finally:
+            self._lock.release()
 
     @property
     def closed(self) -> bool:
