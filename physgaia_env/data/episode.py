@@ -6,13 +6,23 @@ and cameras from large files. The HDF5 handle is opened on first use and reopene
 or unpickling, which is what DataLoader workers need.
 
 A file that is not an episode raises `EpisodeFormatError` with the reason: not HDF5, truncated
-or corrupt, a foreign HDF5 file, another major schema version, or an unfinished file.
+or corrupt, a foreign HDF5 file, another major schema version, or an unfinished file. Every
+error names the file (and the dataset), whatever h5py raised underneath.
+
+Verification (`verify`): ``"metadata"`` (the default, cheap: attributes and shapes only) checks
+on every open that the metadata checksum matches (schema 1.1 on; 1.0 files are read with a
+warning that their metadata is unverified), that every required dataset is present and that
+every dataset's shape agrees with ``n_frames`` and ``n_particles``. ``"data"`` also checks each
+dataset's SHA-256 the first time it is read (which reads that dataset in full once: cheap for
+particles, costly for the images of long episodes). ``"none"`` checks only that the file is a
+complete episode, for salvaging damaged files.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import warnings
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -22,10 +32,33 @@ import numpy as np
 
 from ..render.camera import Camera
 from . import schema
+from .checksums import METADATA_ATTRIBUTE, dataset_digest, metadata_digest
+from .structure import structure_problems
+
+VERIFY_MODES = ("none", "metadata", "data")
+#: what h5py raises for missing or unreadable objects and chunks, and for datasets shorter than the metadata says
+READ_ERRORS = (OSError, RuntimeError, KeyError, IndexError, ValueError, TypeError)
 
 
 class EpisodeFormatError(ValueError):
     """The file is not a readable, complete PhysGaia-Env episode; the message says why."""
+
+
+def metadata_status(handle: h5py.File) -> tuple[bool | None, str | None]:
+    """(True, None) if the metadata checksum matches; (False, note) for a file older than the checksum;
+    (None, problem) if it is missing or does not match."""
+    version = schema.version_tuple(str(handle.attrs.get("schema_version", "")))
+    stored = handle.attrs.get(METADATA_ATTRIBUTE)
+    if stored is None:
+        if version is not None and version < schema.METADATA_CHECKSUM_SINCE:
+            return False, f"schema {version[0]}.{version[1]} file: its metadata (attributes) has no checksum and is unverified"
+        return None, f"root attribute {METADATA_ATTRIBUTE} (the metadata checksum) is missing"
+    if str(stored) != metadata_digest(handle):
+        return None, (
+            "metadata checksum mismatch: an attribute (parameters, seed, fps_hz, body names, ...) changed after "
+            "writing, or the file is corrupt"
+        )
+    return True, None
 
 
 def open_episode_file(path: Path) -> h5py.File:
@@ -40,10 +73,36 @@ def open_episode_file(path: Path) -> h5py.File:
         raise EpisodeFormatError(f"{path}: HDF5 file is truncated or corrupt and cannot be opened ({error})") from None
     try:
         check_root(handle, path)
+    except READ_ERRORS as error:
+        handle.close()
+        if isinstance(error, EpisodeFormatError):
+            raise
+        raise EpisodeFormatError(f"{path}: root attributes cannot be read ({type(error).__name__}: {error}); the file is corrupt") from None
     except BaseException:
         handle.close()
         raise
     return handle
+
+
+def verify_structure(handle: h5py.File, path: Path) -> bool:
+    """Raise `EpisodeFormatError` for a bad metadata checksum, a missing field or a wrong shape.
+
+    Returns whether the metadata was verified (False for a schema 1.0 file, after a warning)."""
+    try:
+        verified, message = metadata_status(handle)
+        problems = structure_problems(handle)
+    except READ_ERRORS as error:
+        raise EpisodeFormatError(f"{path}: file structure cannot be read ({type(error).__name__}: {error}); the file is corrupt") from None
+    if verified is None:
+        problems.insert(0, message)
+    if problems:
+        raise EpisodeFormatError(
+            f"{path}: " + "; ".join(problems[:5]) + (f"; and {len(problems) - 5} more" if len(problems) > 5 else "")
+            + ". Regenerate or re-import the file (`physgaia validate` lists every problem; verify='none' reads it anyway)"
+        )
+    if not verified:
+        warnings.warn(f"{path}: {message}", stacklevel=3)
+    return bool(verified)
 
 
 def check_root(handle: h5py.File, path: Path) -> None:
@@ -70,19 +129,79 @@ def _strings(values) -> tuple[str, ...]:
 class Episode:
     """One episode file. ``len(episode)`` is the number of frames T; frames index 0 .. T-1."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, *, verify: str = "metadata"):
+        if verify not in VERIFY_MODES:
+            raise ValueError(f"verify must be one of {VERIFY_MODES}, got {verify!r}")
         self.path = Path(path)
+        self.verify = verify
+        self.metadata_verified: bool | None = None  # None: not checked (verify="none")
         self._handle: h5py.File | None = None
         self._pid: int | None = None
+        self._digests: dict[str, str] = {}  # datasets whose SHA-256 was verified, and the digest
         self._file  # fail early on a foreign or broken file
 
     # ------------------------------------------------------------------ file handle
     @property
     def _file(self) -> h5py.File:
         if self._handle is None or self._pid != os.getpid():
-            self._handle = open_episode_file(self.path)
-            self._pid = os.getpid()
+            handle = open_episode_file(self.path)
+            if self.verify != "none":
+                try:
+                    self.metadata_verified = verify_structure(handle, self.path)
+                except BaseException:
+                    handle.close()
+                    raise
+            self._handle, self._pid = handle, os.getpid()
         return self._handle
+
+    def _object(self, name: str):
+        """The group or dataset `name`, or an `EpisodeFormatError` naming the file."""
+        try:
+            return self._file[name]
+        except READ_ERRORS as error:
+            raise EpisodeFormatError(
+                f"{self.path}: /{name} is missing or unreadable ({type(error).__name__}: {error}); "
+                f"run `physgaia validate {self.path}`"
+            ) from None
+
+    def _read(self, name: str, selection=()) -> np.ndarray:
+        """Values of dataset `name` at `selection`; verified first with ``verify="data"``."""
+        dataset = self._object(name)
+        if not isinstance(dataset, h5py.Dataset):
+            raise EpisodeFormatError(f"{self.path}: /{name} is a group, not a dataset; the file is damaged")
+        if self.verify == "data":
+            self.verify_dataset(name)
+        try:
+            return dataset[selection]
+        except READ_ERRORS as error:
+            raise EpisodeFormatError(
+                f"{self.path}: dataset /{name} cannot be read ({type(error).__name__}: {error}); the file is truncated "
+                f"or corrupt: run `physgaia validate {self.path}`"
+            ) from None
+
+    def verify_dataset(self, name: str) -> str:
+        """Check dataset `name` against its stored SHA-256 (once per dataset) and return the digest.
+
+        The digest is computed from the bytes read, so it identifies exactly the data a caller got."""
+        if name not in self._digests:
+            dataset = self._object(name)
+            counts = None
+            if name in ("particles/positions", "particles/velocities"):
+                counts = self._object("particles/count")
+            try:
+                digest = dataset_digest(dataset, None if counts is None else counts[()])
+            except READ_ERRORS as error:
+                raise EpisodeFormatError(
+                    f"{self.path}: dataset /{name} cannot be read ({type(error).__name__}: {error}); the file is corrupt"
+                ) from None
+            stored = dataset.attrs.get("sha256")
+            if digest != stored:
+                raise EpisodeFormatError(
+                    f"{self.path}: dataset /{name} does not match its SHA-256 (the data changed after writing, or the "
+                    "file is corrupt); regenerate or re-import it"
+                )
+            self._digests[name] = digest
+        return self._digests[name]
 
     def close(self) -> None:
         if self._handle is not None and self._pid == os.getpid():
@@ -105,7 +224,16 @@ class Episode:
 
     # ------------------------------------------------------------------ metadata
     def _attr(self, name: str) -> Any:
-        return self._file.attrs[name]
+        try:
+            return self._file.attrs[name]
+        except READ_ERRORS as error:
+            raise EpisodeFormatError(f"{self.path}: root attribute {name!r} is missing or unreadable ({error})") from None
+
+    def _json_attr(self, name: str) -> Any:
+        try:
+            return json.loads(self._attr(name))
+        except (TypeError, json.JSONDecodeError) as error:
+            raise EpisodeFormatError(f"{self.path}: root attribute {name!r} is not valid JSON ({error})") from None
 
     def __len__(self) -> int:
         return self.n_frames
@@ -159,19 +287,22 @@ class Episode:
     @cached_property
     def parameters(self) -> dict[str, dict[str, float]]:
         """Physical parameters ``{material: {parameter_with_unit: value}}`` ({} for a release import)."""
-        return json.loads(self._attr("parameters_json"))
+        return self._json_attr("parameters_json")
 
     @cached_property
     def solver_settings(self) -> dict[str, Any]:
-        return json.loads(self._attr("solver_settings_json"))
+        return self._json_attr("solver_settings_json")
 
     @cached_property
     def metadata(self) -> dict[str, Any]:
-        return json.loads(self._attr("metadata_json"))
+        return self._json_attr("metadata_json")
 
     def checksum(self, dataset: str) -> str:
         """The SHA-256 stored with a dataset, e.g. ``checksum("particles/positions")``."""
-        return str(self._file[dataset].attrs["sha256"])
+        try:
+            return str(self._object(dataset).attrs["sha256"])
+        except KeyError:
+            raise EpisodeFormatError(f"{self.path}: dataset /{dataset} has no sha256 attribute") from None
 
     @property
     def attributes(self) -> dict[str, Any]:
@@ -182,12 +313,12 @@ class Episode:
     @cached_property
     def time_s(self) -> np.ndarray:
         """(T,) simulation time of every frame in seconds."""
-        return self._file["frames/time_s"][:]
+        return self._read("frames/time_s")
 
     @cached_property
     def frame_indices(self) -> np.ndarray:
         """(T,) the env's frame counter of every frame."""
-        return self._file["frames/index"][:]
+        return self._read("frames/index")
 
     def _frame(self, frame: int) -> int:
         n = len(self)
@@ -199,7 +330,7 @@ class Episode:
     @cached_property
     def camera_names(self) -> tuple[str, ...]:
         """Every camera with a recorded pose, in recording order."""
-        return tuple(self._file["cameras"].keys())
+        return tuple(self._object("cameras").keys())
 
     @cached_property
     def image_kinds(self) -> tuple[str, ...]:
@@ -210,26 +341,26 @@ class Episode:
         """Cameras that have `kind` images."""
         if kind not in self.image_kinds:
             return ()
-        return tuple(self._file[f"images/{kind}"].keys())
+        return tuple(self._object(f"images/{kind}").keys())
 
     def camera_split(self, camera: str) -> str:
-        return str(self._file[f"cameras/{self._camera(camera)}"].attrs["split"])
+        return str(self._object(f"cameras/{self._camera(camera)}").attrs.get("split", ""))
 
     def _camera(self, camera: str) -> str:
         if camera not in self.camera_names:
-            raise KeyError(f"camera {camera!r} not in this episode; cameras: {list(self.camera_names)}")
+            raise KeyError(f"{self.path}: camera {camera!r} not in this episode; cameras: {list(self.camera_names)}")
         return camera
 
     def camera(self, camera: str, frame: int) -> Camera:
         """The `Camera` (OpenCV world-to-camera, K in pixels) of one camera at one frame."""
-        group = self._file[f"cameras/{self._camera(camera)}"]
+        group = self._object(f"cameras/{self._camera(camera)}")
         frame = self._frame(frame)
         return Camera(
             name=camera,
             width=int(group.attrs["width"]),
             height=int(group.attrs["height"]),
-            intrinsics=group["intrinsics"][frame],
-            world_to_camera=group["world_to_camera"][frame],
+            intrinsics=self._read(f"cameras/{camera}/intrinsics", frame),
+            world_to_camera=self._read(f"cameras/{camera}/world_to_camera", frame),
         )
 
     def cameras(self, frame: int) -> dict[str, Camera]:
@@ -239,11 +370,11 @@ class Episode:
     def image(self, kind: str, camera: str, frame: int) -> np.ndarray:
         """One image: rgb (H, W, 3) uint8, depth (H, W) float32 metres, mask (H, W) int32 body ids."""
         if kind not in self.image_kinds:
-            raise KeyError(f"no {kind} images in this episode; recorded kinds: {list(self.image_kinds)}")
+            raise KeyError(f"{self.path}: no {kind} images in this episode; recorded kinds: {list(self.image_kinds)}")
         cameras = self.image_cameras(kind)
         if camera not in cameras:
-            raise KeyError(f"no {kind} images for camera {camera!r}; cameras with {kind}: {list(cameras)}")
-        return self._file[f"images/{kind}/{camera}"][self._frame(frame)]
+            raise KeyError(f"{self.path}: no {kind} images for camera {camera!r}; cameras with {kind}: {list(cameras)}")
+        return self._read(f"images/{kind}/{camera}", self._frame(frame))
 
     def rgb(self, camera: str, frame: int) -> np.ndarray:
         return self.image("rgb", camera, frame)
@@ -258,15 +389,14 @@ class Episode:
     @cached_property
     def particle_counts(self) -> np.ndarray:
         """(T,) rows existing at each frame (constant for MPM scenes, growing for emitted tracers)."""
-        return self._file["particles/count"][:]
+        return self._read("particles/count")
 
     def positions(self, frame: int | None = None) -> np.ndarray:
         """Frame `frame`: (count[frame], 3) float32 metres; ``None``: all frames (T, N, 3), NaN where absent."""
-        dataset = self._file["particles/positions"]
         if frame is None:
-            return dataset[:]
+            return self._read("particles/positions")
         frame = self._frame(frame)
-        return dataset[frame, : int(self.particle_counts[frame])]
+        return self._read("particles/positions", (frame, slice(0, int(self.particle_counts[frame]))))
 
     @property
     def has_velocities(self) -> bool:
@@ -276,39 +406,37 @@ class Episode:
         """Solver velocities (m/s), shaped like `positions`; absent for release imports."""
         if not self.has_velocities:
             raise KeyError(f"{self.path}: no particle velocities recorded (source {self.source!r})")
-        dataset = self._file["particles/velocities"]
         if frame is None:
-            return dataset[:]
+            return self._read("particles/velocities")
         frame = self._frame(frame)
-        return dataset[frame, : int(self.particle_counts[frame])]
+        return self._read("particles/velocities", (frame, slice(0, int(self.particle_counts[frame]))))
 
     def positions_block(self, start: int, stop: int) -> np.ndarray:
         """Positions of frames [start, stop), every row: (stop - start, N, 3) float32, NaN where absent."""
-        return self._file["particles/positions"][start:stop]
+        return self._read("particles/positions", slice(start, stop))
 
     @cached_property
     def body_id(self) -> np.ndarray:
-        return self._file["particles/body_id"][:]
+        return self._read("particles/body_id")
 
     @cached_property
     def material_id(self) -> np.ndarray:
-        return self._file["particles/material_id"][:]
+        return self._read("particles/material_id")
 
     @cached_property
     def particle_ids(self) -> np.ndarray:
-        return self._file["particles/id"][:]
+        return self._read("particles/id")
 
     @property
     def particle_color(self) -> np.ndarray | None:
         """(N, 3) albedo in [0, 1] used by the renderer, None when not recorded."""
-        dataset = self._file.get("particles/color")
-        return None if dataset is None else dataset[:]
+        return self._read("particles/color") if "particles/color" in self._file else None
 
     # ------------------------------------------------------------------ bodies, telemetry, actions
     def body(self, name: str) -> dict[str, Any]:
         """Attributes of a body or collider (kind, material, friction, plane, ...)."""
         if name not in self.body_names:
-            raise KeyError(f"no body {name!r}; bodies: {list(self.body_names)}")
+            raise KeyError(f"{self.path}: no body {name!r}; bodies: {list(self.body_names)}")
         group = self._file.get(f"bodies/{name}")
         return {} if group is None else dict(group.attrs)
 
@@ -318,15 +446,14 @@ class Episode:
         group = self._file.get(f"bodies/{name}")
         if group is None or "mesh_vertices" not in group:
             return None
-        return group["mesh_vertices"][:], group["mesh_faces"][:]
+        return self._read(f"bodies/{name}/mesh_vertices"), self._read(f"bodies/{name}/mesh_faces")
 
     @cached_property
     def telemetry(self) -> dict[str, np.ndarray]:
         """Per-step solver telemetry: row s is the step that produced frame s + 1."""
-        return {key: dataset[:] for key, dataset in self._file["telemetry"].items()}
+        return {key: self._read(f"telemetry/{key}") for key in self._object("telemetry")}
 
     @property
     def actions(self) -> np.ndarray | None:
         """(T - 1, A) actions of the steps, None when none were recorded."""
-        dataset = self._file.get("actions")
-        return None if dataset is None else dataset[:]
+        return self._read("actions") if "actions" in self._file else None

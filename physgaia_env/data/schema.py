@@ -12,7 +12,8 @@ names: ``train_0``, ``test_1`` ...), ``{kind}`` (``rgb``, ``depth``, ``mask``), 
 name). A path ending in ``@name`` is an attribute of the object before the ``@``.
 
 Versioning: ``MAJOR.MINOR``. A reader accepts any file of its major version; a minor bump only
-adds optional fields.
+adds fields. 1.1 added ``/@metadata_sha256``, the checksum of every attribute: 1.0 files are
+still read, and reported as having unverified metadata.
 """
 
 from __future__ import annotations
@@ -21,7 +22,9 @@ import re
 from dataclasses import dataclass
 
 FORMAT_NAME = "physgaia-env-episode"
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
+#: First minor version whose files carry ``/@metadata_sha256``; older 1.x files read as unverified.
+METADATA_CHECKSUM_SINCE = (1, 1)
 CAMERA_CONVENTION = "opencv_world_to_camera"
 SOURCES = ("simulation", "physgaia_release")
 IMAGE_KINDS = ("rgb", "depth", "mask")
@@ -86,6 +89,8 @@ FIELDS: tuple[Field, ...] = (
     _attr("/@parameters_json", "json", "", True, "physical parameters {material: {parameter_with_unit: value}} ({} when unknown)"),
     _attr("/@solver_settings_json", "json", "", True, "solver settings {setting: value}, the same as the attributes of /solver"),
     _attr("/@metadata_json", "json", "", True, "free-form provenance, e.g. the generator's settings under \"generator\""),
+    _attr("/@metadata_sha256", "str", "", False,
+          "SHA-256 of every other attribute in the file (physgaia_env.data.checksums); written last, required from schema 1.1"),
     # ---------------------------------------------------------------- parameters and solver
     _attr("/parameters/{material}@kind", "str", "", False, "material model: elastic, viscous, chunky"),
     _attr("/parameters/{material}@units_json", "json", "", False, "{parameter: unit} spelled out, e.g. {\"youngs_modulus_pa\": \"Pa\"}"),
@@ -192,6 +197,12 @@ def field_for(path: str) -> Field | None:
         if pattern.match(path):
             return entry
     return None
+
+
+def version_tuple(version: str) -> tuple[int, int] | None:
+    """``"1.1"`` -> (1, 1); None for text that is not MAJOR.MINOR."""
+    match = re.fullmatch(r"(\d+)\.(\d+)", str(version))
+    return None if match is None else (int(match.group(1)), int(match.group(2)))
 
 
 def camera_split(camera: str) -> str:

@@ -18,7 +18,10 @@ model's statistics can be traced to (and checked against) the split they came fr
 `MultiViewFrameDataset` serves image-based models (4D Gaussian splatting, NeRF): one item per
 (episode, camera, frame) with the image, the camera and the time.
 
-Both keep only file paths when pickled and open each HDF5 file lazily in the process that
+Both check every file when they open it (`Episode`'s ``verify``: by default the metadata
+checksum and every dataset's shape, which is cheap; ``verify="data"`` also checks each dataset's
+SHA-256 the first time a process reads it), so a damaged file fails with its name instead of
+yielding wrong or empty samples. Both keep only file paths when pickled and open each HDF5 file lazily in the process that
 reads it, so they work with ``DataLoader(num_workers > 0)``; items are deterministic functions
 of the index (and of `set_epoch` for the noise), so any number of workers yields the same batches.
 """
@@ -130,7 +133,7 @@ def compute_normalization(train_paths: Sequence[str | os.PathLike]) -> Normaliza
     train_paths = _paths(train_paths)
     velocity, acceleration = _Moments(), _Moments()
     for path in train_paths:
-        with Episode(path) as episode:
+        with Episode(path, verify="data") as episode:  # reads every position anyway: check them once
             dt = 1.0 / episode.fps_hz
             previous_x = previous_v = None
             for frame in range(len(episode)):
@@ -149,19 +152,19 @@ def compute_normalization(train_paths: Sequence[str | os.PathLike]) -> Normaliza
 
 # ---------------------------------------------------------------------------------- shared machinery
 class _EpisodeFiles:
-    """Episodes by index, opened on first use in each process (Episode reopens after fork/unpickling)."""
+    """Episodes by index, opened (and verified) on first use in each process (Episode reopens after fork/unpickling)."""
 
-    def __init__(self, paths: tuple[Path, ...]):
-        self.paths = paths
+    def __init__(self, paths: tuple[Path, ...], verify: str):
+        self.paths, self.verify = paths, verify
         self._episodes: dict[int, Episode] = {}
 
     def __getitem__(self, index: int) -> Episode:
         if index not in self._episodes:
-            self._episodes[index] = Episode(self.paths[index])
+            self._episodes[index] = Episode(self.paths[index], verify=self.verify)
         return self._episodes[index]
 
     def __getstate__(self) -> dict:
-        return {"paths": self.paths, "_episodes": {}}
+        return {"paths": self.paths, "verify": self.verify, "_episodes": {}}
 
 
 def _rng(*keys: int) -> np.random.Generator:
@@ -187,6 +190,7 @@ class TrajectoryWindowDataset(Dataset):
     are drawn without replacement from those that exist over the whole window, with
     (`seed`, episode index). `noise_std_m` adds Gaussian noise to the history and input
     positions, drawn from (`seed`, epoch, item index); call `set_epoch` to vary it per epoch.
+    `verify` is `Episode`'s: "metadata" (default), "data" or "none".
     """
 
     def __init__(
@@ -201,6 +205,7 @@ class TrajectoryWindowDataset(Dataset):
         noise_std_m: float = 0.0,
         normalization: NormalizationStats | None = None,
         material_vocabulary: Sequence[str] | None = None,
+        verify: str = "metadata",
     ):
         for name, value, low in (("input_frames", input_frames, 1), ("output_frames", output_frames, 1), ("stride", stride, 1)):
             if not isinstance(value, int) or value < low:
@@ -209,7 +214,7 @@ class TrajectoryWindowDataset(Dataset):
             raise ValueError(f"particles must be a positive int or None, got {particles!r}")
         if not (math.isfinite(noise_std_m) and noise_std_m >= 0.0):
             raise ValueError(f"noise_std_m must be >= 0, got {noise_std_m!r}")
-        self.files = _EpisodeFiles(_paths(paths))
+        self.files = _EpisodeFiles(_paths(paths), verify)
         self.input_frames, self.output_frames, self.stride = input_frames, output_frames, stride
         self.particles, self.seed, self.noise_std_m = particles, seed, float(noise_std_m)
         self.normalization = normalization
@@ -217,7 +222,7 @@ class TrajectoryWindowDataset(Dataset):
         self.window = input_frames + output_frames
         windows, materials, parameter_names = [], set(), set()
         for index, path in enumerate(self.files.paths):
-            with Episode(path) as episode:
+            with Episode(path, verify=verify) as episode:
                 last_start = len(episode) - self.window
                 windows += [(index, start) for start in range(HISTORY_FRAMES, last_start + 1, stride)]
                 materials.update(episode.material_names)
@@ -319,19 +324,21 @@ class MultiViewFrameDataset(Dataset):
     ``camera_to_world_opengl`` (4, 4) (float32); ``time_s``, ``time`` (frame / (T - 1), in
     [0, 1], the PhysGaia loaders' convention); ``frame``, ``episode`` (int64) and ``camera``
     (the camera name). `cameras` restricts to some cameras, `split` to "train" or "test".
+    `verify` is `Episode`'s: "metadata" (default), "data" (hashes each image dataset once per
+    process: costly for long episodes) or "none".
     """
 
     def __init__(self, paths: Sequence[str | os.PathLike], *, cameras: Sequence[str] | None = None, split: str | None = None,
-                 kinds: Sequence[str] = ("rgb",)):
+                 kinds: Sequence[str] = ("rgb",), verify: str = "metadata"):
         if split not in (None, "train", "test"):
             raise ValueError(f"split must be None, 'train' or 'test', got {split!r}")
         if not kinds or set(kinds) - set(IMAGE_KINDS):
             raise ValueError(f"kinds must be a non-empty subset of {IMAGE_KINDS}, got {list(kinds)}")
-        self.files = _EpisodeFiles(_paths(paths))
+        self.files = _EpisodeFiles(_paths(paths), verify)
         self.kinds = tuple(kinds)
         items = []
         for index, path in enumerate(self.files.paths):
-            with Episode(path) as episode:
+            with Episode(path, verify=verify) as episode:
                 missing = [kind for kind in self.kinds if kind not in episode.image_kinds]
                 if missing:
                     raise ValueError(f"{path.name} has no {missing} images; recorded: {list(episode.image_kinds)}")

@@ -4,7 +4,9 @@ The checks, in order: the file is HDF5, opens (not truncated), is a complete Phy
 episode of a readable schema version; every attribute and dataset is in `schema.FIELDS` and
 every required one is present with the right dtype and shape; the values make sense (no NaN
 where the schema has none, ids in range, counts non-decreasing, rotations orthonormal, masks
-index body_names); and every dataset's ``sha256`` attribute matches its bytes. All problems
+index body_names); the root ``metadata_sha256`` matches every attribute (schema 1.1 on; a 1.0
+file gets a note that its metadata is unverified); and every dataset's ``sha256`` attribute
+matches its bytes. All problems
 are collected, so one run lists everything that is wrong with a file.
 """
 
@@ -18,9 +20,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import schema
+from . import schema, structure
 from .checksums import StreamHash
-from .episode import EpisodeFormatError, open_episode_file
+from .episode import EpisodeFormatError, metadata_status, open_episode_file
 
 PARTICLE_FRAME_DATASETS = ("/particles/positions", "/particles/velocities")
 ORTHONORMAL_TOLERANCE = 1e-5
@@ -37,6 +39,7 @@ class ValidationReport:
 
     path: Path
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # not problems: e.g. an older schema without a metadata checksum
     n_frames: int = 0
     n_particles: int = 0
     cameras: tuple[str, ...] = ()
@@ -51,7 +54,7 @@ class ValidationReport:
             return (
                 f"OK {self.path}: {self.n_frames} frames, {self.n_particles} particles, cameras {list(self.cameras)}, "
                 f"{self.datasets_checked} checksums verified"
-            )
+            ) + "".join(f"\n  note: {note}" for note in self.notes)
         return f"INVALID {self.path}:\n" + "\n".join(f"  - {problem}" for problem in self.problems)
 
     def raise_if_invalid(self) -> None:
@@ -116,6 +119,7 @@ class _Checker:
     def run(self) -> None:
         self.check_structure()
         self.check_required()
+        self.check_metadata()
         if self.report.problems:
             return  # shapes and values are meaningless in a file with a broken structure
         self.counts = self.f["particles/count"][:]
@@ -147,63 +151,20 @@ class _Checker:
                         self.problem(f"dataset {path} lacks its {attribute!r} attribute")
                 self.check_shape(path, obj, entry)
 
-    def _expand(self, path: str) -> list[str]:
-        """Concrete paths of a schema path: placeholders range over the existing group members."""
-        head, at, attribute = path.partition("@")
-        prefixes = ["/"]
-        for part in filter(None, head.split("/")):
-            expanded = []
-            for prefix in prefixes:
-                base = prefix.rstrip("/")
-                if part.startswith("{"):
-                    group = self.f.get(prefix)
-                    if isinstance(group, h5py.Group):
-                        expanded += [f"{base}/{child}" for child in group]
-                else:
-                    expanded.append(f"{base}/{part}")
-            prefixes = expanded
-        return [prefix + at + attribute for prefix in prefixes]
-
     def check_required(self) -> None:
-        if not self.report.cameras:
-            self.problem("no cameras: /cameras must hold at least one camera")
-        for entry in schema.FIELDS:
-            if not entry.required:
-                continue
-            for path in self._expand(entry.path):
-                if not self._exists(path):
-                    self.problem(f"missing required {'attribute' if entry.is_attribute else 'dataset'} {path}")
-
-    def _exists(self, path: str) -> bool:
-        head, _, attribute = path.partition("@")
-        head = head or "/"
-        if head not in self.f:
-            return False
-        return attribute in self.f[head].attrs if attribute else True
+        for problem in structure.missing_required(self.f):
+            self.problem(problem)
 
     def check_shape(self, path: str, dataset: h5py.Dataset, entry: schema.Field) -> None:
-        sizes = {"T": self.n_frames, "S": self.n_frames - 1, "N": self.n_particles}
-        if path.startswith("/images/"):
-            camera = self.f.get(f"cameras/{path.rsplit('/', 1)[1]}")
-            if camera is None:
-                self.problem(f"dataset {path}: images of a camera without a pose under /cameras")
-                return
-            sizes.update(H=int(camera.attrs.get("height", -1)), W=int(camera.attrs.get("width", -1)))
-        if path == "/actions":
-            sizes["A"] = len(self.f.attrs.get("action_labels", ()))
-        expected = list(entry.shape)
-        actual = dataset.shape
-        if expected[-1:] == ["..."]:
-            expected = expected[:-1]
-            actual = actual[: len(expected)]
+        problem = structure.shape_problem(self.f, path, dataset, entry)
+        if problem:
+            self.problem(problem)
 
-        def differs(size: int, symbol) -> bool:
-            if isinstance(symbol, int):
-                return size != symbol
-            return symbol in sizes and size != sizes[symbol]  # V, F and K may take any size
-
-        if len(actual) != len(expected) or any(differs(a, e) for a, e in zip(actual, expected)):
-            self.problem(f"dataset {path} has shape {dataset.shape}, expected {tuple(expected)} with {sizes}")
+    def check_metadata(self) -> None:
+        """The metadata checksum over every attribute (schema 1.1 on); 1.0 files get a note instead."""
+        verified, problem = metadata_status(self.f)
+        if problem:
+            (self.problem if verified is None else self.report.notes.append)(problem)
 
     # ------------------------------------------------------------------ values
     def check_counts(self) -> None:
