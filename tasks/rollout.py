@@ -75,11 +75,18 @@ class Trajectory:
 
     @classmethod
     def from_episode(cls, episode) -> "Trajectory":
-        """The particle trajectory of an episode file (path or `physgaia_env.data.Episode`)."""
+        """The particle trajectory of an episode file (path or `physgaia_env.data.Episode`).
+
+        Every dataset it reads is checked against its SHA-256 first (`Episode.verify_dataset`), and
+        ``metadata["sha256"]`` records the digests of the bytes actually read, so a score is never
+        computed from, nor attributed to, data that changed after the episode was written."""
         from physgaia_env.data import Episode
 
         if isinstance(episode, (str, os.PathLike)):
-            episode = Episode(episode)
+            episode = Episode(episode, verify="data")
+        read = ["frames/index", "particles/count", "particles/positions", "particles/body_id", "particles/material_id"]
+        read += ["particles/velocities"] if episode.has_velocities else []
+        digests = {name: episode.verify_dataset(name) for name in read}
         counts = episode.particle_counts
         if counts.min() != counts.max():
             raise ValueError(
@@ -103,16 +110,19 @@ class Trajectory:
             material_names=episode.material_names,
             frame_indices=episode.frame_indices,
             source=f"episode:{episode.source}",
-            metadata={"path": str(episode.path), "positions_sha256": episode.checksum("particles/positions")},
+            metadata={"path": str(episode.path), "positions_sha256": digests["particles/positions"], "sha256": digests,
+                      "metadata_verified": episode.metadata_verified},
         )
 
 
 def open_episode(episode, protocol):
-    """`episode` (a path or an open `physgaia_env.data.Episode`) opened, checked to suit `protocol`."""
+    """`episode` (a path or an open `physgaia_env.data.Episode`) opened, checked to suit `protocol`.
+
+    A path is opened with ``verify="data"``: each dataset a task reads is checked against its SHA-256."""
     from physgaia_env.data import Episode
 
     if isinstance(episode, (str, os.PathLike)):
-        episode = Episode(episode)
+        episode = Episode(episode, verify="data")
     if not protocol.gives_particles and "rgb" not in episode.image_kinds:
         raise ValueError(f"{episode.path}: protocol {protocol.id} needs RGB images, the episode has {episode.image_kinds}")
     return episode
@@ -123,11 +133,16 @@ def episode_images(episode, frames: range) -> dict[str, np.ndarray]:
     if "rgb" not in episode.image_kinds:
         return {}
     train = [c for c in episode.image_cameras("rgb") if episode.camera_split(c) == "train"]
+    for c in train:
+        episode.verify_dataset(f"images/rgb/{c}")
     return {c: np.stack([episode.rgb(c, f) for f in frames]) for c in train}
 
 
 def episode_cameras(episode, frames: range) -> dict[str, list]:
     """Every camera of the episode at `frames`: {name: [Camera per frame]}."""
+    for c in episode.camera_names:
+        episode.verify_dataset(f"cameras/{c}/intrinsics")
+        episode.verify_dataset(f"cameras/{c}/world_to_camera")
     return {c: [episode.camera(c, f) for f in frames] for c in episode.camera_names}
 
 

@@ -139,3 +139,84 @@ def test_evaluate_reports_a_failed_reference_simulation_with_exit_code_1(tmp_pat
     assert main(["evaluate", "forecast", str(tmp_path / "p.npz"), "--scene", "BouncingBalls", "--seed", "0"]) == 1
     assert "simulated ground truth failed: BouncingBalls frame 7" in capsys.readouterr().err
     assert not (tmp_path / "p.json").exists()
+
+
+# ------------------------------------------------------------------------------ ground truth from files: verified, named
+@pytest.fixture(scope="module")
+def truth_episode(tmp_path_factory):
+    """A 60-frame BouncingBalls episode (enough for state-context/1 and state-observed/1), one tiny camera."""
+    (path,) = generate("BouncingBalls", episodes=1, seed=0, quality="draft", out=tmp_path_factory.mktemp("truth"), width=16,
+                       height=18, cameras=["train_0"], frames=60, workers=0, progress=False)
+    return path
+
+
+def _forecast_file(tmp_path, episode_path):
+    with Episode(episode_path) as episode:
+        pred = episode.positions()[12:60]
+    return write_forecast(tmp_path / "pred.npz", pred, model="copy", protocol="state-context/1")
+
+
+def test_evaluate_records_the_checksum_of_the_ground_truth_it_read(truth_episode, tmp_path):
+    pred = _forecast_file(tmp_path, truth_episode)
+    assert main(["evaluate", "forecast", str(pred), "--ground-truth", str(truth_episode), "--out", str(tmp_path)]) == 0
+    record = json.dumps(json.loads((tmp_path / "pred.json").read_text()))
+    with Episode(truth_episode, verify="data") as episode:
+        digest = episode.verify_dataset("particles/positions")
+    assert digest in record
+
+
+def test_evaluate_refuses_tampered_ground_truth_naming_file_and_dataset(truth_episode, tmp_path, capsys):
+    import shutil
+
+    import h5py
+
+    tampered = tmp_path / "tampered.h5"
+    shutil.copy(truth_episode, tampered)
+    pred = _forecast_file(tmp_path, truth_episode)
+    with h5py.File(tampered, "r+") as f:  # the audit's case: frames 30-39 shifted, checksum left as it was
+        f["particles/positions"][30:40] += np.float32(0.05)
+    assert main(["evaluate", "forecast", str(pred), "--ground-truth", str(tampered), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{tampered}: dataset /particles/positions does not match its SHA-256" in err and "Traceback" not in err
+    assert not (tmp_path / "pred.json").exists()
+
+    edited = tmp_path / "edited.h5"
+    shutil.copy(truth_episode, edited)
+    with h5py.File(edited, "r+") as f:  # the true parameters of the episode, edited
+        f.attrs["parameters_json"] = f.attrs["parameters_json"].replace("100000.0", "1000000.0")
+    write_parameters(tmp_path / "params.npz", episode_spec("BouncingBalls", "test", 0).params, model="m")
+    assert main(["evaluate", "parameters", str(tmp_path / "params.npz"), "--episode", str(edited)]) == 2
+    assert f"{edited}: metadata checksum mismatch" in capsys.readouterr().err
+
+
+def test_evaluate_names_the_file_for_every_kind_of_damage(truth_episode, tmp_path, capsys):
+    import shutil
+
+    import h5py
+
+    pred = _forecast_file(tmp_path, truth_episode)
+
+    def remove(name):
+        def damage(path):
+            with h5py.File(path, "r+") as f:
+                del f[name]
+        return damage
+
+    def truncate(path):
+        path.write_bytes(path.read_bytes()[:5000])
+
+    def corrupt_chunk(path):
+        with h5py.File(path) as f:
+            chunk = f["particles/positions"].id.get_chunk_info(20)
+        with open(path, "r+b") as handle:
+            handle.seek(chunk.byte_offset)
+            handle.write(b"\x00" * chunk.size)
+
+    for name, damage in [("positions", remove("particles/positions")), ("count", remove("particles/count")),
+                         ("cameras", remove("cameras")), ("truncated", truncate), ("chunk", corrupt_chunk)]:
+        broken = tmp_path / f"{name}.h5"
+        shutil.copy(truth_episode, broken)
+        damage(broken)
+        code = main(["evaluate", "forecast", str(pred), "--ground-truth", str(broken), "--out", str(tmp_path)])
+        err = capsys.readouterr().err
+        assert code in (1, 2) and str(broken) in err, (name, err)
