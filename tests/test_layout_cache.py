@@ -152,3 +152,15 @@ def test_cache_is_pruned_to_its_size_cap_least_recently_used_first(cache, monkey
         monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", bad)
         with pytest.raises(ValueError, match="finite number >= 0"):
             layout_cache.store("k5", megabyte)
+
+
+def test_pruning_never_deletes_files_the_cache_did_not_write(cache, monkeypatch):
+    mine = {"results.npz": {"loss": np.arange(2**18, dtype=np.float32)}, "0" * 64 + ".npz": {"_key": np.array("other")}}
+    for name, arrays in mine.items():
+        np.savez(cache / name, **arrays)
+    (cache / "notes.npz").write_text("not even a zip")
+    layout_cache.store("k0", {"a": np.zeros(2**18, np.float32)})
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "0")
+    layout_cache.store("k1", {"a": np.zeros(2**18, np.float32)})
+    assert sorted(p.name for p in entries(cache)) == sorted([*mine, "notes.npz", "k1.npz"])  # only k0 was pruned
+    np.testing.assert_array_equal(np.load(cache / "results.npz")["loss"], np.arange(2**18, dtype=np.float32))

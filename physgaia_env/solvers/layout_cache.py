@@ -25,7 +25,10 @@ The folder is ``PHYSGAIA_LAYOUT_CACHE`` if set, else ``physgaia-layouts`` inside
 Size: since every code change keys new entries, old ones would pile up (a reference-preset
 collider grid is about 50 MB). After each write the folder is pruned to
 ``PHYSGAIA_LAYOUT_CACHE_MAX_MB`` (default 1024) by deleting the least recently used entries
-(a hit refreshes an entry's modification time); the entry just written is kept.
+(a hit refreshes an entry's modification time); the entry just written is kept. Pruning counts
+and deletes only files this module wrote: ``.npz`` files whose stored ``_key`` is their own name
+(`is_entry`). Anything else in the folder (a user's own ``.npz`` files, when
+``PHYSGAIA_LAYOUT_CACHE`` points at a folder that holds them) is never touched.
 """
 
 from __future__ import annotations
@@ -182,14 +185,26 @@ def store(key: str, arrays: Mapping[str, np.ndarray]) -> None:
     prune(folder, limit, keep=folder / f"{key}.npz")
 
 
+def is_entry(path: Path) -> bool:
+    """True if `path` is a cache entry this module wrote: an NPZ whose ``_key`` array is its file name's stem."""
+    try:
+        with np.load(path, allow_pickle=False) as entry:
+            return "_key" in entry.files and str(entry["_key"]) == path.stem
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return False
+
+
 def prune(folder: Path, limit_bytes: int, keep: Path | None = None) -> None:
     """Delete the least recently used entries of `folder` until they total at most `limit_bytes`.
 
-    `keep` is never deleted. Entries another process removes meanwhile, or that cannot be
-    deleted, are skipped: a reader that loses an entry just recomputes it.
+    Only cache entries (`is_entry`) are counted and deleted; other files are left alone. `keep`
+    is never deleted. Entries another process removes meanwhile, or that cannot be deleted, are
+    skipped: a reader that loses an entry just recomputes it.
     """
     entries = []
     for path in folder.glob("*.npz"):
+        if not is_entry(path):
+            continue
         try:
             info = path.stat()
         except OSError:
