@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import imageio.v3 as iio
 import numpy as np
@@ -20,11 +21,11 @@ WIDTH, HEIGHT, STEPS = 32, 36, 2
 
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
-    env = PhysGaiaEnv("JellyParty", quality="draft", width=WIDTH, height=HEIGHT)
+    env = PhysGaiaEnv("JellyParty", quality="draft", width=WIDTH, height=HEIGHT, observations=("rgb", "depth", "mask"))
     recorder = RecordEpisode(env, tmp_path_factory.mktemp("episode"))
     recorder.reset(seed=1)
-    for _ in range(STEPS):
-        recorder.step(np.zeros(recorder.action_space.shape))
+    for step in range(STEPS):
+        recorder.step(np.full(recorder.action_space.shape, 0.5 * (step + 1), np.float32))
     return Episode(recorder.finish())
 
 
@@ -90,22 +91,48 @@ def test_particles_and_point_cloud(episode, release):
 
 
 def test_export_import_round_trip(episode, release, tmp_path):
+    """Everything the export wrote comes back, field by field."""
     imported = Episode(import_release(release, tmp_path / "imported.h5"))
     assert validate(imported.path).ok, validate(imported.path).summary()
     assert imported.source == "physgaia_release" and imported.scene == episode.scene and imported.seed == episode.seed
-    assert imported.parameters == episode.parameters and imported.fps_hz == episode.fps_hz
+    assert imported.quality == episode.quality and imported.fps_hz == episode.fps_hz
+    assert imported.parameters == episode.parameters and imported.material_info == episode.material_info
+    assert imported.solver_settings == episode.solver_settings and imported.action_labels == episode.action_labels
+    assert imported.attributes["description"] == episode.attributes["description"]
+    assert imported.metadata["recorder"] == episode.metadata["recorder"]
+    assert imported.body_names == episode.body_names and "ground" in imported.body_names  # the collider is back
+    assert imported.material_names == episode.material_names
+    for name in episode.body_names:
+        ours, theirs = episode.body(name), imported.body(name)
+        assert theirs.keys() == ours.keys(), name
+        for key, value in ours.items():
+            np.testing.assert_array_equal(theirs[key], value, err_msg=f"{name}@{key}")
+        mesh, back = episode.mesh(name), imported.mesh(name)
+        assert (mesh is None) == (back is None), name
+        if mesh is not None:
+            np.testing.assert_array_equal(back[0], mesh[0])
+            np.testing.assert_array_equal(back[1], mesh[1])
+    assert imported.body("ground")["kind"] == "collider"
+    for field in ("particle_ids", "body_id", "material_id", "particle_color", "particle_counts", "time_s", "frame_indices"):
+        np.testing.assert_array_equal(getattr(imported, field), getattr(episode, field), err_msg=field)
+    assert (imported.material_id >= 0).all()
+    np.testing.assert_array_equal(imported.positions(), episode.positions())
+    np.testing.assert_array_equal(imported.velocities(), episode.velocities())
+    np.testing.assert_array_equal(imported.actions, episode.actions)
+    assert imported.telemetry.keys() == episode.telemetry.keys()
+    for key, values in episode.telemetry.items():
+        np.testing.assert_array_equal(imported.telemetry[key], values, err_msg=key)
     assert imported.camera_names == episode.image_cameras("rgb")
-    assert imported.body_names == tuple(n for n in episode.body_names if n != "ground")
-    np.testing.assert_array_equal(imported.time_s, episode.time_s)
-    np.testing.assert_array_equal(imported.particle_ids, episode.particle_ids)
-    np.testing.assert_array_equal(imported.body_id, episode.body_id)
+    for kind in ("rgb", "depth", "mask"):
+        assert imported.image_cameras(kind) == episode.image_cameras(kind), kind
     for frame in range(len(episode)):
-        np.testing.assert_array_equal(imported.positions(frame), episode.positions(frame))
         for name in imported.camera_names:
-            np.testing.assert_array_equal(imported.rgb(name, frame), episode.rgb(name, frame))
+            for kind in ("rgb", "depth", "mask"):
+                np.testing.assert_array_equal(imported.image(kind, name, frame), episode.image(kind, name, frame))
             ours, theirs = episode.camera(name, frame), imported.camera(name, frame)
             np.testing.assert_allclose(theirs.world_to_camera, ours.world_to_camera, atol=1e-12)
             np.testing.assert_allclose(theirs.intrinsics, ours.intrinsics, rtol=1e-12)
+    assert imported.metadata["release"]["written_by_physgaia_env"] and imported.metadata["release"]["absent"] == []
 
 
 def _write_release(folder, counts_by_object, n_frames=3, size=(8, 6)):
@@ -136,6 +163,10 @@ def test_import_real_layout_with_emitted_smoke_tracers(tmp_path):
     assert validate(episode.path).ok, validate(episode.path).summary()
     assert episode.scene == "smoke_box" and episode.parameters == {} and episode.fps_hz == 24.0 and episode.quality == "release"
     assert episode.body_names == ("box", "smoke") and episode.camera_names == ("train_0", "test_1", "test_2")
+    absent = episode.metadata["release"]["absent"]
+    for what in ("physical parameters", "particle velocities", "mask images", "material names (material_id is -1)", "colliders"):
+        assert what in absent
+    assert not episode.has_velocities and episode.image_kinds == ("rgb",) and (episode.material_id == -1).all()
     np.testing.assert_array_equal(episode.particle_counts, (5, 7, 9))
     np.testing.assert_array_equal(episode.body_id, [0, 0, 0, 1, 1, 1, 1, 1, 1])
     np.testing.assert_array_equal(episode.particle_ids, [0, 1, 2, 0, 1, 2, 3, 4, 5])
@@ -171,3 +202,140 @@ def test_export_needs_the_mono_and_test_cameras(tmp_path):
     with pytest.raises(ReleaseFormatError, match="test_1"):
         export_release(writer.path, tmp_path / "release")
     assert not (tmp_path / "release").exists()
+
+
+# ------------------------------------------------------------------------------ overwriting deletes only our own files
+def test_overwrite_never_deletes_a_folder_holding_the_input_or_foreign_files(episode, release, tmp_path, capsys):
+    import shutil
+
+    from physgaia_env.data.cli import main
+
+    folder = tmp_path / "data"
+    folder.mkdir()
+    source = folder / "ep.h5"
+    shutil.copy(episode.path, source)
+    shutil.copy(episode.path, folder / "other.h5")
+    (folder / "notes.txt").write_text("my notes")
+    before = sorted(p.name for p in folder.iterdir())
+    assert main(["export", str(source), str(folder), "--overwrite"]) == 1  # the audit's case: DIR holds its own source
+    assert "holds the episode being exported" in capsys.readouterr().err
+    assert main(["export", str(source), str(tmp_path), "--overwrite"]) == 1  # an ancestor of the source, too
+    assert sorted(p.name for p in folder.iterdir()) == before and (folder / "notes.txt").read_text() == "my notes"
+
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep")
+    assert main(["export", str(source), str(foreign), "--overwrite"]) == 1
+    assert "was not written by physgaia export" in capsys.readouterr().err and (foreign / "notes.txt").exists()
+
+    ours = tmp_path / "ours"
+    shutil.copytree(release, ours)
+    assert main(["export", str(source), str(ours), "--overwrite"]) == 0  # an export of ours is replaced
+    (ours / "render" / "notes.txt").write_text("added later")
+    assert main(["export", str(source), str(ours), "--overwrite"]) == 1
+    assert "render/notes.txt" in capsys.readouterr().err and (ours / "render" / "notes.txt").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+
+
+# ------------------------------------------------------------------------------ malformed input: messages, not tracebacks
+def _malformed(tmp_path):
+    """Release folders each broken in one way, and the file the message must name."""
+    cases = {}
+
+    def case(name, damage):
+        folder = tmp_path / name
+        _write_release(folder, {"smoke": (2, 2, 2)})
+        cases[name] = (folder, damage(folder))
+
+    def bad_json(folder):
+        (folder / "camera_info_test.json").write_text("{not json")
+        return folder / "camera_info_test.json"
+
+    def no_transform(folder):
+        meta = json.loads((folder / "camera_info_test.json").read_text())
+        del meta["frames"][1]["transform_matrix"]
+        (folder / "camera_info_test.json").write_text(json.dumps(meta))
+        return folder / "camera_info_test.json"
+
+    def short_matrix(folder):
+        meta = json.loads((folder / "camera_info_test.json").read_text())
+        meta["frames"][0]["transform_matrix"] = [[1, 0, 0], [0, 1, 0]]
+        (folder / "camera_info_test.json").write_text(json.dumps(meta))
+        return folder / "camera_info_test.json"
+
+    def bad_particles(folder):
+        path = folder / "particles/smoke/particles_frame_0002.json"
+        path.write_text(json.dumps([{"id": 0, "pos": [0, 0, 0]}]))
+        return path
+
+    def particle_text(folder):
+        path = folder / "particles/smoke/particles_frame_0001.json"
+        path.write_text("[{")
+        return path
+
+    def bad_sidecar(folder):
+        (folder / "physgaia_env.json").write_text("[1, 2")
+        return folder / "physgaia_env.json"
+
+    def bad_png(folder):
+        path = folder / "render/test/1_002.png"
+        path.write_bytes(b"\x89PNG not really")
+        return path
+
+    for damage in (bad_json, no_transform, short_matrix, bad_particles, particle_text, bad_sidecar, bad_png):
+        case(damage.__name__, damage)
+    return cases
+
+
+def test_malformed_release_folders_are_named_errors(tmp_path, capsys):
+    from physgaia_env.data.cli import main
+
+    for name, (folder, culprit) in _malformed(tmp_path).items():
+        with pytest.raises(ReleaseFormatError, match=re.escape(str(culprit))):
+            import_release(folder, tmp_path / f"{name}.h5")
+        assert main(["import", str(folder), str(tmp_path / f"{name}.h5")]) == 1, name
+        assert str(culprit) in capsys.readouterr().err, name
+        assert not (tmp_path / f"{name}.h5").exists()
+
+
+def test_export_of_damaged_episodes_names_the_file(episode, tmp_path, capsys):
+    import shutil
+
+    import h5py
+
+    from physgaia_env.data.cli import main
+
+    def remove(name):
+        def damage(f):
+            del f[name]
+        return damage
+
+    def shift(f):
+        f["particles/positions"][1] += np.float32(0.1)
+
+    def edit(f):
+        f.attrs["seed"] = 5
+
+    damages = {"positions": remove("particles/positions"), "rgb": remove("images/rgb/train_0"), "count": remove("particles/count"),
+               "cameras": remove("cameras/test_2"), "shifted": shift, "seed": edit, "ids": remove("particles/id")}
+    for name, damage in damages.items():
+        broken = tmp_path / f"{name}.h5"
+        shutil.copy(episode.path, broken)
+        with h5py.File(broken, "r+") as f:
+            damage(f)
+        assert main(["export", str(broken), str(tmp_path / f"out_{name}")]) == 1, name
+        assert str(broken) in capsys.readouterr().err, name
+        assert not (tmp_path / f"out_{name}").exists()
+    broken = tmp_path / "chunk.h5"
+    shutil.copy(episode.path, broken)
+    with h5py.File(broken) as f:
+        info = f["images/rgb/test_1"].id.get_chunk_info(1)
+    with open(broken, "r+b") as handle:
+        handle.seek(info.byte_offset)
+        handle.write(b"\0" * info.size)
+    assert main(["export", str(broken), str(tmp_path / "out_chunk")]) == 1
+    assert str(broken) in capsys.readouterr().err
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(episode.path.read_bytes()[:4000])
+    assert main(["export", str(truncated), str(tmp_path / "out_truncated")]) == 1
+    assert str(truncated) in capsys.readouterr().err

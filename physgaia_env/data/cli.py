@@ -73,7 +73,8 @@ def add_subcommands(subparsers) -> None:
     exp.add_argument("episode", type=Path, help="episode file (.h5)")
     exp.add_argument("out", type=Path, help="scene folder to create")
     exp.add_argument("--max-points", type=int, default=100_000, help="points in point_cloud.ply (default: %(default)s)")
-    exp.add_argument("--overwrite", action="store_true", help="replace an existing non-empty folder")
+    exp.add_argument("--overwrite", action="store_true",
+                     help="replace a folder an earlier export wrote (a folder holding other files, or the episode, is refused)")
     exp.set_defaults(func=export_command)
 
     imp = subparsers.add_parser(
@@ -125,7 +126,7 @@ def export_command(args: argparse.Namespace) -> int:
 
     try:
         folder = export_release(args.episode, args.out, max_points=args.max_points, overwrite=args.overwrite)
-    except (EpisodeFormatError, ReleaseFormatError, FileExistsError) as error:
+    except (EpisodeFormatError, ReleaseFormatError, OSError) as error:  # OSError: FileExistsError, a full or read-only disk
         print(f"physgaia export: {error}", file=sys.stderr)
         return 1
     print(f"wrote the release folder {folder}", file=sys.stderr)
@@ -133,11 +134,12 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def import_command(args: argparse.Namespace) -> int:
+    from .locking import EpisodeLockedError
     from .release import ReleaseFormatError, import_release
 
     try:
         path = import_release(args.folder, args.out, scene=args.scene, fps_hz=args.fps)
-    except ReleaseFormatError as error:
+    except (ReleaseFormatError, EpisodeLockedError, OSError) as error:
         print(f"physgaia import: {error}", file=sys.stderr)
         return 1
     print(f"wrote {path}", file=sys.stderr)

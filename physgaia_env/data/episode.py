@@ -290,6 +290,24 @@ class Episode:
         return self._json_attr("parameters_json")
 
     @cached_property
+    def material_info(self) -> dict[str, dict[str, Any]]:
+        """``{material: {"kind": ..., "units": {parameter: unit}}}`` as far as the file records them."""
+        info = {}
+        groups = self._file.get("parameters")
+        for material in groups or ():
+            attrs = groups[material].attrs
+            entry = {}
+            if "kind" in attrs:
+                entry["kind"] = str(attrs["kind"])
+            if "units_json" in attrs:
+                try:
+                    entry["units"] = json.loads(attrs["units_json"])
+                except (TypeError, json.JSONDecodeError) as error:
+                    raise EpisodeFormatError(f"{self.path}: /parameters/{material}@units_json is not valid JSON ({error})") from None
+            info[material] = entry
+        return info
+
+    @cached_property
     def solver_settings(self) -> dict[str, Any]:
         return self._json_attr("solver_settings_json")
 
