@@ -10,7 +10,8 @@ naming the file and the holder's process id. The kernel drops the lock when its 
 
 The lock file is removed on release. Removing it while another process may be opening it is
 the classic race of lock files; it is closed by checking, after locking, that the locked file
-is still the one at the path (same inode), and retrying otherwise.
+is still the one at the path (same inode), and retrying otherwise. ``flock`` makes this POSIX
+only (Linux, macOS), like the rest of the generator's process handling.
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from ..render.camera import OPENCV_TO_OPENGL_AXES, Camera, intrinsics_from_fov
-from .episode import Episode, EpisodeFormatError
+from .episode import Episode
 from .writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
 
 #: camera JSON -> the training or test camera ids it lists (None: every training camera)

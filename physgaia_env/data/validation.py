@@ -119,8 +119,9 @@ class _Checker:
     def run(self) -> None:
         self.check_structure()
         self.check_required()
+        broken = bool(self.report.problems)
         self.check_metadata()
-        if self.report.problems:
+        if broken:
             return  # shapes and values are meaningless in a file with a broken structure
         self.counts = self.f["particles/count"][:]
         self.check_counts()
