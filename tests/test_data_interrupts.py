@@ -85,6 +85,34 @@ def test_workers_die_with_a_killed_parent_and_leave_no_damaged_file(tmp_path):
     assert _hidden(tmp_path) == []  # the orphan discarded its partial file and released its lock
 
 
+WATCHED_CHILD = """
+import os, signal, sys, threading, time
+from physgaia_env.data import generation
+parent = os.getpid()
+child = os.fork()
+if child == 0:  # no PR_SET_PDEATHSIG here: only the watchdog can notice the parent is gone
+    signal.signal(signal.SIGTERM, lambda *args: os._exit(0))
+    threading.Thread(target=generation._watch_parent, args=(parent,), daemon=True).start()
+    time.sleep(120)
+    os._exit(1)
+print(child, flush=True)
+time.sleep(120)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_watchdog_alone_stops_an_orphan(tmp_path):
+    process = subprocess.Popen([sys.executable, "-c", WATCHED_CHILD], stdout=subprocess.PIPE, start_new_session=True)
+    child = int(process.stdout.readline())
+    assert _alive(child)
+    process.kill()
+    process.wait(timeout=30)
+    deadline = time.monotonic() + 10  # polls every PARENT_POLL_S = 1 s
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child), "the watchdog did not notice the parent's death"
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_to_the_parent_alone_stops_the_run_at_once(tmp_path, signum):

@@ -99,8 +99,9 @@ def export_release(episode: Episode | str | os.PathLike, out_dir: str | os.PathL
     """Write `episode` as a PhysGaia release scene folder at `out_dir` (see the module docstring).
 
     The folder is assembled under a fresh temporary name and renamed into place when complete.
-    `max_points` caps the initial point cloud (a fixed random subset, seed 0). Every dataset
-    exported is checked against its SHA-256 as it is read. `overwrite` replaces a folder that
+    `max_points` caps the initial point cloud (a fixed random subset, seed 0). An episode given
+    as a path is opened with ``verify="data"``: every dataset exported is checked against its
+    SHA-256 as it is read. `overwrite` replaces a folder that
     an earlier export wrote (see `check_replaceable`); anything else is refused.
     """
     episode = episode if isinstance(episode, Episode) else Episode(episode, verify="data")
