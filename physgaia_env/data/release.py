@@ -11,10 +11,9 @@ repository read unchanged::
     camera_info_test.json                  cameras 1 and 2
     particles/<body>/particles_frame_{frame:04d}.json   [{"id": int, "position": [x, y, z]}, ...]
     point_cloud.ply                        frame-0 particles with colours, for Gaussian initialisation
-    physgaia_env.json                      what the release lacks: scene, seed, fps, parameters, bodies and
-                                           colliders, materials, solver settings, and the manifest of files written
-    physgaia_env_arrays.npz                what the release has no place for: velocities, material ids, particle
-                                           colours, depth and mask images, body and collider meshes, telemetry, actions
+    physgaia_env.json                      what the release lacks (scene, seed, parameters, colliders, ...) and
+                                           the manifest of files written; see `physgaia_env.data.release_extras`
+    physgaia_env_arrays.npz                arrays the release has no place for (velocities, masks, meshes, ...)
 
 Release quirks kept on purpose: ``camera_angle_x`` holds the *vertical* field of view (the
 loaders compute fx = fy = 0.5 H / tan(angle / 2)); ``transform_matrix`` is camera-to-world in
@@ -38,21 +37,22 @@ or anything else, is refused.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
 import re
 import shutil
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ..render.camera import OPENCV_TO_OPENGL_AXES, Camera, intrinsics_from_fov
 from .episode import Episode
+from .release_extras import SIDECAR, WRITTEN_BY, ReleaseFormatError, Restored, absent, check_replaceable, read_json, write_extras
 from .writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
+
+__all__ = ["ReleaseFormatError", "export_release", "import_release", "write_ply"]
 
 #: camera JSON -> the training or test camera ids it lists (None: every training camera)
 CAMERA_FILES = {
@@ -62,18 +62,11 @@ CAMERA_FILES = {
     "camera_info_test.json": ("test", (1, 2)),
 }
 REQUIRED_CAMERAS = ("train_0", "test_1", "test_2")
-SIDECAR = "physgaia_env.json"
-ARRAYS = "physgaia_env_arrays.npz"
-WRITTEN_BY = "physgaia-env"
 POINT_CLOUD = "point_cloud.ply"
 DEFAULT_RELEASE_FPS = 24.0  # PhysGaia renders at 24 fps; the release stores no frame rate
 MAX_POSE_ERROR = 1e-4  # largest |R R^T - I| entry accepted for an imported camera pose
 _IMAGE_NAME = re.compile(r"(\d+)_(\d+)\Z")
 _PARTICLE_FILE = "particles_frame_{frame:04d}.json"
-
-
-class ReleaseFormatError(ValueError):
-    """A folder is not in the PhysGaia release layout, or an episode cannot be exported to it."""
 
 
 def _camera_id(name: str) -> tuple[str, int]:
@@ -135,35 +128,6 @@ def export_release(episode: Episode | str | os.PathLike, out_dir: str | os.PathL
     return out_dir
 
 
-def _manifest(folder: Path) -> list[str]:
-    """Every file under `folder`, relative, sorted (the sidecar itself excluded)."""
-    names = (p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir() or p.is_symlink())
-    return sorted(name for name in names if name != SIDECAR)
-
-
-def check_replaceable(folder: Path) -> None:
-    """Raise `ReleaseFormatError` unless `folder` is an export of ours holding only the files its manifest lists."""
-    sidecar = folder / SIDECAR
-    if not folder.is_dir():
-        raise ReleaseFormatError(f"{folder} is not a folder; refusing to replace it (delete it yourself or choose another folder)")
-    try:
-        manifest = json.loads(sidecar.read_text(encoding="utf-8"))
-        listed = set(manifest["files"]) if manifest.get("written_by") == WRITTEN_BY else None
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        listed = None
-    if listed is None:
-        raise ReleaseFormatError(
-            f"{folder} was not written by physgaia export (no {SIDECAR} listing its files), so --overwrite will not delete it; "
-            "delete it yourself or choose another folder"
-        )
-    extra = sorted(set(_manifest(folder)) - listed)
-    if extra:
-        raise ReleaseFormatError(
-            f"{folder} holds files that physgaia export did not write ({', '.join(extra[:5])}{' ...' if len(extra) > 5 else ''}); "
-            "refusing to delete them: move them out or choose another folder"
-        )
-
-
 def _export_into(episode: Episode, folder: Path, cameras: tuple[str, ...], max_points: int) -> None:
     n_frames = len(episode)
     by_split: dict[str, list[tuple[int, str]]] = {"train": [], "test": []}
@@ -182,67 +146,7 @@ def _export_into(episode: Episode, folder: Path, cameras: tuple[str, ...], max_p
             _write_json(folder / file_name, _camera_json(episode, split, [available[n] for n in numbers]))
     _export_particles(episode, folder / "particles")
     write_ply(folder / POINT_CLOUD, *_initial_point_cloud(episode, max_points))
-    _write_arrays(folder / ARRAYS, _episode_arrays(episode))
-    _write_json(
-        folder / SIDECAR,
-        {
-            "written_by": WRITTEN_BY,
-            "schema_version": episode.schema_version,
-            "scene": episode.scene,
-            "seed": episode.seed,
-            "quality": episode.quality,
-            "source": episode.source,
-            "fps_hz": episode.fps_hz,
-            "n_frames": n_frames,
-            "first_frame_number": 1,
-            "parameters": episode.parameters,
-            "material_names": list(episode.material_names),
-            "material_info": episode.material_info,
-            "body_names": list(episode.body_names),
-            "bodies": {name: _jsonable(episode.body(name)) for name in episode.body_names},
-            "action_labels": list(episode.action_labels),
-            "solver_settings": episode.solver_settings,
-            "description": str(episode.attributes.get("description", "")),
-            "metadata": episode.metadata,
-            "files": _manifest(folder),
-        },
-    )
-
-
-def _jsonable(attributes: dict) -> dict:
-    return {key: value.tolist() if isinstance(value, np.ndarray) else value.item() if isinstance(value, np.generic) else value
-            for key, value in attributes.items()}
-
-
-def _episode_arrays(episode: Episode):
-    """(name, array) of everything the release layout has no place for, one array at a time."""
-    yield "particle_id", episode.particle_ids
-    yield "body_id", episode.body_id
-    yield "material_id", episode.material_id
-    if episode.particle_color is not None:
-        yield "particle_color", episode.particle_color
-    if episode.has_velocities:
-        yield "velocities", episode.velocities()
-    for kind in ("depth", "mask"):
-        for camera in episode.image_cameras(kind):
-            yield f"{kind}/{camera}", np.stack([episode.image(kind, camera, frame) for frame in range(len(episode))])
-    for name in episode.body_names:
-        mesh = episode.mesh(name)
-        if mesh is not None:
-            yield f"mesh_vertices/{name}", mesh[0]
-            yield f"mesh_faces/{name}", mesh[1]
-    for key, values in episode.telemetry.items():
-        yield f"telemetry/{key}", values
-    if episode.actions is not None:
-        yield "actions", episode.actions
-
-
-def _write_arrays(path: Path, arrays) -> None:
-    """An NPZ (compressed) written one array at a time, so only one is in memory."""
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for name, array in arrays:
-            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
+    write_extras(episode, folder)
 
 
 def _camera_json(episode: Episode, split: str, names: list[str]) -> dict:
@@ -324,13 +228,13 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
     folder = Path(folder)
     if not (folder / "render").is_dir() or not any((folder / name).is_file() for name in CAMERA_FILES):
         raise ReleaseFormatError(f"{folder}: not a PhysGaia release scene folder (needs render/ and camera_info_*.json files)")
-    sidecar = _read_json(folder / SIDECAR) if (folder / SIDECAR).is_file() else {}
+    sidecar = read_json(folder / SIDECAR) if (folder / SIDECAR).is_file() else {}
     if not isinstance(sidecar, dict):
         raise ReleaseFormatError(f"{folder / SIDECAR}: must hold a JSON object, got {type(sidecar).__name__}")
     fps_hz = _positive(fps_hz or sidecar.get("fps_hz") or DEFAULT_RELEASE_FPS, f"{folder / SIDECAR}: fps_hz")
     poses, frame_numbers = _read_camera_files(folder)
     objects = _read_particles(folder, frame_numbers)
-    ours = _Restored(folder, sidecar, objects, frame_numbers) if sidecar.get("written_by") == WRITTEN_BY else None
+    ours = Restored(folder, sidecar, objects, frame_numbers) if sidecar.get("written_by") == WRITTEN_BY else None
     body_names = ours.body_names if ours else tuple(objects.names)
     header = EpisodeHeader(
         scene=scene or sidecar.get("scene") or folder.name,
@@ -348,7 +252,7 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
             "folder": folder.name, "camera_files": sorted(n for n in CAMERA_FILES if (folder / n).is_file()),
             "frame_numbers": [frame_numbers[0], frame_numbers[-1]], "written_by_physgaia_env": ours is not None,
             "exported_from_source": sidecar.get("source"),
-            "absent": _absent(ours, sidecar),
+            "absent": absent(ours, sidecar),
         }},
         description=str(sidecar.get("description") or "") if ours else "",
         bodies=ours.bodies if ours else tuple(BodyRecord(name, "body") for name in objects.names),
@@ -374,13 +278,6 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
         raise ReleaseFormatError(f"{folder}: cannot be imported: {error}") from None
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ReleaseFormatError(f"{path}: not readable JSON ({error})") from None
-
-
 def _positive(value, what: str) -> float:
     try:
         number = float(value)
@@ -395,104 +292,6 @@ def _seed(value, path: Path) -> int | None:
     if value is None or (isinstance(value, int) and not isinstance(value, bool)):
         return value
     raise ReleaseFormatError(f"{path}: seed must be an integer or null, got {value!r}")
-
-
-def _absent(ours: "_Restored | None", sidecar: dict) -> list[str]:
-    """What the imported episode lacks, named for its readers."""
-    absent = []
-    if not sidecar.get("parameters"):
-        absent.append("physical parameters")
-    has = (lambda name: ours is not None and ours.has(name))  # noqa: E731
-    for name, what in (("velocities", "particle velocities"), ("mask/", "mask images"), ("depth/", "depth images"),
-                       ("particle_color", "particle colours"), ("telemetry/", "solver telemetry"), ("actions", "actions")):
-        if not has(name):
-            absent.append(what)
-    if ours is None or not ours.material_names:
-        absent.append("material names (material_id is -1)")
-    if ours is None or not any(record.kind == "collider" for record in ours.bodies):
-        absent.append("colliders")
-    if ours is None:
-        absent.append("solver settings")
-    return absent
-
-
-class _Restored:
-    """What an export of ours adds to a release folder (`SIDECAR` and `ARRAYS`), mapped onto the imported rows."""
-
-    def __init__(self, folder: Path, sidecar: dict, objects: "_ReleaseParticles", frame_numbers: list[int]):
-        self.path = folder / ARRAYS
-        where = folder / SIDECAR
-        try:
-            self.body_names = tuple(str(name) for name in sidecar["body_names"])
-            self.material_names = tuple(str(name) for name in sidecar.get("material_names") or ())
-            bodies = dict(sidecar.get("bodies") or {})
-        except (KeyError, TypeError, ValueError) as error:
-            raise ReleaseFormatError(f"{where}: body_names, material_names and bodies are malformed ({error})") from None
-        unknown = sorted(set(objects.names) - set(self.body_names))
-        if unknown:
-            raise ReleaseFormatError(f"{where}: particle folders {unknown} are not among body_names {list(self.body_names)}")
-        self.arrays = _read_arrays(self.path) if self.path.is_file() else {}
-        n_frames = sidecar.get("n_frames")
-        if self.arrays and frame_numbers != list(range(1, (n_frames or 0) + 1)):
-            raise ReleaseFormatError(f"{self.path}: holds frames 1..{n_frames}, but the folder has frames {frame_numbers[0]}..{frame_numbers[-1]}")
-        self.bodies = tuple(self._record(name, bodies.get(name) or {}) for name in self.body_names)
-        self.body_of_object = np.array([self.body_names.index(name) for name in objects.names], np.int32)
-        self.rows = self._rows(objects) if self.arrays else None
-
-    def _record(self, name: str, attributes: dict) -> BodyRecord:
-        kind = "collider" if attributes.get("kind") == "collider" else "body"
-        attributes = {key: value for key, value in attributes.items() if key not in ("body_id", "kind")}
-        vertices, faces = self.arrays.get(f"mesh_vertices/{name}"), self.arrays.get(f"mesh_faces/{name}")
-        return BodyRecord(name, kind, attributes, vertices, faces if vertices is not None else None)
-
-    def _rows(self, objects: "_ReleaseParticles") -> np.ndarray:
-        """For each imported row, its row in the exported arrays (matched by body and particle id)."""
-        try:
-            ids, body = self.arrays["particle_id"], self.arrays["body_id"]
-        except KeyError as error:
-            raise ReleaseFormatError(f"{self.path}: lacks the array {error}") from None
-        where = {(int(b), int(i)): row for row, (b, i) in enumerate(zip(body.tolist(), ids.tolist()))}
-        try:
-            return np.array([where[(int(self.body_of_object[o]), int(i))] for o, i in zip(objects.body_id, objects.ids)], np.int64)
-        except KeyError as error:
-            raise ReleaseFormatError(f"{self.path}: particle (body, id) {error} of the particle files is not in it") from None
-
-    def has(self, prefix: str) -> bool:
-        return any(name == prefix or (prefix.endswith("/") and name.startswith(prefix)) for name in self.arrays)
-
-    def array(self, name: str) -> np.ndarray | None:
-        values = self.arrays.get(name)
-        if values is None:
-            return None
-        return values[self.rows] if name in ("particle_color", "material_id") else values
-
-    def restore(self, frame: FrameData, t: int, cameras: set[str]) -> FrameData:
-        if self.rows is None:  # a sidecar without its arrays: only the body order is ours
-            return dataclasses.replace(frame, body_id=self.body_of_object[frame.body_id])
-        n = len(frame.positions)
-        images = dict(frame.images)
-        for kind in ("depth", "mask"):
-            stack = {name[len(kind) + 1 :]: values for name, values in self.arrays.items() if name.startswith(f"{kind}/")}
-            if stack:
-                images[kind] = {camera: values[t] for camera, values in stack.items() if camera in cameras}
-        rows = self.rows[:n]
-        material_id = self.arrays["material_id"][rows] if "material_id" in self.arrays else frame.material_id
-        velocities = self.arrays["velocities"][t][rows] if "velocities" in self.arrays else None
-        telemetry = {name[len("telemetry/") :]: values[t - 1] for name, values in self.arrays.items() if name.startswith("telemetry/")}
-        action = self.arrays["actions"][t - 1] if "actions" in self.arrays and t > 0 else None
-        return FrameData(
-            index=frame.index, time_s=frame.time_s, cameras=frame.cameras, images=images, positions=frame.positions,
-            body_id=self.body_of_object[frame.body_id], material_id=material_id, particle_id=frame.particle_id,
-            velocities=velocities, telemetry=(telemetry or None) if t > 0 else None, action=action,
-        )
-
-
-def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            return {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
-        raise ReleaseFormatError(f"{path}: not a readable NPZ file ({error})") from None
 
 
 class _CameraTrack:
@@ -518,7 +317,7 @@ def _read_camera_files(folder: Path) -> tuple[dict[str, tuple[str, _CameraTrack]
         path = folder / file_name
         if not path.is_file():
             continue
-        content = _read_json(path)
+        content = read_json(path)
         try:
             fov, frames = float(content["camera_angle_x"]), list(content["frames"])
         except (KeyError, TypeError, ValueError):
@@ -611,7 +410,7 @@ def _read_particles(folder: Path, frame_numbers: list[int]) -> _ReleaseParticles
             file = path / _PARTICLE_FILE.format(frame=number)
             if not file.is_file():
                 raise ReleaseFormatError(f"missing particle file {file} (images exist for frame {number})")
-            entries = _read_json(file)
+            entries = read_json(file)
             try:
                 ids = np.array([int(entry["id"]) for entry in entries], np.int64)
                 positions = np.array([entry["position"] for entry in entries], np.float32).reshape(len(entries), 3)
