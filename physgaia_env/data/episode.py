@@ -1,6 +1,6 @@
 """`Episode`: lazy, read-only access to one episode file (simulated or imported release).
 
-Opening an `Episode` reads only the root attributes; every accessor reads just what it returns
+Opening an `Episode` reads only attributes and dataset shapes; every accessor reads just what it returns
 (``episode.rgb("test_1", 7)`` decompresses one chunk), so a training loop can pick single frames
 and cameras from large files. The HDF5 handle is opened on first use and reopened after a fork
 or unpickling, which is what DataLoader workers need.
