@@ -190,3 +190,16 @@ def test_resume_records_a_damaged_complete_episode_again(tmp_path, capsys):
     stamp = path.stat().st_mtime_ns
     generate("JellyParty", episodes=1, out=tmp_path, **options)  # now intact: skipped
     assert path.stat().st_mtime_ns == stamp and "damaged" not in capsys.readouterr().err
+
+
+def test_resume_verifies_existing_files_in_parallel_processes(tmp_path, capsys):
+    from physgaia_env.data.generation import finished, plan
+
+    paths = generate("JellyParty", episodes=3, out=tmp_path, quality="draft", width=16, height=18, frames=2, workers=0,
+                     progress=False, cameras=["train_0"])
+    with h5py.File(paths[1], "r+") as f:
+        f["frames/time_s"][1] = 9.0
+    tasks = plan("JellyParty", episodes=3, seed=0, quality="draft", out=tmp_path, width=16, height=18, cameras=["train_0"],
+                 observations=("rgb",), frames=2, policy="zero")
+    assert finished(tasks, 2) == {str(paths[0]), str(paths[2])} == finished(tasks, 0)
+    assert capsys.readouterr().err.count(f"{paths[1].name} is damaged") == 2

@@ -3,9 +3,9 @@
 Episode ``i`` of a run uses reset seed ``seed + i`` and is written to
 ``<out>/<Scene>_<quality>_seed<seed+i:06d>.h5`` by `physgaia_env.wrappers.RecordEpisode`, so
 every file appears only when complete. Before starting, files that already exist are opened:
-an episode recorded with the same settings is skipped (which makes a rerun of an interrupted
-command resume where it stopped), one recorded with other settings is an error, an unreadable
-one is recorded again.
+an episode recorded with the same settings whose checksums verify is skipped (which makes a
+rerun of an interrupted command resume where it stopped), one recorded with other settings is
+an error, an unreadable or damaged one is recorded again.
 
 Executors: ``"process"`` runs episodes in a pool of spawned worker processes (``workers=0``
 runs them in this process); each worker builds its env once and reuses it for all its
@@ -21,7 +21,7 @@ on Linux the kernel sends them SIGTERM (``PR_SET_PDEATHSIG``), and on every plat
 thread notices the parent is gone within `PARENT_POLL_S` seconds. An orphan therefore never
 finishes an episode that a rerun may be writing; the episode lock (`physgaia_env.data.locking`)
 keeps two writers apart in any case, and resuming checks every finished file's checksums
-(`validate`), recording a damaged one again.
+(`validate`, in parallel processes), recording a damaged one again.
 """
 
 from __future__ import annotations
@@ -237,9 +237,9 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
     return tasks
 
 
-def is_done(task: EpisodeTask) -> bool:
-    """True if the task's file exists with the same settings and valid checksums; raises if it holds
-    another configuration. A damaged or unreadable file is reported and recorded again."""
+def has_same_settings(task: EpisodeTask) -> bool:
+    """True if the task's file exists and was recorded with the task's settings; False if it is absent or
+    unreadable (reported: it is recorded again); raises `GenerationError` if it holds another configuration."""
     path = Path(task.path)
     if not path.exists():
         return False
@@ -254,11 +254,28 @@ def is_done(task: EpisodeTask) -> bool:
             f"{path} was generated with other settings ({recorded}) than this run ({task.settings()}); "
             "use another output folder or delete the file"
         )
-    report = validate(path)
-    if not report.ok:
-        print(f"physgaia generate: {path.name} is damaged, recording it again: " + "; ".join(report.problems), file=sys.stderr)
-        return False
     return True
+
+
+def finished(tasks: Sequence[EpisodeTask], processes: int) -> set[str]:
+    """Paths of the tasks already recorded with these settings whose checksums all verify (`validate`).
+
+    Verifying reads each existing file once, in `processes` spawned processes when there are
+    several files (0 or 1: in this one). A damaged file is reported and left to be recorded again.
+    """
+    paths = [task.path for task in tasks if has_same_settings(task)]
+    if processes > 1 and len(paths) > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(processes, len(paths)), mp_context=context, initializer=init_worker,
+                                 initargs=(os.getpid(),)) as pool:
+            reports = list(pool.map(validate, paths))
+    else:
+        reports = [validate(path) for path in paths]
+    for report in reports:
+        if not report.ok:
+            print(f"physgaia generate: {report.path.name} is damaged, recording it again: " + "; ".join(report.problems),
+                  file=sys.stderr)
+    return {str(report.path) for report in reports if report.ok}
 
 
 # ---------------------------------------------------------------------------------- executors
@@ -364,7 +381,8 @@ def generate(
         _import_ray()  # fail before any work when the extra is missing
     tasks = plan(scene, episodes=episodes, seed=seed, quality=quality, out=out, width=width, height=height,
                  cameras=cameras, observations=observations, frames=frames, policy=policy, split=split)
-    todo = [task for task in tasks if not is_done(task)]
+    done = finished(tasks, (os.cpu_count() or 1) if workers is None or executor == "ray" else workers)
+    todo = [task for task in tasks if task.path not in done]
     Path(out).mkdir(parents=True, exist_ok=True)
     failures: list[str] = []
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=scene, unit="episode", disable=not progress, file=sys.stderr)
