@@ -148,7 +148,12 @@ def _record_in_worker(task: EpisodeTask) -> str:
 
 def _stop_worker(signum, frame):
     """SIGINT / SIGTERM in a pool worker: discard the episode being recorded (via KeyboardInterrupt), or
-    exit at once when idle (an exception there would only print a traceback from the pool's queue)."""
+    exit at once when idle (an exception there would only print a traceback from the pool's queue).
+
+    Only the first signal counts: Ctrl-C reaches a worker directly and again through the parent's
+    SIGTERM, and a second KeyboardInterrupt would cut the discarding short (leaving the partial file)."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if _RECORDING:
         raise KeyboardInterrupt(f"signal {signum}")
     os._exit(130)
