@@ -5,7 +5,8 @@
 - `Episode` reads one lazily: a frame or a camera without loading the rest.
 - `validate` checks a file's schema, shapes, values and checksums.
 - `export_release` / `import_release` convert to and from the public PhysGaia release layout.
-- `generate` records many episodes in parallel processes (or on a Ray cluster), resumably.
+- `generate` records many episodes in parallel processes (or on a Ray cluster), resumably; a
+  writer holds its episode's lock (`EpisodeLockedError` for a second one).
 - ``physgaia_env.data.torch_datasets`` (imports torch): trajectory windows for learned
   simulators and multi-view frames for image-based models.
 
@@ -30,6 +31,7 @@ _EXPORTS = {
     "ReleaseFormatError": ".release",
     "generate": ".generation",
     "GenerationError": ".generation",
+    "EpisodeLockedError": ".locking",
 }
 
 __all__ = sorted(_EXPORTS)
