@@ -3,9 +3,9 @@
 Episode ``i`` of a run uses reset seed ``seed + i`` and is written to
 ``<out>/<Scene>_<quality>_seed<seed+i:06d>.h5`` by `physgaia_env.wrappers.RecordEpisode`, so
 every file appears only when complete. Before starting, files that already exist are opened:
-an episode recorded with the same settings is skipped (which makes a rerun of an interrupted
-command resume where it stopped), one recorded with other settings is an error, an unreadable
-one is recorded again.
+an episode recorded with the same settings whose checksums verify is skipped (which makes a
+rerun of an interrupted command resume where it stopped), one recorded with other settings is
+an error, an unreadable or damaged one is recorded again.
 
 Executors: ``"process"`` runs episodes in a pool of spawned worker processes (``workers=0``
 runs them in this process); each worker builds its env once and reuses it for all its
@@ -13,16 +13,26 @@ episodes, so Taichi compiles once per worker. ``"ray"`` submits one task per epi
 cluster (``ray.init()`` joins the cluster named by ``RAY_ADDRESS``, else starts a local one);
 the output folder must then be on storage all nodes share. Ray is an optional extra.
 
-Interrupting (Ctrl-C, or SIGTERM on the command line) stops the workers: the episodes they
-were recording are discarded, finished files stay, and the same command resumes.
+Interrupting (Ctrl-C, or SIGINT / SIGTERM to the parent process alone) stops the run at once:
+the parent signals every worker, the episodes they were recording are discarded (their partial
+files deleted), episodes not yet started are never started, finished files stay, and the same
+command resumes. Workers also die with their parent when it is killed outright (SIGKILL, OOM):
+on Linux the kernel sends them SIGTERM (``PR_SET_PDEATHSIG``), and on every platform a watchdog
+thread notices the parent is gone within `PARENT_POLL_S` seconds. An orphan therefore never
+finishes an episode that a rerun may be writing; the episode lock (`physgaia_env.data.locking`)
+keeps two writers apart in any case, and resuming checks every finished file's checksums
+(`validate`, in parallel processes), recording a damaged one again.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,10 +42,14 @@ import numpy as np
 
 from .episode import Episode, EpisodeFormatError
 from .schema import IMAGE_KINDS
+from .validation import validate
 
 EXECUTORS = ("process", "ray")
 POLICIES = ("zero", "random")
 RAY_MISSING = 'the ray executor needs Ray, an optional dependency: pip install "physgaia-env[ray]"'
+PARENT_POLL_S = 1.0  # how often a worker's watchdog checks that its parent is alive
+STOP_GRACE_S = 10.0  # how long a stopping worker may take to discard its episode before it is ended hard
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 
 
 class GenerationError(RuntimeError):
@@ -113,16 +127,63 @@ def record_episode(task: EpisodeTask) -> str:
     return str(path)
 
 
+_RECORDING = False  # True while a pool worker records an episode (see _stop_worker)
+
+
 def _record_in_worker(task: EpisodeTask) -> str:
     """`record_episode` in a pool worker: an interrupt discards the episode and ends the worker.
 
     A pool worker that merely reported the KeyboardInterrupt would go on with the tasks already
     queued to it; exiting makes the interrupt final (the parent sees a broken pool and stops).
     """
+    global _RECORDING
+    _RECORDING = True
     try:
         return record_episode(task)
     except KeyboardInterrupt:
         os._exit(130)
+    finally:
+        _RECORDING = False
+
+
+def _stop_worker(signum, frame):
+    """SIGINT / SIGTERM in a pool worker: discard the episode being recorded (via KeyboardInterrupt), or
+    exit at once when idle (an exception there would only print a traceback from the pool's queue).
+
+    Only the first signal counts: Ctrl-C reaches a worker directly and again through the parent's
+    SIGTERM, and a second KeyboardInterrupt would cut the discarding short (leaving the partial file)."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _RECORDING:
+        raise KeyboardInterrupt(f"signal {signum}")
+    os._exit(130)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this process stop when `parent_pid` (its parent) dies, even by SIGKILL."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        except (OSError, AttributeError):
+            pass  # no prctl: the watchdog alone does it
+    if os.getppid() != parent_pid:  # the parent died before we could ask
+        os._exit(130)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="physgaia-parent-watchdog", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)  # the main thread discards its episode and exits
+    time.sleep(STOP_GRACE_S)
+    os._exit(130)  # it did not (stuck in native code): the partial file stays hidden and is never renamed
+
+
+def init_worker(parent_pid: int) -> None:
+    """Pool worker initializer: signals discard the current episode, and the worker dies with its parent."""
+    signal.signal(signal.SIGTERM, _stop_worker)
+    signal.signal(signal.SIGINT, _stop_worker)
+    _die_with_parent(parent_pid)
 
 
 def _raise_keyboard_interrupt(signum, frame):
@@ -130,7 +191,7 @@ def _raise_keyboard_interrupt(signum, frame):
 
 
 def install_termination_handler() -> None:
-    """Treat SIGTERM like Ctrl-C, so that schedulers stopping a job leave no partial episode."""
+    """Treat SIGTERM like Ctrl-C in the command's process, so that schedulers stopping a job leave no partial episode."""
     signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
 
 
@@ -181,8 +242,9 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
     return tasks
 
 
-def is_done(task: EpisodeTask) -> bool:
-    """True if the task's file exists with the same settings; raises if it holds another configuration."""
+def has_same_settings(task: EpisodeTask) -> bool:
+    """True if the task's file exists and was recorded with the task's settings; False if it is absent or
+    unreadable (reported: it is recorded again); raises `GenerationError` if it holds another configuration."""
     path = Path(task.path)
     if not path.exists():
         return False
@@ -200,6 +262,27 @@ def is_done(task: EpisodeTask) -> bool:
     return True
 
 
+def finished(tasks: Sequence[EpisodeTask], processes: int) -> set[str]:
+    """Paths of the tasks already recorded with these settings whose checksums all verify (`validate`).
+
+    Verifying reads each existing file once, in `processes` spawned processes when there are
+    several files (0 or 1: in this one). A damaged file is reported and left to be recorded again.
+    """
+    paths = [task.path for task in tasks if has_same_settings(task)]
+    if processes > 1 and len(paths) > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(processes, len(paths)), mp_context=context, initializer=init_worker,
+                                 initargs=(os.getpid(),)) as pool:
+            reports = list(pool.map(validate, paths))
+    else:
+        reports = [validate(path) for path in paths]
+    for report in reports:
+        if not report.ok:
+            print(f"physgaia generate: {report.path.name} is damaged, recording it again: " + "; ".join(report.problems),
+                  file=sys.stderr)
+    return {str(report.path) for report in reports if report.ok}
+
+
 # ---------------------------------------------------------------------------------- executors
 def _run_in_process(tasks, on_done) -> None:
     for task in tasks:
@@ -213,13 +296,30 @@ def _run_in_process(tasks, on_done) -> None:
 
 def _run_process_pool(tasks, on_done, workers: int) -> None:
     context = multiprocessing.get_context("spawn")  # Taichi's runtime does not survive a fork
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=install_termination_handler)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker, initargs=(os.getpid(),))
     try:
         futures = {pool.submit(_record_in_worker, task): task for task in tasks}
         for future in as_completed(futures):
             on_done(futures[future], future.exception())
+    except BaseException:  # interrupted: stop now, not after the episodes queued to the workers
+        _stop_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """SIGTERM every worker (each discards its episode and exits), then kill those still alive after the grace time."""
+    processes = list(pool._processes.values())  # the executor has no public handle on its workers before Python 3.14
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+        if process.is_alive():
+            process.kill()
+            process.join()
 
 
 def _import_ray():
@@ -286,7 +386,8 @@ def generate(
         _import_ray()  # fail before any work when the extra is missing
     tasks = plan(scene, episodes=episodes, seed=seed, quality=quality, out=out, width=width, height=height,
                  cameras=cameras, observations=observations, frames=frames, policy=policy, split=split)
-    todo = [task for task in tasks if not is_done(task)]
+    done = finished(tasks, (os.cpu_count() or 1) if workers is None or executor == "ray" else workers)
+    todo = [task for task in tasks if task.path not in done]
     Path(out).mkdir(parents=True, exist_ok=True)
     failures: list[str] = []
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=scene, unit="episode", disable=not progress, file=sys.stderr)

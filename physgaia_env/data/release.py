@@ -11,7 +11,9 @@ repository read unchanged::
     camera_info_test.json                  cameras 1 and 2
     particles/<body>/particles_frame_{frame:04d}.json   [{"id": int, "position": [x, y, z]}, ...]
     point_cloud.ply                        frame-0 particles with colours, for Gaussian initialisation
-    physgaia_env.json                      what the release lacks: scene, seed, fps, parameters
+    physgaia_env.json                      what the release lacks (scene, seed, parameters, colliders, ...) and
+                                           the manifest of files written; see `physgaia_env.data.release_extras`
+    physgaia_env_arrays.npz                arrays the release has no place for (velocities, masks, meshes, ...)
 
 Release quirks kept on purpose: ``camera_angle_x`` holds the *vertical* field of view (the
 loaders compute fx = fy = 0.5 H / tan(angle / 2)); ``transform_matrix`` is camera-to-world in
@@ -22,7 +24,15 @@ is release frame t + 1. Particle ids are our canonical particle indices.
 `import_release` reads such a folder (one of ours or a real PhysGaia scene) into an episode
 file, so every reader and metric works on real PhysGaia data: cameras ``train_<k>`` /
 ``test_<k>``, particles grouped per object folder in order of first appearance (smoke tracers
-that appear later get later rows), no physical parameters unless ``physgaia_env.json`` is there.
+that appear later get later rows). A folder we exported comes back whole: everything the two
+``physgaia_env`` files hold is restored. For a real release folder, what it cannot hold is
+listed in the episode's ``metadata_json["release"]["absent"]`` (velocities, masks, material
+names, colliders, parameters, ...). A malformed folder raises `ReleaseFormatError` naming the
+file and what is wrong with it.
+
+Overwriting (`export_release(..., overwrite=True)`) deletes only a folder this module wrote,
+holding nothing but the files its manifest lists; a folder holding the episode being exported,
+or anything else, is refused.
 """
 
 from __future__ import annotations
@@ -32,13 +42,17 @@ import math
 import os
 import re
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..render.camera import OPENCV_TO_OPENGL_AXES, Camera, intrinsics_from_fov
 from .episode import Episode
+from .release_extras import SIDECAR, WRITTEN_BY, ReleaseFormatError, Restored, absent, check_replaceable, read_json, write_extras
 from .writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
+
+__all__ = ["ReleaseFormatError", "export_release", "import_release", "write_ply"]
 
 #: camera JSON -> the training or test camera ids it lists (None: every training camera)
 CAMERA_FILES = {
@@ -48,16 +62,11 @@ CAMERA_FILES = {
     "camera_info_test.json": ("test", (1, 2)),
 }
 REQUIRED_CAMERAS = ("train_0", "test_1", "test_2")
-SIDECAR = "physgaia_env.json"
 POINT_CLOUD = "point_cloud.ply"
 DEFAULT_RELEASE_FPS = 24.0  # PhysGaia renders at 24 fps; the release stores no frame rate
 MAX_POSE_ERROR = 1e-4  # largest |R R^T - I| entry accepted for an imported camera pose
 _IMAGE_NAME = re.compile(r"(\d+)_(\d+)\Z")
 _PARTICLE_FILE = "particles_frame_{frame:04d}.json"
-
-
-class ReleaseFormatError(ValueError):
-    """A folder is not in the PhysGaia release layout, or an episode cannot be exported to it."""
 
 
 def _camera_id(name: str) -> tuple[str, int]:
@@ -82,10 +91,13 @@ def export_release(episode: Episode | str | os.PathLike, out_dir: str | os.PathL
                    overwrite: bool = False) -> Path:
     """Write `episode` as a PhysGaia release scene folder at `out_dir` (see the module docstring).
 
-    The folder is assembled under a temporary name and renamed into place when complete.
-    `max_points` caps the initial point cloud (a fixed random subset, seed 0).
+    The folder is assembled under a fresh temporary name and renamed into place when complete.
+    `max_points` caps the initial point cloud (a fixed random subset, seed 0). An episode given
+    as a path is opened with ``verify="data"``: every dataset exported is checked against its
+    SHA-256 as it is read. `overwrite` replaces a folder that
+    an earlier export wrote (see `check_replaceable`); anything else is refused.
     """
-    episode = episode if isinstance(episode, Episode) else Episode(episode)
+    episode = episode if isinstance(episode, Episode) else Episode(episode, verify="data")
     out_dir = Path(out_dir)
     cameras = episode.image_cameras("rgb")
     missing = [name for name in REQUIRED_CAMERAS if name not in cameras]
@@ -94,13 +106,20 @@ def export_release(episode: Episode | str | os.PathLike, out_dir: str | os.PathL
             f"{episode.path}: the release layout needs RGB images of {list(REQUIRED_CAMERAS)} (mono training camera and both "
             f"test cameras); this episode has RGB for {list(cameras)}. Record the whole rig (cameras=None)"
         )
-    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--overwrite) to replace it")
-    partial = out_dir.with_name(f".{out_dir.name}.partial")
-    shutil.rmtree(partial, ignore_errors=True)
+    if episode.path.resolve().is_relative_to(out_dir.resolve()):
+        raise ReleaseFormatError(
+            f"{out_dir} holds the episode being exported ({episode.path}); export into a folder of its own, e.g. {out_dir / episode.path.stem}"
+        )
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        if not overwrite:
+            raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--overwrite) to replace it")
+        check_replaceable(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    partial = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".partial", dir=out_dir.parent))
     try:
         _export_into(episode, partial, cameras, max_points)
         if out_dir.exists():
+            check_replaceable(out_dir)  # again: nothing may have been added meanwhile
             shutil.rmtree(out_dir)
         os.replace(partial, out_dir)
     except BaseException:
@@ -127,21 +146,7 @@ def _export_into(episode: Episode, folder: Path, cameras: tuple[str, ...], max_p
             _write_json(folder / file_name, _camera_json(episode, split, [available[n] for n in numbers]))
     _export_particles(episode, folder / "particles")
     write_ply(folder / POINT_CLOUD, *_initial_point_cloud(episode, max_points))
-    _write_json(
-        folder / SIDECAR,
-        {
-            "written_by": "physgaia-env",
-            "schema_version": episode.schema_version,
-            "scene": episode.scene,
-            "seed": episode.seed,
-            "quality": episode.quality,
-            "source": episode.source,
-            "fps_hz": episode.fps_hz,
-            "n_frames": n_frames,
-            "parameters": episode.parameters,
-            "first_frame_number": 1,
-        },
-    )
+    write_extras(episode, folder)
 
 
 def _camera_json(episode: Episode, split: str, names: list[str]) -> dict:
@@ -223,41 +228,70 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
     folder = Path(folder)
     if not (folder / "render").is_dir() or not any((folder / name).is_file() for name in CAMERA_FILES):
         raise ReleaseFormatError(f"{folder}: not a PhysGaia release scene folder (needs render/ and camera_info_*.json files)")
-    sidecar = json.loads((folder / SIDECAR).read_text(encoding="utf-8")) if (folder / SIDECAR).is_file() else {}
-    fps_hz = float(fps_hz or sidecar.get("fps_hz") or DEFAULT_RELEASE_FPS)
+    sidecar = read_json(folder / SIDECAR) if (folder / SIDECAR).is_file() else {}
+    if not isinstance(sidecar, dict):
+        raise ReleaseFormatError(f"{folder / SIDECAR}: must hold a JSON object, got {type(sidecar).__name__}")
+    fps_hz = _positive(fps_hz or sidecar.get("fps_hz") or DEFAULT_RELEASE_FPS, f"{folder / SIDECAR}: fps_hz")
     poses, frame_numbers = _read_camera_files(folder)
     objects = _read_particles(folder, frame_numbers)
+    ours = Restored(folder, sidecar, objects, frame_numbers) if sidecar.get("written_by") == WRITTEN_BY else None
+    body_names = ours.body_names if ours else tuple(objects.names)
     header = EpisodeHeader(
         scene=scene or sidecar.get("scene") or folder.name,
         source="physgaia_release",
-        seed=sidecar.get("seed"),
-        quality=sidecar.get("quality") or "release",
+        seed=_seed(sidecar.get("seed"), folder / SIDECAR),
+        quality=str(sidecar.get("quality") or "release"),
         fps_hz=fps_hz,
-        body_names=tuple(objects.names),
+        body_names=body_names,
+        material_names=ours.material_names if ours else (),
+        action_labels=tuple(sidecar.get("action_labels") or ()) if ours else (),
         parameters=sidecar.get("parameters") or {},
-        metadata={"release": {"folder": folder.name, "camera_files": sorted(n for n in CAMERA_FILES if (folder / n).is_file()),
-                              "frame_numbers": [frame_numbers[0], frame_numbers[-1]], "sidecar": sidecar}},
-        bodies=tuple(BodyRecord(name, "body") for name in objects.names),
+        material_info=(sidecar.get("material_info") or {}) if ours else {},
+        solver_settings=(sidecar.get("solver_settings") or {}) if ours else {},
+        metadata={**((sidecar.get("metadata") or {}) if ours else {}), "release": {
+            "folder": folder.name, "camera_files": sorted(n for n in CAMERA_FILES if (folder / n).is_file()),
+            "frame_numbers": [frame_numbers[0], frame_numbers[-1]], "written_by_physgaia_env": ours is not None,
+            "exported_from_source": sidecar.get("source"),
+            "absent": absent(ours, sidecar),
+        }},
+        description=str(sidecar.get("description") or "") if ours else "",
+        bodies=ours.bodies if ours else tuple(BodyRecord(name, "body") for name in objects.names),
+        particle_color=ours.array("particle_color") if ours else None,
     )
-    with EpisodeWriter(out_path, header) as writer:
-        for t, number in enumerate(frame_numbers):
-            images = {name: _read_png(folder / "render" / split / f"{pose.number}_{number:03d}.png") for name, (split, pose) in poses.items()}
-            height, width = next(iter(images.values())).shape[:2]
-            cameras = {name: pose.camera(name, number, width, height) for name, (split, pose) in poses.items()}
-            positions, body_id, ids = objects.frame(t)
-            writer.add_frame(
-                FrameData(
-                    index=number - 1,
-                    time_s=(number - 1) / fps_hz,
-                    cameras=cameras,
-                    images={"rgb": images},
-                    positions=positions,
-                    body_id=body_id,
-                    material_id=np.full(len(positions), -1, np.int32),
-                    particle_id=ids,
+    try:
+        with EpisodeWriter(out_path, header) as writer:
+            for t, number in enumerate(frame_numbers):
+                images = {name: _read_png(folder / "render" / split / f"{pose.number}_{number:03d}.png") for name, (split, pose) in poses.items()}
+                height, width = next(iter(images.values())).shape[:2]
+                cameras = {name: pose.camera(name, number, width, height) for name, (split, pose) in poses.items()}
+                positions, body_id, ids = objects.frame(t)
+                n = len(positions)
+                frame = FrameData(
+                    index=number - 1, time_s=(number - 1) / fps_hz, cameras=cameras, images={"rgb": images}, positions=positions,
+                    body_id=body_id, material_id=np.full(n, -1, np.int32), particle_id=ids,
                 )
-            )
-        return writer.close("imported")
+                writer.add_frame(ours.restore(frame, t, set(poses)) if ours else frame)
+            return writer.close("imported")
+    except ValueError as error:  # the writer's checks: images of another size in one camera, rows that vanish, ...
+        if isinstance(error, ReleaseFormatError):
+            raise
+        raise ReleaseFormatError(f"{folder}: cannot be imported: {error}") from None
+
+
+def _positive(value, what: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and number > 0):
+        raise ReleaseFormatError(f"{what} must be a positive number, got {value!r}")
+    return number
+
+
+def _seed(value, path: Path) -> int | None:
+    if value is None or (isinstance(value, int) and not isinstance(value, bool)):
+        return value
+    raise ReleaseFormatError(f"{path}: seed must be an integer or null, got {value!r}")
 
 
 class _CameraTrack:
@@ -283,19 +317,27 @@ def _read_camera_files(folder: Path) -> tuple[dict[str, tuple[str, _CameraTrack]
         path = folder / file_name
         if not path.is_file():
             continue
-        content = json.loads(path.read_text(encoding="utf-8"))
+        content = read_json(path)
         try:
-            fov, frames = float(content["camera_angle_x"]), content["frames"]
+            fov, frames = float(content["camera_angle_x"]), list(content["frames"])
         except (KeyError, TypeError, ValueError):
-            raise ReleaseFormatError(f"{path}: needs camera_angle_x and frames") from None
-        for entry in frames:
-            match = _IMAGE_NAME.match(Path(entry["file_path"]).name)
+            raise ReleaseFormatError(f"{path}: needs camera_angle_x (a number) and frames (a list)") from None
+        if not (math.isfinite(fov) and 0 < fov < math.pi):
+            raise ReleaseFormatError(f"{path}: camera_angle_x must be a field of view in (0, pi) radians, got {fov}")
+        for index, entry in enumerate(frames):
+            try:
+                file_path, pose = str(entry["file_path"]), np.asarray(entry["transform_matrix"], np.float64)
+            except (KeyError, TypeError, ValueError) as error:
+                raise ReleaseFormatError(f"{path}: frames[{index}] needs file_path and a numeric 4x4 transform_matrix ({error})") from None
+            if pose.shape != (4, 4) or not np.isfinite(pose).all():
+                raise ReleaseFormatError(f"{path}: frames[{index}].transform_matrix must be a finite 4x4 matrix, got shape {pose.shape}")
+            match = _IMAGE_NAME.match(Path(file_path).name)
             if match is None:
-                raise ReleaseFormatError(f"{path}: file_path {entry['file_path']!r} is not ./{split}/<camera>_<frame>")
+                raise ReleaseFormatError(f"{path}: file_path {file_path!r} is not ./{split}/<camera>_<frame>")
             number, frame_number = int(match.group(1)), int(match.group(2))
             name = f"{split}_{number}"
             _, track = tracks.setdefault(name, (split, _CameraTrack(number, fov)))
-            track.poses.setdefault(frame_number, np.asarray(entry["transform_matrix"], np.float64))
+            track.poses.setdefault(frame_number, pose)
     if not tracks:
         raise ReleaseFormatError(f"{folder}: the camera files list no frames")
     tracks = dict(sorted(tracks.items(), key=lambda item: item[1][1].number))  # rig order: train_0, test_1, test_2, train_3, ...
@@ -314,7 +356,10 @@ def _read_png(path: Path) -> np.ndarray:
 
     if not path.is_file():
         raise ReleaseFormatError(f"missing image {path}")
-    image = iio.imread(path)
+    try:
+        image = iio.imread(path)
+    except Exception as error:  # imageio's plugins raise many kinds for a file that is not an image
+        raise ReleaseFormatError(f"{path}: not a readable image ({type(error).__name__}: {error})") from None
     if image.ndim != 3 or image.shape[2] not in (3, 4):
         raise ReleaseFormatError(f"{path}: expected an RGB or RGBA image, got shape {image.shape}")
     return np.ascontiguousarray(image[..., :3].astype(np.uint8))  # alpha, if any, is dropped
@@ -365,9 +410,14 @@ def _read_particles(folder: Path, frame_numbers: list[int]) -> _ReleaseParticles
             file = path / _PARTICLE_FILE.format(frame=number)
             if not file.is_file():
                 raise ReleaseFormatError(f"missing particle file {file} (images exist for frame {number})")
-            entries = json.loads(file.read_text(encoding="utf-8"))
-            ids = np.array([entry["id"] for entry in entries], np.int64)
-            positions = np.array([entry["position"] for entry in entries], np.float32).reshape(-1, 3)
+            entries = read_json(file)
+            try:
+                ids = np.array([int(entry["id"]) for entry in entries], np.int64)
+                positions = np.array([entry["position"] for entry in entries], np.float32).reshape(len(entries), 3)
+            except (KeyError, TypeError, ValueError) as error:
+                raise ReleaseFormatError(
+                    f"{file}: must be a list of {{\"id\": int, \"position\": [x, y, z]}} entries ({type(error).__name__}: {error})"
+                ) from None
             frames.append((ids, positions))
         loaded.append((path.name, frames))
     # objects in order of their smallest id at first appearance (our exports: canonical body order), then name
