@@ -55,17 +55,21 @@ class EpisodeLock:
             except BaseException:
                 os.close(fd)
                 raise
+            self._fd = fd  # held from here on: an interrupt below is cleaned up by release()
             try:
-                same = os.fstat(fd).st_ino == os.stat(self.file).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
+                try:
+                    same = os.fstat(fd).st_ino == os.stat(self.file).st_ino
+                except FileNotFoundError:
+                    same = False
+                if same:
+                    os.ftruncate(fd, 0)
+                    os.pwrite(fd, str(os.getpid()).encode(), 0)
+                    return self
+            except BaseException:
+                self.release()
+                raise
+            self._fd = None
             os.close(fd)  # the holder removed the file between our open and flock: lock the new one
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        self._fd = fd
-        return self
 
     def release(self) -> None:
         """Remove the lock file and unlock (safe to call twice)."""
