@@ -199,3 +199,36 @@ def test_query_sets_are_opt_in_and_sized_as_asked():
     for bad in (0, -3, True, "some", 2.5):
         with pytest.raises(ValueError, match="point_tracks must be"):
             PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, point_tracks=bad)
+
+
+def test_tracks_are_recorded_validated_read_back_and_exported_for_tapvid(tmp_path):
+    import pickle
+
+    from physgaia_env.cli import main
+    from physgaia_env.data import Episode, validate
+    from physgaia_env.env import PhysGaiaEnv
+    from physgaia_env.wrappers import RecordEpisode
+
+    env = RecordEpisode(
+        PhysGaiaEnv(occluder_scene(), quality="draft", width=64, height=72, cameras=["test_1", "test_2"], point_tracks=40),
+        tmp_path, name="occ.h5",
+    )
+    _, info = env.reset(seed=0)
+    infos = [info]
+    for _ in range(3):
+        infos.append(env.step(np.zeros(3))[-1])
+    env.close()
+    path = tmp_path / "occ.h5"
+    assert validate(path).ok, validate(path).summary()
+    with Episode(path, verify="data") as episode:
+        assert episode.track_cameras == ("test_1", "test_2")
+        tracks = episode.tracks("test_1")
+        np.testing.assert_array_equal(tracks["ids"], infos[0]["tracks"]["test_1"]["ids"])
+        np.testing.assert_array_equal(tracks["visible"], np.stack([i["tracks"]["test_1"]["visible"] for i in infos]))
+        np.testing.assert_array_equal(tracks["uv_px"], np.stack([i["tracks"]["test_1"]["uv_px"] for i in infos]))
+    assert main(["export-tapvid", str(path), str(tmp_path / "occ.pkl")]) == 0
+    videos = pickle.loads((tmp_path / "occ.pkl").read_bytes())
+    assert sorted(videos) == ["occ/test_1", "occ/test_2"]
+    entry = videos["occ/test_1"]
+    assert entry["video"].shape == (4, 72, 64, 3) and entry["points"].shape == (40, 4, 2)
+    np.testing.assert_array_equal(entry["occluded"], ~tracks["visible"].T)

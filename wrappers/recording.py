@@ -183,6 +183,7 @@ class RecordEpisode(gym.Wrapper):
             material_id=info["material_id"],
             telemetry=None if action is None else info["telemetry"],
             action=None if action is None or not np.size(action) else np.asarray(action, np.float32),  # scenes without actuators store none
+            tracks=info.get("tracks"),
         )
 
 

@@ -77,6 +77,16 @@ def add_subcommands(subparsers) -> None:
                      help="replace a folder an earlier export wrote (a folder holding other files, or the episode, is refused)")
     exp.set_defaults(func=export_command)
 
+    tap = subparsers.add_parser(
+        "export-tapvid",
+        help="write an episode's point tracks and videos as a TAP-Vid pickle",
+        description="Write {'<episode>/<camera>': {video, points, occluded}} (the TAP-Vid-DAVIS layout) for every camera "
+        "of an episode recorded with point_tracks= and RGB.",
+    )
+    tap.add_argument("episode", type=Path, help="episode file (.h5)")
+    tap.add_argument("out", type=Path, help="pickle file to write (.pkl)")
+    tap.set_defaults(func=export_tapvid_command)
+
     imp = subparsers.add_parser(
         "import",
         help="convert a PhysGaia release scene folder into an episode file",
@@ -130,6 +140,19 @@ def export_command(args: argparse.Namespace) -> int:
         print(f"physgaia export: {error}", file=sys.stderr)
         return 1
     print(f"wrote the release folder {folder}", file=sys.stderr)
+    return 0
+
+
+def export_tapvid_command(args: argparse.Namespace) -> int:
+    from .episode import EpisodeFormatError
+    from .tapvid import export_tapvid
+
+    try:
+        path = export_tapvid(args.episode, args.out)
+    except (EpisodeFormatError, OSError) as error:
+        print(f"physgaia export-tapvid: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}", file=sys.stderr)
     return 0
 
 

@@ -403,6 +403,20 @@ class Episode:
     def mask(self, camera: str, frame: int) -> np.ndarray:
         return self.image("mask", camera, frame)
 
+    # ------------------------------------------------------------------ point tracks
+    @cached_property
+    def track_cameras(self) -> tuple[str, ...]:
+        """Cameras with recorded point tracks (envs made with ``point_tracks=``), in recording order."""
+        tracks = self._file.get("tracks")
+        return () if tracks is None else tuple(tracks.keys())
+
+    def tracks(self, camera: str) -> dict[str, np.ndarray]:
+        """One camera's point tracks: ``ids`` (Q,) particle rows, ``uv_px`` (T, Q, 2) pixels (NaN
+        behind the camera), ``depth_m`` (T, Q) camera z and ``visible`` (T, Q) bool."""
+        if camera not in self.track_cameras:
+            raise KeyError(f"{self.path}: no point tracks for camera {camera!r}; cameras with tracks: {list(self.track_cameras)}")
+        return {key: self._read(f"tracks/{camera}/{key}") for key in ("ids", "uv_px", "depth_m", "visible")}
+
     # ------------------------------------------------------------------ particles
     @cached_property
     def particle_counts(self) -> np.ndarray:

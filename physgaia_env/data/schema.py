@@ -13,7 +13,8 @@ name). A path ending in ``@name`` is an attribute of the object before the ``@``
 
 Versioning: ``MAJOR.MINOR``. A reader accepts any file of its major version; a minor bump only
 adds fields. 1.1 added ``/@metadata_sha256``, the checksum of every attribute: 1.0 files are
-still read, and reported as having unverified metadata.
+still read, and reported as having unverified metadata. 1.2 added the optional per-camera point
+tracks under ``/tracks``.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import re
 from dataclasses import dataclass
 
 FORMAT_NAME = "physgaia-env-episode"
-SCHEMA_VERSION = "1.1"
+SCHEMA_VERSION = "1.2"
 #: First minor version whose files carry ``/@metadata_sha256``; older 1.x files read as unverified.
 METADATA_CHECKSUM_SINCE = (1, 1)
 CAMERA_CONVENTION = "opencv_world_to_camera"
@@ -40,6 +41,7 @@ DIMENSIONS = {
     "K": "components of a vector-valued telemetry quantity",
     "V": "mesh vertices",
     "F": "mesh triangles",
+    "Q": "tracked points (query set) of one camera",
 }
 
 
@@ -129,6 +131,14 @@ FIELDS: tuple[Field, ...] = (
     _data("/particles/id", "int64", ("N",), "1", True,
           "particle identity: the canonical particle index for simulations, the release's id at first appearance for imports"),
     _data("/particles/color", "float32", ("N", 3), "1", False, "albedo in [0, 1] the renderer used for each particle (initial point cloud colours)"),
+    # ---------------------------------------------------------------- point tracks (envs made with point_tracks=)
+    _data("/tracks/{camera}/ids", "int64", ("Q",), "1", False,
+          "particle rows tracked in this camera (its query set, fixed for the episode; index into /particles)"),
+    _data("/tracks/{camera}/uv_px", "float32", ("T", "Q", 2), "px", False,
+          "projection of each tracked particle (the camera's pixel convention); NaN where it is behind the camera"),
+    _data("/tracks/{camera}/depth_m", "float32", ("T", "Q"), "m", False, "camera z of each tracked particle (positive in front)"),
+    _data("/tracks/{camera}/visible", "bool", ("T", "Q"), "1", False,
+          "in front of the camera, inside the image and within two splat radii of the rendered depth at its pixel"),
     # ---------------------------------------------------------------- bodies, colliders, meshes
     _attr("/bodies/{body}@body_id", "int64", "1", True, "index of this entry in body_names"),
     _attr("/bodies/{body}@kind", "str", "", True, "body (deformable, made of particles) or collider (static)"),

@@ -66,6 +66,11 @@ def shape_problem(handle: h5py.File, path: str, dataset: h5py.Dataset, entry: sc
         sizes.update(H=int(camera.attrs.get("height", -1)), W=int(camera.attrs.get("width", -1)))
     if path == "/actions":
         sizes["A"] = len(attrs.get("action_labels", ()))
+    if path.startswith("/tracks/"):
+        ids = handle.get(path.rsplit("/", 1)[0] + "/ids")
+        if ids is None:
+            return f"dataset {path}: tracks of a camera without /ids"
+        sizes["Q"] = len(ids)
     expected = list(entry.shape)
     actual = dataset.shape
     if expected[-1:] == ["..."]:

@@ -3,8 +3,9 @@
 TAP-Vid-DAVIS ships one pickle holding a dict from video name to ``{"video": (T, H, W, 3)
 uint8, "points": (N, T, 2) float32, "occluded": (N, T) bool}``, the points as (x, y) divided by
 the image width and height (so in [0, 1] inside the image; TAP-Vid multiplies them by its
-evaluation resolution). `write_tapvid` writes that dict, one video per camera of an episode,
-named ``<episode>/<camera>``, atomically.
+evaluation resolution). `export_tapvid` writes that dict for an episode recorded with point
+tracks and RGB, one video per camera named ``<episode file stem>/<camera>``, atomically
+(``physgaia export-tapvid EP.h5 OUT.pkl``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,25 @@ def tapvid_video(video: np.ndarray, uv_px: np.ndarray, visible: np.ndarray) -> d
         "points": np.ascontiguousarray(np.swapaxes(points, 0, 1), np.float32),
         "occluded": np.ascontiguousarray(~visible.T),
     }
+
+
+def export_tapvid(episode_path: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Write the TAP-Vid pickle of every camera of `episode_path` that has point tracks and RGB."""
+    from .episode import Episode, EpisodeFormatError
+
+    with Episode(episode_path) as episode:
+        cameras = [c for c in episode.track_cameras if c in episode.image_cameras("rgb")]
+        if not cameras:
+            raise EpisodeFormatError(
+                f"{episode.path}: no camera has both point tracks and RGB images; record the episode from an env made "
+                "with point_tracks= and 'rgb' among its observations"
+            )
+        videos = {}
+        for camera in cameras:
+            tracks = episode.tracks(camera)
+            video = np.stack([episode.rgb(camera, t) for t in range(len(episode))])
+            videos[f"{Path(episode_path).stem}/{camera}"] = tapvid_video(video, tracks["uv_px"], tracks["visible"])
+    return write_tapvid(out, videos)
 
 
 def write_tapvid(path: str | os.PathLike, videos: Mapping[str, Mapping[str, np.ndarray]]) -> Path:

@@ -212,6 +212,10 @@ class _Checker:
         def bad(message: str) -> None:
             self.problem(f"dataset {path}: {message}")
 
+        if path.startswith("/tracks/") and path.endswith("/uv_px"):  # NaN marks points behind the camera
+            if np.isinf(values).any():
+                bad("contains inf")
+            return
         if values.dtype.kind == "f" and not np.isfinite(values).all():
             bad("contains NaN or inf")
             return
@@ -231,6 +235,8 @@ class _Checker:
             bad(f"body ids must be in [0, {self.n_bodies})")
         elif path == "/particles/material_id" and values.size and (values.min() < -1 or values.max() >= self.n_materials):
             bad(f"material ids must be in [-1, {self.n_materials})")
+        elif path.startswith("/tracks/") and path.endswith("/ids") and values.size and (values.min() < 0 or values.max() >= self.f.attrs["n_particles"]):
+            bad(f"tracked particle rows must be in [0, {self.f.attrs['n_particles']})")
         elif path == "/particles/color" and values.size and (values.min() < 0 or values.max() > 1):
             bad("colours must be in [0, 1]")
         elif path == "/actions" and values.size and np.abs(values).max() > 1 + 1e-6:

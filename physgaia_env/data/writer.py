@@ -35,6 +35,8 @@ IMAGE_DTYPES = {"rgb": np.uint8, "depth": np.float32, "mask": np.int32}
 MAX_PARTICLE_CHUNK_ROWS = 87_381  # (1, rows, 3) float32 chunks of at most 1 MiB
 STATIC_CHUNK_ROWS = 16_384  # rows per chunk of meshes and per-particle arrays
 SMALL_CHUNK_ROWS = 64  # frames per chunk of cameras, times, counts, telemetry and actions
+#: Per-frame point-track datasets of a camera: row shape per tracked point and dtype.
+TRACK_DATASETS = {"uv_px": ((2,), np.float32), "depth_m": ((), np.float32), "visible": ((), np.bool_)}
 
 
 def partial_path(path: Path) -> Path:
@@ -89,6 +91,7 @@ class FrameData:
     velocities: np.ndarray | None = None  # (n, 3)
     telemetry: Mapping[str, Any] | None = None  # ignored at the first frame
     action: np.ndarray | None = None  # ignored at the first frame
+    tracks: Mapping[str, Mapping[str, np.ndarray]] | None = None  # {camera: ids, uv_px, depth_m, visible} (info["tracks"])
 
 
 def _json(value: Any) -> str:
@@ -125,9 +128,10 @@ class EpisodeWriter:
         self._row_labels = {"body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64)}
         self._layout: dict | None = None  # fixed by the first frame: cameras, image kinds, optional datasets
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = EpisodeLock(self.path).acquire()  # before anything is opened for writing
+        self._lock = EpisodeLock(self.path)
         self._file: h5py.File | None = None
         try:
+            self._lock.acquire()  # before anything is opened for writing; inside the try, so an interrupt releases it
             self._file = h5py.File(self.partial, "w")
             self._write_header()
         except BaseException:
@@ -226,6 +230,7 @@ class EpisodeWriter:
             "cameras": tuple(cameras),
             "kinds": kinds,
             "velocities": frame.velocities is not None,
+            "tracks": {name: np.asarray(t["ids"], np.int64) for name, t in (frame.tracks or {}).items()},
             "telemetry": None,
             "action": None,
         }
@@ -249,6 +254,13 @@ class EpisodeWriter:
         self._growing("particles/positions", (n, 3), np.float32, chunk_rows=1, compress=True, fill=np.nan, grow_axis1=True)
         if frame.velocities is not None:
             self._growing("particles/velocities", (n, 3), np.float32, chunk_rows=1, compress=True, fill=np.nan, grow_axis1=True)
+        for name, ids in self._layout["tracks"].items():
+            if name not in cameras:
+                raise ValueError(f"point tracks for camera {name!r}, which has no camera pose in the frame")
+            self._file.require_group("tracks")
+            self._static(f"tracks/{name}/ids", ids)
+            for key, (row_shape, dtype) in TRACK_DATASETS.items():
+                self._growing(f"tracks/{name}/{key}", (len(ids), *row_shape), dtype, chunk_rows=1, compress=True)
 
     def _check_frame(self, frame: FrameData, n: int) -> None:
         layout = self._layout
@@ -259,6 +271,11 @@ class EpisodeWriter:
             raise ValueError(f"frame {frame.index}: images {kinds} differ from the first frame's {layout['kinds']}")
         if (frame.velocities is not None) != layout["velocities"]:
             raise ValueError(f"frame {frame.index}: velocities must be given in every frame or in none")
+        tracks = frame.tracks or {}
+        if set(tracks) != set(layout["tracks"]) or any(
+            not np.array_equal(tracks[name]["ids"], ids) for name, ids in layout["tracks"].items()
+        ):
+            raise ValueError(f"frame {frame.index}: point tracks must cover the first frame's cameras and query sets in every frame")
         if n < self._rows:
             raise ValueError(
                 f"frame {frame.index}: {n} particle rows but {self._rows} existed before; rows never disappear "
@@ -342,6 +359,12 @@ class EpisodeWriter:
             self._append("particles/positions", positions[None])
             if frame.velocities is not None:
                 self._append("particles/velocities", np.asarray(frame.velocities, np.float32)[None])
+            for name, ids in self._layout["tracks"].items():
+                for key, (row_shape, dtype) in TRACK_DATASETS.items():
+                    rows = np.asarray(frame.tracks[name][key], dtype)
+                    if rows.shape != (len(ids), *row_shape):
+                        raise ValueError(f"frame {frame.index}: tracks[{name!r}][{key!r}] must have shape {(len(ids), *row_shape)}, got {rows.shape}")
+                    self._append(f"tracks/{name}/{key}", rows[None])
             self._append_stepwise(frame)
         except BaseException:
             self.abort()
