@@ -37,13 +37,14 @@ rotation, where F turns by exp(dt [w]_x)), then takes one warm-started corrector
 et al. 2016 towards polar(F) (`_rotation_step`); the corrector's fixed point is polar(F)
 (tested from rest and half-turn starts). Without the predictor, one corrector step a substep
 lagged polar(F) by about omega dt / 2 in steady rotation, and a free spinning box lost 20-80 %
-(reference to draft) of its kinetic energy in the first frame and nearly all of it within 2 s. With it, the lag is second order in omega dt: a free
-elastic box spinning at 1 turn/s (tests/test_mpm_physics.py) stays within 1e-7 rad of polar(F),
-keeps its total APIC angular momentum (particles' x x m v plus the affine part
-(dx^2 / 4) m eps : C^T) to 2e-4 (draft) and 2e-5 (default) and loses 0.25 % (draft) and 0.21 %
-(default) of its kinetic energy over two turns; the tests bound these at 1e-3 and 1 %. A body's
-initial C is its rigid velocity gradient [omega]_x (a spinning body is not a translating one).
-The remaining energy loss is the transfers' and the explicit step's, not a torque.
+(reference to draft) of its kinetic energy in the first frame and nearly all of it within 2 s.
+With it, the lag is second order in omega dt: a free elastic box spinning at 1 turn/s
+(tests/test_mpm_physics.py) stays within 1e-7 rad of polar(F), keeps its total APIC angular
+momentum (the particles' x x m v plus the affine part (dx^2 / 4) m eps : C^T) to 2e-4 (draft)
+and 2e-5 (default) and loses 0.25 % (draft) and 0.21 % (default) of its kinetic energy over two
+turns; the tests bound these at 1e-3 and 1 %. A body's initial C is its rigid velocity gradient
+[omega]_x (a spinning body is not a translating one). The remaining energy loss is the
+transfers' and the explicit step's, not a torque.
 
 Time-step rule (CFL)
 --------------------
