@@ -15,7 +15,8 @@ the output folder must then be on storage all nodes share. Ray is an optional ex
 
 Interrupting (Ctrl-C, or SIGINT / SIGTERM to the parent process alone) stops the run at once:
 the parent signals every worker, the episodes they were recording are discarded (their partial
-files deleted), episodes not yet started are never started, finished files stay, and the same
+files deleted, by the parent if a worker stuck in native code had to be ended hard after
+`STOP_GRACE_S`), episodes not yet started are never started, finished files stay, and the same
 command resumes. Workers also die with their parent when it is killed outright (SIGKILL, OOM):
 on Linux the kernel sends them SIGTERM (``PR_SET_PDEATHSIG``), and on every platform a watchdog
 thread notices the parent is gone within `PARENT_POLL_S` seconds. An orphan therefore never
@@ -41,6 +42,8 @@ from typing import Sequence
 import numpy as np
 
 from .episode import Episode, EpisodeFormatError
+from .locking import EpisodeLock, EpisodeLockedError
+from .writer import partial_path
 from .schema import IMAGE_KINDS
 from .validation import validate
 
@@ -297,15 +300,30 @@ def _run_in_process(tasks, on_done) -> None:
 def _run_process_pool(tasks, on_done, workers: int) -> None:
     context = multiprocessing.get_context("spawn")  # Taichi's runtime does not survive a fork
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker, initargs=(os.getpid(),))
+    futures = {}
     try:
         futures = {pool.submit(_record_in_worker, task): task for task in tasks}
         for future in as_completed(futures):
             on_done(futures[future], future.exception())
     except BaseException:  # interrupted: stop now, not after the episodes queued to the workers
         _stop_workers(pool)
+        for future, task in futures.items():
+            if not (future.done() and not future.cancelled() and future.exception() is None):
+                _discard_leftovers(Path(task.path))
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _discard_leftovers(path: Path) -> None:
+    """Delete the partial and lock files of an episode whose worker had to be ended hard (it was
+    stuck in native code past the grace time). Its lock died with it, so taking the lock proves
+    no one else writes the episode; if someone does, their files are left alone."""
+    try:
+        with EpisodeLock(path):
+            partial_path(path).unlink(missing_ok=True)
+    except EpisodeLockedError:
+        pass
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
