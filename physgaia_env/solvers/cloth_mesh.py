@@ -181,3 +181,30 @@ def greedy_colors(constraints: np.ndarray, n_vertices: int) -> np.ndarray:
         for v in verts:
             used[v] |= bit
     return colors
+
+
+def isometric_bending_coefficients(x: np.ndarray, stencils: np.ndarray) -> np.ndarray:
+    """Quadratic (isometric) bending weights K (B, 4) of flat stencils (o1, o2, e0, e1).
+
+    K spans the null space of [1; u; v] over the stencil's four rest vertices (u, v their
+    coordinates in the rest plane), the direction of Bergou et al.'s (2006) cotangent weights, so
+    C = sum_i K_i x_i vanishes for any flat (rigid or in-plane affine) placement; it is scaled so
+    that turning one wing about the hinge by a small angle theta gives |C| = theta. Under
+    isometric bending |C| = theta to first order (2 sin(theta / 2) for one wing turned alone).
+    """
+    p = np.asarray(x, np.float64)[stencils]  # (B, 4, 3)
+    e = p[:, 3] - p[:, 2]
+    e_hat = e / np.linalg.norm(e, axis=1, keepdims=True)
+    n = np.cross(e, p[:, 0] - p[:, 2])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    b = np.cross(n, e_hat)
+    rel = p - p[:, 2:3]
+    a = np.stack([np.ones(p.shape[:2]), np.einsum("bij,bj->bi", rel, e_hat), np.einsum("bij,bj->bi", rel, b)], axis=1)
+    k = np.linalg.svd(a)[2][:, -1, :]  # (B, 4) unit null vectors
+    arm = np.abs(np.einsum("bj,bj->b", rel[:, 1], b))  # o2's distance from the hinge
+    k = k / (np.abs(k[:, 1]) * arm)[:, None]
+    # A weight is exactly 0 where the other three vertices are collinear (alternating diagonals);
+    # clear the SVD's round-off there, or a stencil whose only free vertex it is would see a
+    # gradient of ~1e-16 and an unbounded damping term.
+    k[np.abs(k) < 1e-6 * np.abs(k).max(axis=1, keepdims=True)] = 0.0
+    return k.astype(np.float32)

@@ -16,9 +16,12 @@ length dt (small steps, Macklin et al. 2019: many substeps, `iterations` (defaul
      a spring of constant k_s / L, so its compliance is alpha_s = L / k_s [m/N] (1 / stiffness of
      the edge's spring). A chain of edges under a load F stretches by F / k_s per unit length,
      whatever the resolution.
-   - bending, one per interior edge: C = theta - theta_0, theta the signed dihedral angle of the
-     two triangles (gradients of Bridson et al. 2003). Bend stiffness k_b is in N m / rad^2 (the
-     edge's bending energy is k_b C^2 / 2), alpha_b = 1 / k_b.
+   - bending, one per interior edge, energy k_b C^2 / 2 with bend stiffness k_b in N m / rad^2,
+     alpha_b = 1 / k_b. Edges bent at rest (the tube): C = theta - theta_0, theta the signed
+     dihedral angle of the two triangles (gradients of Bridson et al. 2003). Edges flat at rest
+     (|theta_0| < FLAT_REST_RAD): isometric bending (Bergou et al. 2006), the vector constraint
+     C = sum_i K_i x_i with constant weights K (`cloth_mesh.isometric_bending_coefficients`),
+     |C| = |theta| to first order, a quarter of the dihedral's cost.
    - The paper's Vellum values (stretch 1e10-1e13, bend 1e-4) are read in these units. At k_s >=
      1e10 alpha~ is negligible next to sum w |grad C|^2 = w_i + w_j at any substep here:
      stretch is then a hard constraint (inextensible up to the solver's convergence).
@@ -127,6 +130,8 @@ WIND_MODES = 4
 #: `ClothModel` fields `XPBDClothSolver.set_physics` may change between frames (no recompilation).
 RUNTIME_PARAMETERS = ("stretch_stiffness_n", "bend_stiffness_nm", "stretch_damping_ratio", "bend_damping_ratio",
                       "wind", "air_density_kg_m3", "drag_normal", "drag_tangent", "lift", "gravity_m_s2")
+#: Interior edges with |rest dihedral| below this (rad) use isometric bending, the others dihedral.
+FLAT_REST_RAD = 1e-4
 #: Self-contact pairs kept per vertex at most (capacity of the pair buffers).
 MAX_CONTACTS_PER_VERTEX = 16
 
@@ -235,8 +240,10 @@ class ClothModel:
     areal_density_kg_m2: float
     edges: np.ndarray  # (E, 2) int32
     edge_rest_m: np.ndarray  # (E,) float32
-    bend_stencils: np.ndarray  # (B, 4) int32 (o1, o2, e0, e1)
+    bend_stencils: np.ndarray  # (B, 4) int32 (o1, o2, e0, e1): interior edges bent at rest (dihedral)
     bend_rest_rad: np.ndarray  # (B,) float32
+    flat_stencils: np.ndarray  # (F, 4) int32: interior edges flat at rest (isometric bending)
+    flat_coeff: np.ndarray  # (F, 4) float32 isometric weights K (cloth_mesh.isometric_bending_coefficients)
     pin_ids: np.ndarray  # (P,) int32
     pin_targets_m: np.ndarray  # (P, 3) float32, initial targets (move them with set_pin_targets)
     stretch_stiffness_n: float  # axial stiffness of each edge [N] (tension per unit strain); compliance L / k [m/N]
@@ -263,6 +270,7 @@ class ClothModel:
     collider_friction: np.ndarray | None  # (nx, ny, nz) float32
     edge_color_offsets: tuple  # (n_colors + 1,) start of each colour in `edges` (sorted by colour)
     bend_color_offsets: tuple
+    flat_color_offsets: tuple
     diameter_edges: int  # longest shortest path in edges (hops) from the pins, or across the mesh
 
     @property
@@ -367,8 +375,11 @@ def make_cloth_model(
         raise ValueError(f"{owner}.thickness_m = {thickness_m} must be below half the shortest edge ({min_edge:.4g} m) "
                          "with self_collision: neighbouring vertices would start in contact")
     stencils, bend_rest = cloth_mesh.bending_stencils(x, tris)
+    flat = np.abs(bend_rest) < FLAT_REST_RAD
+    coeff = cloth_mesh.isometric_bending_coefficients(x, stencils[flat])
     edges, edge_offsets, rest = _sorted_by_color(edges, len(x), rest.astype(np.float32))
-    stencils, bend_offsets, bend_rest = _sorted_by_color(stencils, len(x), bend_rest)
+    flat_st, flat_offsets, coeff = _sorted_by_color(stencils[flat], len(x), coeff)
+    stencils, bend_offsets, bend_rest = _sorted_by_color(stencils[~flat], len(x), bend_rest[~flat])
     mass = cloth_mesh.vertex_masses(x, tris, areal_density_kg_m2)
 
     anchor = np.full(len(x), -1, np.int32)
@@ -399,7 +410,7 @@ def make_cloth_model(
     return ClothModel(
         rest_positions_m=x, triangles=tris, vertex_mass_kg=mass.astype(np.float32),
         areal_density_kg_m2=float(areal_density_kg_m2), edges=edges, edge_rest_m=rest,
-        bend_stencils=stencils, bend_rest_rad=bend_rest, pin_ids=pins.astype(np.int32),
+        bend_stencils=stencils, bend_rest_rad=bend_rest, flat_stencils=flat_st, flat_coeff=coeff, pin_ids=pins.astype(np.int32),
         pin_targets_m=targets.astype(np.float32), stretch_stiffness_n=float(stretch_stiffness_n),
         bend_stiffness_nm=float(bend_stiffness_nm), stretch_damping_ratio=float(stretch_damping_ratio),
         bend_damping_ratio=float(bend_damping_ratio), thickness_m=float(thickness_m), friction=float(friction),
@@ -409,6 +420,7 @@ def make_cloth_model(
         lra_anchor=anchor, lra_distance_m=distance, ground_planes=planes, collider_origin_m=origin,
         collider_dx_m=float(collider_dx_m), collider_sdf_m=sdf, collider_normal=normal,
         collider_friction=col_mu, edge_color_offsets=edge_offsets, bend_color_offsets=bend_offsets,
+        flat_color_offsets=flat_offsets,
         diameter_edges=max(diameter, 1),
     )
 
@@ -478,12 +490,16 @@ class XPBDClothSolver:
         self.max_speed_m_s = float(max_speed_m_s)
         m = model
         n, n_e, n_b, n_t = m.n_vertices, len(m.edges), len(m.bend_stencils), len(m.triangles)
+        n_f = len(m.flat_stencils)
+        self.n_flat = n_f
         self.n = n
         self.n_tri, self.n_edges, self.n_bend, self.n_pins = n_t, n_e, n_b, len(m.pin_ids)
         self.parallel = bool(parallel)
         eo, bo = m.edge_color_offsets, m.bend_color_offsets
         self._edge_ranges = [(eo[c], eo[c + 1]) for c in range(len(eo) - 1)]
         self._bend_ranges = [(bo[c], bo[c + 1]) for c in range(len(bo) - 1)]
+        fo = m.flat_color_offsets
+        self._flat_ranges = [(fo[c], fo[c + 1]) for c in range(len(fo) - 1)]
         self.has_air = _has_air(m)  # wind and air drag; wind velocity and coefficients stay runtime values
         self.has_grid = m.collider_sdf_m is not None
         self.has_damping = _has_damping(m)
@@ -499,9 +515,12 @@ class XPBDClothSolver:
         self.e_rest = ti.field(ti.f32, max(n_e, 1))
         self.b_ids = ti.Vector.field(4, ti.i32, max(n_b, 1))
         self.b_rest = ti.field(ti.f32, max(n_b, 1))
+        self.f_ids = ti.Vector.field(4, ti.i32, max(n_f, 1))
+        self.f_coeff = ti.Vector.field(4, ti.f32, max(n_f, 1))
         if self.iterations > 1:
             self.e_lambda = ti.field(ti.f32, max(n_e, 1))
             self.b_lambda = ti.field(ti.f32, max(n_b, 1))
+            self.f_lambda = ti.Vector.field(3, ti.f32, max(n_f, 1))
         n_p = max(len(m.pin_ids), 1)
         self.pin_id = ti.field(ti.i32, n_p)
         self.pin_from = ti.Vector.field(3, ti.f32, n_p)
@@ -563,6 +582,9 @@ class XPBDClothSolver:
         if len(m.bend_stencils):
             self.b_ids.from_numpy(m.bend_stencils)
             self.b_rest.from_numpy(m.bend_rest_rad)
+        if len(m.flat_stencils):
+            self.f_ids.from_numpy(m.flat_stencils)
+            self.f_coeff.from_numpy(m.flat_coeff)
         if self.has_pins:
             self.pin_id.from_numpy(m.pin_ids)
         self.lra_anchor.from_numpy(m.lra_anchor)
@@ -719,15 +741,17 @@ class XPBDClothSolver:
         return self._stats(n_sub, dt, term)
 
     def _substep(self, dt: float, alpha_s, alpha_b, pin_frac: float, t: float) -> None:
+        if not self.parallel:
+            self._substep_serial(dt, alpha_s, alpha_b, pin_frac, t)
+            return
         self._predict(dt, pin_frac, t)
         for _ in range(self.iterations):
-            if self.parallel:
-                for lo, hi in self._edge_ranges:
-                    self._project(alpha_s, alpha_b, lo, hi, 0, 0)
-                for lo, hi in self._bend_ranges:
-                    self._project(alpha_s, alpha_b, 0, 0, lo, hi)
-            else:
-                self._project(alpha_s, alpha_b, 0, self.n_edges, 0, self.n_bend)
+            for lo, hi in self._edge_ranges:  # one launch per colour: its constraints share no vertex
+                self._project(alpha_s, alpha_b, lo, hi, 0, 0, 0, 0)
+            for lo, hi in self._flat_ranges:
+                self._project(alpha_s, alpha_b, 0, 0, lo, hi, 0, 0)
+            for lo, hi in self._bend_ranges:
+                self._project(alpha_s, alpha_b, 0, 0, 0, 0, lo, hi)
             if self.has_lra:
                 self._attach()
         self._finish(dt)
@@ -894,6 +918,35 @@ class XPBDClothSolver:
                 self.x[j] -= wj * corr
 
     @ti.func
+    def _project_flat(self, k, alpha, lam_on: ti.template()):
+        """Isometric bending of a flat-rest stencil: vector C = sum_i K_i x_i, constant gradients K_i I."""
+        ids = self.f_ids[k]
+        c4 = self.f_coeff[k]
+        w1, w2, w3, w4 = self.w[ids[0]], self.w[ids[1]], self.w[ids[2]], self.w[ids[3]]
+        g2 = w1 * c4[0] * c4[0] + w2 * c4[1] * c4[1] + w3 * c4[2] * c4[2] + w4 * c4[3] * c4[3]
+        if g2 > 0.0:
+            x1, x2, x3, x4 = self.x[ids[0]], self.x[ids[1]], self.x[ids[2]], self.x[ids[3]]
+            num = -(c4[0] * x1 + c4[1] * x2 + c4[2] * x3 + c4[3] * x4)
+            lam = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(lam_on):
+                lam = self.f_lambda[k]
+                num -= alpha * lam
+            den = g2 + alpha
+            if ti.static(self.has_damping):
+                gamma = 2.0 * self.params[None][1] * ti.sqrt(alpha / g2)
+                rel = (c4[0] * (x1 - self.xp[ids[0]]) + c4[1] * (x2 - self.xp[ids[1]])
+                       + c4[2] * (x3 - self.xp[ids[2]]) + c4[3] * (x4 - self.xp[ids[3]]))
+                num -= gamma * rel
+                den += gamma * g2
+            dl = num / den
+            if ti.static(lam_on):
+                self.f_lambda[k] = lam + dl
+            self.x[ids[0]] = x1 + (w1 * c4[0]) * dl
+            self.x[ids[1]] = x2 + (w2 * c4[1]) * dl
+            self.x[ids[2]] = x3 + (w3 * c4[2]) * dl
+            self.x[ids[3]] = x4 + (w4 * c4[3]) * dl
+
+    @ti.func
     def _project_bend(self, k, alpha, lam_on: ti.template()):
         ids = self.b_ids[k]
         w1, w2, w3, w4 = self.w[ids[0]], self.w[ids[1]], self.w[ids[2]], self.w[ids[3]]
@@ -1031,8 +1084,8 @@ class XPBDClothSolver:
                         hit = 1
         self.sc_hit[p] = hit
 
-    @ti.kernel
-    def _predict(self, dt: ti.f32, pin_frac: ti.f32, t: ti.f32):
+    @ti.func
+    def _predict_loops(self, dt, pin_frac, t):
         """Wind forces, explicit velocity / position prediction, pin motion, lambda reset."""
         serial = ti.static(not self.parallel)
         if ti.static(self.has_air):
@@ -1062,10 +1115,14 @@ class XPBDClothSolver:
             ti.loop_config(serialize=serial)
             for k in range(self.n_bend):
                 self.b_lambda[k] = 0.0
+            ti.loop_config(serialize=serial)
+            for k in range(self.n_flat):
+                self.f_lambda[k] = ti.Vector([0.0, 0.0, 0.0])
 
-    @ti.kernel
-    def _project(self, alpha_s: ti.f32, alpha_b: ti.f32, e_lo: ti.i32, e_hi: ti.i32, b_lo: ti.i32, b_hi: ti.i32):
-        """Stretch constraints [e_lo, e_hi) then bending [b_lo, b_hi), in colour-sorted order.
+    @ti.func
+    def _project_loops(self, alpha_s, alpha_b, e_lo, e_hi, f_lo, f_hi, b_lo, b_hi):
+        """Stretch [e_lo, e_hi), flat-rest bending [f_lo, f_hi), curved bending [b_lo, b_hi), each
+        in colour-sorted order.
 
         Serial mode runs the whole colour-sorted list in one loop; parallel mode is called once per
         colour (constraints of a colour share no vertex). Both give the same bits.
@@ -1076,11 +1133,14 @@ class XPBDClothSolver:
         for k in range(e_lo, e_hi):
             self._project_edge(k, alpha_s, lam_on)
         ti.loop_config(serialize=serial)
+        for k in range(f_lo, f_hi):
+            self._project_flat(k, alpha_b, lam_on)
+        ti.loop_config(serialize=serial)
         for k in range(b_lo, b_hi):
             self._project_bend(k, alpha_b, lam_on)
 
-    @ti.kernel
-    def _attach(self):
+    @ti.func
+    def _attach_loops(self):
         """Long-range attachments: each free vertex within its rest geodesic distance of its pin."""
         ti.loop_config(serialize=ti.static(not self.parallel))
         for i in range(self.n):
@@ -1091,8 +1151,8 @@ class XPBDClothSolver:
                 if length > self.lra_dist[i]:
                     self.x[i] -= (length - self.lra_dist[i]) / length * d
 
-    @ti.kernel
-    def _finish(self, dt: ti.f32):
+    @ti.func
+    def _finish_loops(self, dt):
         """Self-contact (Jacobi, gathered per vertex in a fixed order), colliders, velocity update."""
         serial = ti.static(not self.parallel)
         if ti.static(self.self_collision):
@@ -1120,6 +1180,33 @@ class XPBDClothSolver:
                 self.v[i] += (self.x[i] - predicted) / dt
             else:
                 self.v[i] = (self.x[i] - self.xp[i]) / dt
+
+    @ti.kernel
+    def _predict(self, dt: ti.f32, pin_frac: ti.f32, t: ti.f32):
+        self._predict_loops(dt, pin_frac, t)
+
+    @ti.kernel
+    def _project(self, alpha_s: ti.f32, alpha_b: ti.f32, e_lo: ti.i32, e_hi: ti.i32, f_lo: ti.i32, f_hi: ti.i32,
+                 b_lo: ti.i32, b_hi: ti.i32):
+        self._project_loops(alpha_s, alpha_b, e_lo, e_hi, f_lo, f_hi, b_lo, b_hi)
+
+    @ti.kernel
+    def _attach(self):
+        self._attach_loops()
+
+    @ti.kernel
+    def _finish(self, dt: ti.f32):
+        self._finish_loops(dt)
+
+    @ti.kernel
+    def _substep_serial(self, dt: ti.f32, alpha_s: ti.f32, alpha_b: ti.f32, pin_frac: ti.f32, t: ti.f32):
+        """A whole substep in one launch (serial mode): the per-launch cost is paid once."""
+        self._predict_loops(dt, pin_frac, t)
+        for _ in ti.static(range(self.iterations)):
+            self._project_loops(alpha_s, alpha_b, 0, self.n_edges, 0, self.n_flat, 0, self.n_bend)
+            if ti.static(self.has_lra):
+                self._attach_loops()
+        self._finish_loops(dt)
 
     @ti.kernel
     def _contacts(self):
