@@ -8,7 +8,8 @@ not counted; no damping, air, collisions or self-contact.
 
 - ours: `physgaia_env.solvers.xpbd.XPBDClothSolver`, stretch stiffness 1e10 N (hard), Taichi CPU
   with `--threads` threads (serial colour-sorted Gauss-Seidel; with `--parallel` also the
-  per-colour parallel mode).
+  per-colour parallel mode), timed twice: with its default bending (isometric on this flat sheet)
+  and with dihedral bending on every edge, the peer's bending model.
 - peer: Newton's `SolverXPBD(iterations=1)` on warp's CPU backend, which runs each kernel on one
   thread. Its stretch sums the corrections of all edges without averaging, so it diverges when
   stiff; it runs at its stable stiffness, 0.25 m / dt^2 (m the vertex mass). Newton and warp are
@@ -43,7 +44,7 @@ PEER_PACKAGES = ("newton==1.9.0", "warp-lang==1.20.1", "numpy")
 PEER_KE_FACTOR = 0.25
 
 
-def run_ours(substeps: int, frames: int, threads: int, parallel: bool) -> dict:
+def run_ours(substeps: int, frames: int, threads: int, parallel: bool, bending: str) -> dict:
     import numpy as np
     import taichi as ti
 
@@ -56,6 +57,7 @@ def run_ours(substeps: int, frames: int, threads: int, parallel: bool) -> dict:
         vertices, tris, areal_density_kg_m2=AREAL_DENSITY, stretch_stiffness_n=1e10, bend_stiffness_nm=BEND_STIFFNESS,
         stretch_damping_ratio=0.0, bend_damping_ratio=0.0, drag_normal=0.0, drag_tangent=0.0, lift=0.0,
         pin_ids=np.arange(GRID),  # vertices (0, j): the x = 0 edge
+        bending=bending,
     )
     solver = XPBDClothSolver(model, min_substeps=substeps, parallel=parallel)
     solver.advance(1.0 / FPS)  # compile (excluded)
@@ -66,8 +68,8 @@ def run_ours(substeps: int, frames: int, threads: int, parallel: bool) -> dict:
         stats = solver.advance(1.0 / FPS)
     ti.sync()
     wall = time.perf_counter() - start
-    return {"side": "ours", "mode": "parallel" if parallel else "serial", "threads": threads,
-            "edges": len(model.edges), "bend": len(model.bend_stencils), "wall_s": wall,
+    return {"side": "ours", "mode": f"{'parallel' if parallel else 'serial'}, {bending} bending", "threads": threads,
+            "edges": len(model.edges), "bend": len(model.bend_stencils) + len(model.flat_stencils), "wall_s": wall,
             "substeps": stats.substeps, "mean_strain": stats.mean_strain, "max_strain": stats.max_strain}
 
 
@@ -132,9 +134,10 @@ def peer_python(venv: pathlib.Path) -> pathlib.Path:
     return python
 
 
-def worker(python: str, side: str, substeps: int, frames: int, threads: int = 1, parallel: bool = False) -> dict:
+def worker(python: str, side: str, substeps: int, frames: int, threads: int = 1, parallel: bool = False,
+           bending: str = "auto") -> dict:
     cmd = [python, __file__, "--worker", side, "--substeps", str(substeps), "--frames", str(frames),
-           "--threads", str(threads)] + (["--parallel"] if parallel else [])
+           "--threads", str(threads), "--bending", bending] + (["--parallel"] if parallel else [])
     env = dict(os.environ)
     if side == "peer":  # the peer's interpreter must not see this package's environment
         env.pop("PYTHONPATH", None)
@@ -153,20 +156,25 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="Taichi threads for ours (warp's CPU backend uses 1)")
     ap.add_argument("--parallel", action="store_true", help="also time ours in per-colour parallel mode")
+    ap.add_argument("--bending", choices=["auto", "dihedral"], default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--peer-venv", type=pathlib.Path,
                     default=pathlib.Path.home() / ".cache" / "physgaia-env" / "bench-peer-newton")
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--worker", choices=["ours", "peer"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker == "ours":
-        print(json.dumps(run_ours(args.substeps[0], args.frames, args.threads, args.parallel)))
+        print(json.dumps(run_ours(args.substeps[0], args.frames, args.threads, args.parallel, args.bending)))
         return
     if args.worker == "peer":
         print(json.dumps(run_peer(args.substeps[0], args.frames)))
         return
 
     peer = None if args.no_peer else str(peer_python(args.peer_venv))
-    configs = [("ours", False)] + ([("ours", True)] if args.parallel else []) + ([("peer", False)] if peer else [])
+    # (side, parallel, bending): ours with its default bending (isometric on the flat sheet), ours with
+    # dihedral bending everywhere (the peer's bending model), optionally parallel, then the peer
+    configs = [("ours", False, "auto"), ("ours", False, "dihedral")]
+    configs += [("ours", True, "auto")] if args.parallel else []
+    configs += [("peer", False, "dihedral")] if peer else []
     print(f"# {GRID} x {GRID} cloth, {args.frames} frames at {FPS} fps, 1 iteration/substep, cpu_count={os.cpu_count()}")
     print("| side | mode | threads | substeps/frame | M projections/s (median, range) | s/frame | mean strain | max strain |")
     print("|---|---|---|---|---|---|---|---|")
@@ -174,9 +182,11 @@ def main() -> None:
     for substeps in args.substeps:
         runs = {c: [] for c in configs}
         for _ in range(args.rounds):
-            for side, parallel in configs:
+            for side, parallel, bending in configs:
                 python = peer if side == "peer" else sys.executable
-                runs[(side, parallel)].append(worker(python, side, substeps, args.frames, args.threads, parallel))
+                threads = 1 if side == "peer" else args.threads
+                runs[(side, parallel, bending)].append(
+                    worker(python, side, substeps, args.frames, threads, parallel, bending))
         medians = {}
         for config, results in runs.items():
             rates = [r["projections_per_s"] for r in results]
@@ -188,7 +198,9 @@ def main() -> None:
                   f"{last['mean_strain']:.4f} | {last['max_strain']:.4f} |", flush=True)
             summary.append({"substeps": substeps, "config": list(config), "runs": results})
         if peer:
-            print(f"# {substeps} substeps: ours (serial) / peer = {medians[('ours', False)] / medians[('peer', False)]:.2f}x")
+            base = medians[("peer", False, "dihedral")]
+            print(f"# {substeps} substeps: ours / peer = {medians[('ours', False, 'auto')] / base:.2f}x "
+                  f"(isometric bending), {medians[('ours', False, 'dihedral')] / base:.2f}x (dihedral bending)")
     print(json.dumps(summary))
 
 

@@ -177,6 +177,33 @@ def test_friction_holds_cloth_on_a_gentle_slope_and_lets_it_slide_on_a_steep_one
     assert moved == pytest.approx(expected, rel=0.05)
 
 
+def test_self_contact_keeps_a_collapsing_tube_two_layers_thick():
+    """A limp tube lying on the ground collapses under its weight. With self-contact its top
+    layer comes to rest on the bottom one (one thickness above it, two above the ground); without,
+    it falls through to the ground. Exercises dihedral bending (the tube's rest angles) too."""
+    h = 0.008
+    radius = 0.1
+    vertices, tris = tube_cloth(16, 6, radius, 0.4, centre=(0.0, radius + h, 0.0), axis=0)
+    top = vertices[:, 1] > radius + h + 0.5 * radius  # the upper arc
+
+    def collapse(self_collision):
+        model = make_cloth_model(vertices, tris, bend_stiffness_nm=1e-6, thickness_m=h, friction=0.3,
+                                 colliders=(StaticCollider(HalfSpace((0.0, 1.0, 0.0), 0.0)),),
+                                 self_collision=self_collision, stretch_damping_ratio=0.01, bend_damping_ratio=0.1,
+                                 **NO_AIR)
+        solver = XPBDClothSolver(model)
+        for _ in range(FPS):
+            stats = solver.advance(1.0 / FPS)
+        return solver.positions(), stats
+
+    x, stats = collapse(True)
+    assert stats.self_contact_pairs > 0
+    assert np.percentile(x[top, 1], 90) < 3.0 * h  # it did collapse
+    assert x[top, 1].min() > 1.5 * h  # on the bottom layer, not through it
+    x_through, _ = collapse(False)
+    assert x_through[top, 1].min() < 1.2 * h  # the control: without self-contact it falls through
+
+
 def _busy_model():
     """Everything on: a pinned flag in gusty wind over a box, self-contact, damping, attachments."""
     box = Transformed(Box((0.1, 0.1, 0.1)), translation=(0.3, 0.35, 0.0))

@@ -92,11 +92,16 @@ Limits
 
 Performance
 -----------
-One kernel launch per substep: predict, every colour of stretch and bending (each a parallel
-loop over a contiguous, colour-sorted constraint range; edges are ~8 colours on a triangle grid,
-bending stencils ~18), attachments, contact and the velocity update. Terms a model does not have
-(wind, colliders, self-contact, damping, extra iterations) are compiled out.
-``benchmarks/bench_xpbd_throughput.py`` measures constraint projections per second next to
+Constraints are stored sorted by colour (greedy colouring: a colour's constraints share no
+vertex; ~8 colours of edges and ~6 of flat bending stencils on a triangle grid). Serial mode (the
+default) runs a whole substep in one kernel launch on one thread: predict, the colour-sorted
+lists, contact and the velocity update. `parallel=True` launches one parallel loop per colour
+instead, for many cores or a GPU; it gives the same bits, but on a loaded 2-core CPU its ~20
+launches and thread-pool wake-ups per substep made it 2.5x slower than serial. Flat-rest
+bending is isometric (a quarter of the dihedral's cost, the difference between 1x and 3x the
+peer below); terms a model does not have (air, colliders, self-contact, damping, extra
+iterations, attachments) are compiled out. ``benchmarks/bench_xpbd_throughput.py`` measures
+stretch projections per second next to
 NVIDIA Newton's XPBD cloth on the same CPU.
 """
 
@@ -337,14 +342,17 @@ def make_cloth_model(
     self_collision: bool = False,
     attachments: bool = False,
     attachment_slack: float = 0.01,
+    bending: str = "auto",
 ) -> ClothModel:
     """A validated `ClothModel` from a triangle mesh and physical parameters (SI units).
 
     `vertices` (V, 3) metres and `triangles` (T, 3), consistently wound (`cloth_mesh.grid_cloth`,
     `cloth_mesh.tube_cloth`). Stiffness units: see the module docstring (stretch [N], the edges'
-    tension per unit strain; bend [N m / rad^2]); the paper's Vellum values map to them one to one. `pin_ids`
-    are vertices held at `pin_targets_m` (default: their rest positions). `colliders` are
-    `StaticCollider`s (or any objects with `shape` and `friction`, e.g. `scene.Collider`).
+    tension per unit strain; bend [N m / rad^2]); the paper's Vellum values map to them one to
+    one. `pin_ids` are vertices held at `pin_targets_m` (default: their rest positions);
+    `colliders` are `StaticCollider`s (or any objects with `shape` and `friction`, e.g.
+    `scene.Collider`). `bending`: "auto" (isometric for edges flat at rest, dihedral for the
+    others) or "dihedral" (every edge, about 4x the cost).
     """
     x, tris = cloth_mesh.check_mesh(vertices, triangles)
     owner = "ClothModel"
@@ -375,7 +383,9 @@ def make_cloth_model(
         raise ValueError(f"{owner}.thickness_m = {thickness_m} must be below half the shortest edge ({min_edge:.4g} m) "
                          "with self_collision: neighbouring vertices would start in contact")
     stencils, bend_rest = cloth_mesh.bending_stencils(x, tris)
-    flat = np.abs(bend_rest) < FLAT_REST_RAD
+    if bending not in ("auto", "dihedral"):
+        raise ValueError(f"{owner}: bending must be 'auto' or 'dihedral', got {bending!r}")
+    flat = (np.abs(bend_rest) < FLAT_REST_RAD) & (bending == "auto")
     coeff = cloth_mesh.isometric_bending_coefficients(x, stencils[flat])
     edges, edge_offsets, rest = _sorted_by_color(edges, len(x), rest.astype(np.float32))
     flat_st, flat_offsets, coeff = _sorted_by_color(stencils[flat], len(x), coeff)
