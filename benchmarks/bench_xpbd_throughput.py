@@ -175,8 +175,10 @@ def main() -> None:
     configs = [("ours", False, "auto"), ("ours", False, "dihedral")]
     configs += [("ours", True, "auto")] if args.parallel else []
     configs += [("peer", False, "dihedral")] if peer else []
-    print(f"# {GRID} x {GRID} cloth, {args.frames} frames at {FPS} fps, 1 iteration/substep, cpu_count={os.cpu_count()}")
-    print("| side | mode | threads | substeps/frame | M projections/s (median, range) | s/frame | mean strain | max strain |")
+    print(f"# {GRID} x {GRID} cloth, {args.frames} frames at {FPS} fps, 1 iteration/substep, "
+          f"cpu_count={os.cpu_count()}")
+    print("| side | mode | threads | substeps/frame | M projections/s (median, range) | s/frame "
+          "| mean strain | max strain |")
     print("|---|---|---|---|---|---|---|---|")
     summary = []
     for substeps in args.substeps:

@@ -12,10 +12,18 @@ import math
 import numpy as np
 import pytest
 from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
 from scipy.special import j0
 
 from physgaia_env.geometry import Box, HalfSpace, Transformed
-from physgaia_env.solvers.cloth_mesh import ClothMeshError, bending_stencils, grid_cloth, tube_cloth
+from physgaia_env.solvers.cloth_mesh import (
+    ClothMeshError,
+    bending_stencils,
+    dihedral_angle,
+    grid_cloth,
+    isometric_bending_coefficients,
+    tube_cloth,
+)
 from physgaia_env.solvers.xpbd import (
     DivergenceError,
     StaticCollider,
@@ -180,7 +188,8 @@ def test_friction_holds_cloth_on_a_gentle_slope_and_lets_it_slide_on_a_steep_one
 def test_self_contact_keeps_a_collapsing_tube_two_layers_thick():
     """A limp tube lying on the ground collapses under its weight. With self-contact its top
     layer comes to rest on the bottom one (one thickness above it, two above the ground); without,
-    it falls through to the ground. Exercises dihedral bending (the tube's rest angles) too."""
+    it falls through to the ground. Exercises dihedral bending (the tube's rest angles) too, and
+    the bitwise repeatability of the contact gather."""
     h = 0.008
     radius = 0.1
     vertices, tris = tube_cloth(16, 6, radius, 0.4, centre=(0.0, radius + h, 0.0), axis=0)
@@ -198,19 +207,46 @@ def test_self_contact_keeps_a_collapsing_tube_two_layers_thick():
 
     x, stats = collapse(True)
     assert stats.self_contact_pairs > 0
+    assert np.array_equal(collapse(True)[0], x)  # contact gathered in a fixed order: bitwise repeatable
     assert np.percentile(x[top, 1], 90) < 3.0 * h  # it did collapse
     assert x[top, 1].min() > 1.5 * h  # on the bottom layer, not through it
     x_through, _ = collapse(False)
     assert x_through[top, 1].min() < 1.2 * h  # the control: without self-contact it falls through
 
 
+def test_isometric_bending_measures_the_dihedral_angle():
+    """On an irregular flat mesh, C = sum_i K_i x_i of every interior edge vanishes at rest (also
+    after a rigid motion) and, when one wing turns about the hinge by a small angle, |C| equals
+    that angle, the dihedral constraint's C: so both bending models share the stiffness' units."""
+    rng = np.random.default_rng(5)
+    vertices, tris = grid_cloth(6, 5, 0.5, 0.4)
+    vertices = vertices + rng.uniform(-0.02, 0.02, vertices.shape).astype(np.float32) * np.float32([1, 0, 1])
+    stencils, rest = bending_stencils(vertices, tris)
+    assert np.abs(rest).max() < 1e-6  # flat
+    weights = isometric_bending_coefficients(vertices, stencils)
+    x = vertices.astype(np.float64)
+    rotation = Rotation.from_euler("xyz", [0.3, -1.1, 0.7]).as_matrix()
+    assert np.abs(np.einsum("bi,bij->bj", weights, (x @ rotation.T + 2.0)[stencils])).max() < 1e-5
+    for k, s in enumerate(stencils):
+        e0, e1 = x[s[2]], x[s[3]]
+        axis = (e1 - e0) / np.linalg.norm(e1 - e0)
+        for wing, angle in ((0, 0.02), (1, -0.03)):
+            bent = x.copy()
+            bent[s[wing]] = e0 + Rotation.from_rotvec(angle * axis).apply(x[s[wing]] - e0)
+            c = np.einsum("i,ij->j", weights[k].astype(np.float64), bent[s])
+            theta = dihedral_angle(bent, s[None])[0]
+            assert abs(theta) == pytest.approx(abs(angle), rel=1e-6)
+            assert np.linalg.norm(c) == pytest.approx(abs(theta), rel=2e-3)
+
+
 def _busy_model():
-    """Everything on: a pinned flag in gusty wind over a box, self-contact, damping, attachments."""
+    """A pinned flag in gusty wind over a box, with damping and attachments (self-contact's
+    repeatability is checked on the collapsing tube, where contacts happen)."""
     box = Transformed(Box((0.1, 0.1, 0.1)), translation=(0.3, 0.35, 0.0))
     vertices, tris = grid_cloth(12, 12, 0.6, 0.6, origin=(0.0, 1.2, 0.0), axis_u=(1.0, 0.0, 0.0),
                                 axis_v=(0.0, -1.0, 0.0))
     return make_cloth_model(vertices, tris, pin_ids=np.arange(12), colliders=(StaticCollider(box),),
-                            wind=WindField((6.0, 0.0, 2.0), gust_fraction=0.5, seed=7), self_collision=True,
+                            wind=WindField((6.0, 0.0, 2.0), gust_fraction=0.5, seed=7), attachments=True,
                             thickness_m=0.01, collider_dx_m=0.02)
 
 
@@ -242,7 +278,6 @@ def test_runs_and_branches_are_bitwise_reproducible():
     for _ in range(8):
         parallel.advance(1.0 / FPS)
     assert np.array_equal(parallel.positions(), first[-1])
-    assert solver.advance(1.0 / FPS).self_contact_pairs > 0
 
 
 def test_stiffness_damping_and_wind_extremes_run_finite():

@@ -40,9 +40,11 @@ length dt (small steps, Macklin et al. 2019: many substeps, `iterations` (defaul
    grad_p = n, grad_a = -u n ... (u, v, w the barycentrics of q), applied while q is inside the
    triangle and |n . (x_p - q)| < h; n faces the side p was on at the substep's start (the motion
    rule keeps a vertex from moving more than h / 2 a substep, so a crossing is always seen).
-   Pairs are found once per frame from a k-d tree (scipy cKDTree) within the triangle's size + h +
-   the frame's motion, and projected Jacobi-style: per-pair corrections are summed per vertex in
-   a fixed order and averaged by the vertex's contact count.
+   Pairs are found on the host by a k-d tree (scipy cKDTree) within the triangle's size + h + a
+   margin of half the mean edge, and searched again every few substeps, before any vertex can
+   have moved half the margin (bound: max speed + g frame_dt + peak wind). They are projected
+   Jacobi-style: per-pair corrections are summed per vertex in a fixed order and averaged by
+   the vertex's contact count.
 4. Colliders: a vertex deeper than h = `thickness_m` in a static collider (trilinear signed
    distance sampled on a grid by `geometry.grid_sdf`, or an exact ground plane) is pushed out
    along the normal; friction (Macklin et al. 2014): its tangential motion over the substep is
@@ -81,10 +83,15 @@ Limits
   stiffness above ~1e10 N is indistinguishable from hard (tested up to 1e13 with no NaN).
 - Convergence is Gauss-Seidel's: stiff cloth stretches by its residual (time-step rule), not by
   its stiffness, unless substeps x iterations per frame are several times its diameter in edges.
+- Bending stiffer than about 1 / (sum w |grad C|^2 dt^2) is hard, like stretch: a clamped
+  13 x 3 strip (0.1 kg/m^2, 2.5 cm edges, 30 substeps per frame) sagged alike at 0.5 and 50 N m,
+  by an amount set by the substeps. The paper's 1e-4 N m is well inside the compliant range.
 - Colliders are static and sampled on a grid (resolution `collider_dx_m`): features thinner than
   two cells or than a vertex's motion per substep are not resolved. Ground planes are exact.
-- Self-contact is vertex-triangle only (no edge-edge), frictionless, and pairs are found once a
-  frame: a vertex that moves more than the search margin within a frame can pass through.
+- Self-contact is vertex-triangle only (no edge-edge) and frictionless. Its host-side pair search
+  costs ~0.1 s per search on a 128 x 128 cloth (one core, loaded), and fast cloth needs a
+  search every few substeps: seconds per frame there. It suits cloth of a few thousand vertices;
+  bigger cloth needs a device-side spatial hash (not written).
 - Determinism: no float atomics. Colours are disjoint vertex sets; wind and contact forces are
   gathered per vertex in a fixed order; so a run is bit-for-bit reproducible with any thread
   count on one machine (compiled code, hence last bits, may differ between CPU models).
@@ -112,7 +119,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
-from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
 from ..geometry import HalfSpace, Shape, grid_sdf
@@ -228,7 +234,8 @@ class WindField:
         m = self.modes().astype(float)
         arg = 2 * np.pi * m[:, 2] * t - (p[:, [0]] * m[:, 3] + p[:, [2]] * m[:, 4]) + m[:, 5]
         s = np.sin(arg)
-        return u + speed * self.gust_fraction * ((s * m[:, 0]).sum(1)[:, None] * e_u + (s * m[:, 1]).sum(1)[:, None] * e_perp)
+        along, across = (s * m[:, 0]).sum(1)[:, None], (s * m[:, 1]).sum(1)[:, None]
+        return u + speed * self.gust_fraction * (along * e_u + across * e_perp)
 
 
 @dataclass(frozen=True)
@@ -416,11 +423,13 @@ def make_cloth_model(
             raise ValueError(f"cloth colliders must have a geometry Shape `shape` (StaticCollider), got {c!r}")
     planes = tuple((tuple(float(v) for v in c.shape.normal), float(c.shape.offset), float(c.friction))
                    for c in colliders if isinstance(c.shape, HalfSpace))
-    origin, sdf, normal, col_mu = _collider_grid(colliders, float(collider_dx_m), 4 * float(collider_dx_m) + thickness_m)
+    margin = 4 * float(collider_dx_m) + thickness_m
+    origin, sdf, normal, col_mu = _collider_grid(colliders, float(collider_dx_m), margin)
     return ClothModel(
         rest_positions_m=x, triangles=tris, vertex_mass_kg=mass.astype(np.float32),
         areal_density_kg_m2=float(areal_density_kg_m2), edges=edges, edge_rest_m=rest,
-        bend_stencils=stencils, bend_rest_rad=bend_rest, flat_stencils=flat_st, flat_coeff=coeff, pin_ids=pins.astype(np.int32),
+        bend_stencils=stencils, bend_rest_rad=bend_rest, flat_stencils=flat_st, flat_coeff=coeff,
+        pin_ids=pins.astype(np.int32),
         pin_targets_m=targets.astype(np.float32), stretch_stiffness_n=float(stretch_stiffness_n),
         bend_stiffness_nm=float(bend_stiffness_nm), stretch_damping_ratio=float(stretch_damping_ratio),
         bend_damping_ratio=float(bend_damping_ratio), thickness_m=float(thickness_m), friction=float(friction),
@@ -441,14 +450,14 @@ class ClothFrameStats:
 
     substeps: int
     dt_s: float
-    limiting_term: str  # "min_substeps", "motion" or "wind": what set the substep count
+    limiting_term: str  # "min_substeps", "motion", "wind" (the rule's term) or "given" (advance(substeps=...))
     mean_strain: float  # mean |l - L| / L over edges at the frame's end
     max_strain: float
     max_speed_m_s: float
     kinetic_energy_j: float
     momentum_kg_m_s: tuple[float, float, float]
     mass_kg: float
-    self_contact_pairs: int  # candidate vertex-triangle pairs this frame
+    self_contact_pairs: int  # candidate vertex-triangle pairs of the last search
     collider_contacts: int  # vertices within thickness of a collider at the frame's end
 
 
@@ -566,20 +575,18 @@ class XPBDClothSolver:
         self.sc_list = ti.field(ti.i32, 4 * cap)
         self.n_pairs = ti.field(ti.i32, ())
         if self.self_collision:
-            self._adjacency = self._vertex_adjacency()
+            self._adjacency_keys = self._vertex_adjacency_keys()
         self._upload_static()
         self.time_s = 0.0
         self.n_pairs_host = 0
         self.reset()
 
     # ------------------------------------------------------------------ host-side API
-    def _vertex_adjacency(self):
-        """Sparse (V, V) boolean: vertices equal or sharing an edge (excluded from self-contact)."""
-        e = self.model.edges
-        n = self.n
-        rows = np.concatenate([e[:, 0], e[:, 1], np.arange(n)])
-        cols = np.concatenate([e[:, 1], e[:, 0], np.arange(n)])
-        return coo_matrix((np.ones(len(rows), bool), (rows, cols)), shape=(n, n)).tocsr()
+    def _vertex_adjacency_keys(self) -> np.ndarray:
+        """Sorted keys v * V + u of vertex pairs that are equal or share an edge (no self-contact)."""
+        e = self.model.edges.astype(np.int64)
+        ids = np.arange(self.n, dtype=np.int64)
+        return np.unique(np.concatenate([e[:, 0] * self.n + e[:, 1], e[:, 1] * self.n + e[:, 0], ids * self.n + ids]))
 
     def _upload_static(self) -> None:
         m = self.model
@@ -631,7 +638,8 @@ class XPBDClothSolver:
             if name in changes:
                 _positive("set_physics", name, changes[name])
                 if changes[name] > 1e30:
-                    raise ValueError(f"set_physics: {name} above 1e30 overflows float32; use 1e13 for a hard constraint")
+                    raise ValueError(f"set_physics: {name} above 1e30 overflows float32; "
+                                     "use 1e13 for a hard constraint")
         for name in ("stretch_damping_ratio", "bend_damping_ratio", "air_density_kg_m3", "drag_normal",
                      "drag_tangent", "lift"):
             if name in changes:
@@ -660,7 +668,8 @@ class XPBDClothSolver:
         v = np.zeros_like(x) if velocities is None else np.asarray(velocities, np.float32)
         for name, a in (("positions", x), ("velocities", v)):
             if a.shape != (self.n, 3) or not np.isfinite(a).all():
-                raise ValueError(f"XPBDClothSolver.reset: {name} must be finite with shape ({self.n}, 3), got {a.shape}")
+                raise ValueError(f"XPBDClothSolver.reset: {name} must be finite with shape ({self.n}, 3), "
+                                 f"got {a.shape}")
         self.x.from_numpy(x)
         self.v.from_numpy(v)
         if self.has_pins:
@@ -740,10 +749,11 @@ class XPBDClothSolver:
         m = self.model
         alpha_s = np.float32(1.0 / (m.stretch_stiffness_n * dt * dt))
         alpha_b = np.float32(1.0 / (m.bend_stiffness_nm * dt * dt))
-        if self.self_collision:
-            self._find_self_contacts(frame_dt)
+        interval, margin = self._contact_interval(frame_dt, n_sub) if self.self_collision else (n_sub, 0.0)
         t0 = self.time_s
         for s in range(n_sub):
+            if self.self_collision and s % interval == 0:
+                self._find_self_contacts(margin)
             self._substep(dt, alpha_s, alpha_b, (s + 1) / n_sub, t0 + s * dt)
         if self.has_pins:
             self.pin_from.copy_from(self.pin_to)
@@ -766,24 +776,37 @@ class XPBDClothSolver:
                 self._attach()
         self._finish(dt)
 
-    def _find_self_contacts(self, frame_dt: float) -> None:
-        """Candidate (vertex, triangle) pairs near each other, excluding topological neighbours."""
+    def _contact_interval(self, frame_dt: float, n_sub: int) -> tuple[int, float]:
+        """(substeps between self-contact pair searches, search margin m): pairs are searched again
+        before any vertex can have moved m / 2 towards a triangle, m half the mean edge length."""
+        m = self.model
+        v = self.v.to_numpy().astype(np.float64)
+        bound = float(np.sqrt((v * v).sum(1).max())) + float(np.linalg.norm(m.gravity_m_s2)) * frame_dt
+        bound += m.wind.peak_speed_m_s if self.has_air else 0.0
+        margin = 0.5 * float(m.edge_rest_m.mean())
+        step = 2.0 * bound * frame_dt / n_sub
+        interval = n_sub if step <= 0.0 else int(min(n_sub, max(1, margin // step)))
+        return interval, max(margin, step * interval)
+
+    def _find_self_contacts(self, margin: float) -> None:
+        """Candidate (vertex, triangle) pairs within the triangle's size + thickness + `margin`,
+        excluding each triangle's own vertices and their neighbours (sorted: deterministic)."""
         m = self.model
         x = self.x.to_numpy().astype(np.float64)
-        v = self.v.to_numpy()
         tris = m.triangles
         centroid = x[tris].mean(axis=1)
         tri_radius = float(np.linalg.norm(x[tris] - centroid[:, None, :], axis=2).max())
-        vmax = float(np.sqrt((v.astype(np.float64) ** 2).sum(1).max()))
-        margin = 2.0 * (vmax + float(np.linalg.norm(m.gravity_m_s2)) * frame_dt) * frame_dt
         radius = tri_radius + m.thickness_m + margin
         pairs = cKDTree(x).sparse_distance_matrix(cKDTree(centroid), radius, output_type="ndarray")
         vert = pairs["i"].astype(np.int64)
         tri_id = pairs["j"].astype(np.int64)
         t = tris[tri_id]
-        adj = self._adjacency
-        near = (np.asarray(adj[vert, t[:, 0]]).ravel() | np.asarray(adj[vert, t[:, 1]]).ravel()
-                | np.asarray(adj[vert, t[:, 2]]).ravel())
+        near = np.zeros(len(vert), bool)
+        keys = self._adjacency_keys
+        for corner in range(3):
+            query = vert * self.n + t[:, corner]
+            found = np.searchsorted(keys, query)
+            near |= keys[np.minimum(found, len(keys) - 1)] == query
         vert, tri_id, t = vert[~near], tri_id[~near], t[~near]
         order = np.lexsort((tri_id, vert))
         vert, tri_id, t = vert[order], tri_id[order], t[order]
