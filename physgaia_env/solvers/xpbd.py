@@ -38,8 +38,12 @@ length dt (small steps, Macklin et al. 2019: many substeps, `iterations` (defaul
 3. Self-contact: vertex p against each non-adjacent triangle (a, b, c) near it: with q the
    projection of x_p on the triangle's plane and n the triangle normal, C = n . (x_p - q) - h >= 0,
    grad_p = n, grad_a = -u n ... (u, v, w the barycentrics of q), applied while q is inside the
-   triangle and |n . (x_p - q)| < h; n faces the side p was on at the substep's start (the motion
-   rule keeps a vertex from moving more than h / 2 a substep, so a crossing is always seen).
+   triangle (or less than EDGE_TOLERANCE past an edge, in barycentrics) and |n . (x_p - q)| < h;
+   n faces the side p was on at the substep's start (the motion rule keeps a vertex from moving
+   more than h / 2 a substep, so a crossing is always seen).
+   The push moves x but enters the velocity only as far as it stops the vertex's approach to
+   the triangle (no bounce: pushing a deep contact out in one substep would otherwise become a
+   large velocity; a 5k-vertex flag in 8 m/s wind whipped at 43 m/s that way, 8 m/s without).
    Pairs are found on the host by a k-d tree (scipy cKDTree) within the triangle's size + h + a
    margin of half the mean edge, and searched again every few substeps, before any vertex can
    have moved half the margin (bound: max speed + g frame_dt + peak wind). They are projected
@@ -143,6 +147,8 @@ RUNTIME_PARAMETERS = ("stretch_stiffness_n", "bend_stiffness_nm", "stretch_dampi
                       "wind", "air_density_kg_m3", "drag_normal", "drag_tangent", "lift", "gravity_m_s2")
 #: Interior edges with |rest dihedral| below this (rad) use isometric bending, the others dihedral.
 FLAT_REST_RAD = 1e-4
+#: Self-contact: barycentric slack past a triangle's edges within which a vertex still collides.
+EDGE_TOLERANCE = 0.1
 #: Self-contact pairs kept per vertex at most (capacity of the pair buffers).
 MAX_CONTACTS_PER_VERTEX = 16
 
@@ -570,6 +576,10 @@ class XPBDClothSolver:
         self.sc_capacity = cap
         self.sc_pair = ti.Vector.field(2, ti.i32, cap)  # (vertex, triangle)
         self.sc_corr = ti.Vector.field(3, ti.f32, (cap, 4))
+        self.sc_dv = ti.Vector.field(3, ti.f32, (cap, 4))
+        n_sc = n if self.self_collision else 1
+        self.x_sc = ti.Vector.field(3, ti.f32, n_sc)  # this substep's contact push (kept out of v)
+        self.v_sc = ti.Vector.field(3, ti.f32, n_sc)  # ... and the velocity change it is allowed
         self.sc_hit = ti.field(ti.i32, cap)
         self.sc_start = ti.field(ti.i32, n + 1)
         self.sc_list = ti.field(ti.i32, 4 * cap)
@@ -1092,6 +1102,7 @@ class XPBDClothSolver:
         hit = 0
         for s in ti.static(range(4)):
             self.sc_corr[p, s] = ti.Vector([0.0, 0.0, 0.0])
+            self.sc_dv[p, s] = ti.Vector([0.0, 0.0, 0.0])
         if a2 > 1e-20:
             n = side * cr / a2
             dist = n.dot(xv - xa)
@@ -1105,7 +1116,12 @@ class XPBDClothSolver:
                 bv = (d11 * d20 - d01 * d21) / den
                 bw = (d00 * d21 - d01 * d20) / den
                 bu = 1.0 - bv - bw
-                if bu >= 0.0 and bv >= 0.0 and bw >= 0.0:
+                if bu >= -EDGE_TOLERANCE and bv >= -EDGE_TOLERANCE and bw >= -EDGE_TOLERANCE:
+                    # a little past an edge still counts (a vertex over a boundary edge would slip
+                    # between two triangles' tests); the weights are clamped into the triangle
+                    bu, bv, bw = ti.max(bu, 0.0), ti.max(bv, 0.0), ti.max(bw, 0.0)
+                    total = bu + bv + bw
+                    bu, bv, bw = bu / total, bv / total, bw / total
                     wv, wa, wb, wc = self.w[vi], self.w[t[0]], self.w[t[1]], self.w[t[2]]
                     g2 = wv + bu * bu * wa + bv * bv * wb + bw * bw * wc
                     if g2 > 0.0:
@@ -1114,6 +1130,16 @@ class XPBDClothSolver:
                         self.sc_corr[p, 1] = -wa * dl * bu * n
                         self.sc_corr[p, 2] = -wb * dl * bv * n
                         self.sc_corr[p, 3] = -wc * dl * bw * n
+                        # the velocity change: only the approach along n is removed (no bounce)
+                        dt_move = (xv - self.xp[vi]) - (bu * (xa - self.xp[t[0]]) + bv * (xb - self.xp[t[1]])
+                                                         + bw * (xc - pa))
+                        approach = n.dot(dt_move)
+                        if approach < 0.0:
+                            dv = -approach / g2
+                            self.sc_dv[p, 0] = wv * dv * n
+                            self.sc_dv[p, 1] = -wa * dv * bu * n
+                            self.sc_dv[p, 2] = -wb * dv * bv * n
+                            self.sc_dv[p, 3] = -wc * dv * bw * n
                         hit = 1
         self.sc_hit[p] = hit
 
@@ -1195,14 +1221,20 @@ class XPBDClothSolver:
             ti.loop_config(serialize=serial)
             for i in range(self.n):
                 corr = ti.Vector([0.0, 0.0, 0.0])
+                dmove = ti.Vector([0.0, 0.0, 0.0])
                 count = 0
                 for s in range(self.sc_start[i], self.sc_start[i + 1]):
                     e = self.sc_list[s]
                     if self.sc_hit[e // 4]:
                         corr += self.sc_corr[e // 4, e % 4]
+                        dmove += self.sc_dv[e // 4, e % 4]
                         count += 1
                 if count > 0:
-                    self.x[i] += corr / count
+                    corr /= count
+                    dmove /= count
+                self.x[i] += corr
+                self.x_sc[i] = corr
+                self.v_sc[i] = dmove
         ti.loop_config(serialize=serial)
         for i in range(self.n):
             if ti.static(self.has_grid or len(self.model.ground_planes) > 0):
@@ -1210,7 +1242,10 @@ class XPBDClothSolver:
                     self._collide_vertex(i)
             if self.w[i] > 0.0:
                 predicted = self.xp[i] + dt * self.v[i]  # bit-identical to _predict's x
-                self.v[i] += (self.x[i] - predicted) / dt
+                if ti.static(self.self_collision):  # a contact push moves x; v loses only the approach
+                    self.v[i] += (self.x[i] - predicted - self.x_sc[i] + self.v_sc[i]) / dt
+                else:
+                    self.v[i] += (self.x[i] - predicted) / dt
             else:
                 self.v[i] = (self.x[i] - self.xp[i]) / dt
 
