@@ -239,6 +239,40 @@ def test_isometric_bending_measures_the_dihedral_angle():
             assert np.linalg.norm(c) == pytest.approx(abs(theta), rel=2e-3)
 
 
+def test_wind_drag_accelerates_a_free_sheet_as_quadratic_drag_predicts():
+    """A free sheet (no gravity) facing a steady wind U: normal drag, no lift at 90 degrees, so
+    dv/dt = k (U - v)^2 with k = rho C_d / (2 sigma), i.e. v(t) = U - 1 / (1 / U + k t)."""
+    u, sigma, rho, cd = 10.0, 10.0, 1.225, 1.0
+    vertices, tris = grid_cloth(6, 6, 0.3, 0.3, origin=(0.0, 1.0, 0.0), axis_u=(0.0, 1.0, 0.0),
+                                axis_v=(0.0, 0.0, 1.0))  # in the y-z plane, facing the wind along x
+    model = make_cloth_model(vertices, tris, areal_density_kg_m2=sigma, gravity_m_s2=(0.0, 0.0, 0.0),
+                             wind=WindField((u, 0.0, 0.0), gust_fraction=0.0), air_density_kg_m3=rho,
+                             drag_normal=cd, drag_tangent=0.02, lift=0.5)
+    solver = XPBDClothSolver(model, min_substeps=20)
+    frames = 8
+    for _ in range(frames):
+        stats = solver.advance(1.0 / FPS)
+    t = frames / FPS
+    expected = u - 1.0 / (1.0 / u + rho * cd / (2.0 * sigma) * t)
+    velocity = np.asarray(stats.momentum_kg_m_s) / stats.mass_kg
+    assert velocity[0] == pytest.approx(expected, rel=0.01)
+    assert np.abs(velocity[1:]).max() < 1e-3 * expected
+
+
+def test_gusts_are_horizontal_seeded_and_average_to_the_mean_wind():
+    wind = WindField((4.0, 0.0, 3.0), gust_fraction=0.4, gust_period_s=1.0, seed=11)
+    points = np.random.default_rng(0).uniform(-2.0, 2.0, (50, 3))
+    samples = np.stack([wind.velocity_at(points, t) for t in np.linspace(0.0, 60.0, 2401)])
+    assert np.all(samples[..., 1] == 0.0)
+    assert np.abs(samples.mean(axis=0) - np.array([4.0, 0.0, 3.0])).max() < 0.1
+    assert samples.std(axis=0)[:, [0, 2]].min() > 0.2  # it does gust
+    assert np.linalg.norm(samples, axis=-1).max() <= wind.peak_speed_m_s + 1e-9
+    assert np.array_equal(WindField((4.0, 0.0, 3.0), 0.4, 1.0, seed=11).velocity_at(points, 1.3),
+                          wind.velocity_at(points, 1.3))
+    assert not np.allclose(WindField((4.0, 0.0, 3.0), 0.4, 1.0, seed=12).velocity_at(points, 1.3),
+                           wind.velocity_at(points, 1.3))
+
+
 def _busy_model():
     """A pinned flag in gusty wind over a box, with damping and attachments (self-contact's
     repeatability is checked on the collapsing tube, where contacts happen)."""
