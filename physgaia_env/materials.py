@@ -15,6 +15,12 @@ Implemented (MPM, ``physgaia_env.solvers.mpm``):
   clamping (Stomakhin et al. 2013, no hardening): elastic for small strains, permanently
   dented or torn into chunks beyond the critical compression / stretch.
 
+Implemented (XPBD cloth, ``physgaia_env.solvers.xpbd``; MuJoCo, ``physgaia_env.solvers.rigid``):
+
+- `ClothMaterial`     Vellum-like cloth: areal density, stretch and bend stiffness with their
+  damping ratios (the paper's Vellum table, units written down in the XPBD solver), thickness.
+- `RigidMaterial`     rigid bodies (Basin's boxes): density and Coulomb friction.
+
 The paper's constitutive model is sigma = sigma_elastic + sigma_viscous with
 sigma_viscous = 2 mu (D - tr(D)/3 I) + zeta tr(D) I; `shear_viscosity_pa_s` is its mu and
 `bulk_viscosity_pa_s` its zeta.
@@ -191,4 +197,56 @@ class ChunkyMaterial(Material):
     kind: ClassVar[str] = "chunky"
 
 
-MATERIAL_TYPES: tuple[type[Material], ...] = (ElasticMaterial, ViscousMaterial, ChunkyMaterial)
+_STRETCH = ParameterSpec("N", 1e2, 1e13, True, "edge stretch stiffness (tension per unit strain); >= 1e10 is hard")
+_BEND = ParameterSpec("N m/rad^2", 1e-8, 1e3, True, "bending stiffness")
+_DAMPING = ParameterSpec("1", 0.0, 1.0, False, "damping ratio (1 = critical)")
+_AREAL = ParameterSpec("kg/m^2", 1e-3, 10.0, True, "mass per unit area")
+_THICKNESS = ParameterSpec("m", 1e-4, 0.05, True, "collision thickness")
+_FRICTION = ParameterSpec("1", 0.0, 2.0, False, "Coulomb friction coefficient")
+
+
+@dataclass(frozen=True)
+class ClothMaterial(Material):
+    """Cloth simulated by XPBD (Vellum's model): the paper's Vellum parameters, SI units.
+
+    `stretch_stiffness_n` is each edge's axial stiffness (compliance = rest length / stiffness),
+    `bend_stiffness_nm` the bending stiffness per interior edge (compliance = 1 / stiffness); both
+    damping ratios are Vellum's (1 = critical). `thickness_m` keeps vertices that far outside
+    colliders; `friction` is the cloth's Coulomb coefficient against colliders and bodies.
+    """
+
+    stretch_stiffness_n: float = 1e10
+    bend_stiffness_nm: float = 1e-4
+    stretch_damping_ratio: float = 1e-3
+    bend_damping_ratio: float = 1e-2
+    areal_density_kg_m2: float = 0.1
+    thickness_m: float = 0.005
+    friction: float = 0.3
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {
+        "stretch_stiffness_n": _STRETCH,
+        "bend_stiffness_nm": _BEND,
+        "stretch_damping_ratio": _DAMPING,
+        "bend_damping_ratio": _DAMPING,
+        "areal_density_kg_m2": _AREAL,
+        "thickness_m": _THICKNESS,
+        "friction": _FRICTION,
+    }
+    solver: ClassVar[str] = "xpbd"
+    kind: ClassVar[str] = "cloth"
+
+
+@dataclass(frozen=True)
+class RigidMaterial(Material):
+    """A rigid body simulated by MuJoCo: uniform `density_kg_m3` (mass and inertia from the shape)
+    and Coulomb `friction` against colliders, other bodies and cloth."""
+
+    density_kg_m3: float = 500.0
+    friction: float = 0.5
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {"density_kg_m3": _RHO, "friction": _FRICTION}
+    solver: ClassVar[str] = "rigid"
+    kind: ClassVar[str] = "rigid"
+
+
+MATERIAL_TYPES: tuple[type[Material], ...] = (ElasticMaterial, ViscousMaterial, ChunkyMaterial, ClothMaterial, RigidMaterial)

@@ -1,9 +1,10 @@
 """Solver-agnostic, validated description of a PhysGaia scene.
 
-A `Scene` lists what exists and how it starts: deformable `Body`s (a shape placed in the world,
-a named material, an initial velocity and spin, a colour), static `Collider`s (ground, bowl,
-walls) with friction, `Actuator`s (what an action drives), the camera rig, 1-3 point lights,
-frame rate and duration. It knows nothing about grids or kernels: `World` reads it and builds
+A `Scene` lists what exists and how it starts: bodies of three kinds, each with a named material
+whose `solver` says what simulates it (`Body`: a shape filled with MPM particles; `Cloth`: a
+triangle mesh for XPBD, with pinned vertices; `RigidBody`: a shape simulated by MuJoCo), static
+`Collider`s (ground, bowl, walls, poles) with friction, an optional `Wind`, `Actuator`s (what an
+action drives), the camera rig, 1-3 point lights, frame rate and duration. It knows nothing about grids or kernels: `World` reads it and builds
 only the solvers its materials need (`Scene.solvers`), the renderer reads the same scene to
 draw colliders and colour bodies. Units are SI and appear in field names.
 
@@ -11,10 +12,10 @@ Every value is checked on construction; an invalid one raises `SceneError` (or t
 material's `ParameterError`) naming the field and the valid range. A custom scene is a few
 lines, see ``examples/custom_scene.py``.
 
-How the solvers still to come plug into the same description (written down in
-``docs/architecture.md``): a material's ``solver`` attribute names its solver (``"mpm"`` now;
-``"flip"``, ``"smoke"``, ``"xpbd"`` and ``"rigid"`` later); colliders stay shapes with a signed
-distance, which every grid solver rasterises and MuJoCo turns into geoms.
+How solvers plug into the same description (``docs/architecture.md``): a material's ``solver``
+attribute names its solver family (``"mpm"``, ``"xpbd"``, ``"rigid"``; ``"flip"`` and ``"smoke"``
+later); colliders stay shapes with a signed distance, which every grid solver rasterises, the
+cloth samples and MuJoCo turns into geoms.
 """
 
 from __future__ import annotations
@@ -88,6 +89,127 @@ class Body:
         )
         if (self.part_fn is None) != (not self.part_names):
             raise SceneError(f"{owner}: part_fn and part_names must be given together")
+
+
+def _index_array(owner: str, name: str, value: Any, n: int) -> np.ndarray:
+    array = np.asarray(value)
+    if array.size == 0:
+        return np.zeros(0, np.int32)
+    if not np.issubdtype(array.dtype, np.integer) or array.ndim != 1 or array.min() < 0 or array.max() >= n:
+        raise SceneError(f"{owner}.{name} must be distinct vertex indices in [0, {n - 1}], got {value!r}")
+    if len(np.unique(array)) != len(array):
+        raise SceneError(f"{owner}.{name} lists a vertex more than once")
+    return array.astype(np.int32)
+
+
+@dataclass(frozen=True, eq=False)
+class Cloth:
+    """A cloth: a triangle mesh (world coordinates; the rest shape is the initial shape) of a
+    `ClothMaterial`, with `pinned_vertices` held where they start (on a pole, a frame).
+
+    `self_collision` turns on cloth-cloth contact (costly: a host-side pair search, see the XPBD
+    solver); `attachments` adds long-range attachments to the pins (caps the slow stretch of a
+    big hanging cloth). Compared by identity (it holds arrays).
+    """
+
+    name: str
+    vertices_m: np.ndarray
+    triangles: np.ndarray
+    material: str
+    color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    pinned_vertices: tuple[int, ...] | np.ndarray = ()
+    self_collision: bool = False
+    attachments: bool = False
+
+    def __post_init__(self) -> None:
+        owner = f"Cloth({self.name!r})"
+        object.__setattr__(self, "name", _name("Cloth", self.name))
+        vertices = np.array(self.vertices_m, dtype=np.float32)
+        triangles = np.array(self.triangles)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3 or not np.isfinite(vertices).all():
+            raise SceneError(f"{owner}.vertices_m must be finite with shape (V >= 3, 3), got {vertices.shape}")
+        if (triangles.ndim != 2 or triangles.shape[1] != 3 or not np.issubdtype(triangles.dtype, np.integer)
+                or len(triangles) == 0 or triangles.min() < 0 or triangles.max() >= len(vertices)):
+            raise SceneError(f"{owner}.triangles must be (T, 3) vertex indices in [0, {len(vertices) - 1}]")
+        vertices.setflags(write=False)
+        triangles = triangles.astype(np.int32)
+        triangles.setflags(write=False)
+        pins = _index_array(owner, "pinned_vertices", self.pinned_vertices, len(vertices))
+        pins.setflags(write=False)
+        object.__setattr__(self, "vertices_m", vertices)
+        object.__setattr__(self, "triangles", triangles)
+        object.__setattr__(self, "pinned_vertices", pins)
+        object.__setattr__(self, "color", _color(owner, self.color))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.vertices_m.min(axis=0).astype(np.float64), self.vertices_m.max(axis=0).astype(np.float64)
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    """A rigid body simulated by MuJoCo: `shape` placed in the world (its pose at t = 0 is the
+    identity: the shape's own coordinates are world coordinates), a `RigidMaterial`, an initial
+    velocity and spin (about its centre of mass)."""
+
+    name: str
+    shape: Shape
+    material: str
+    color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    initial_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        owner = f"RigidBody({self.name!r})"
+        object.__setattr__(self, "name", _name("RigidBody", self.name))
+        if not isinstance(self.shape, Shape):
+            raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(self.shape).__name__}")
+        object.__setattr__(self, "color", _color(owner, self.color))
+        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
+        object.__setattr__(
+            self,
+            "initial_angular_velocity_rad_s",
+            _vec3(owner, "initial_angular_velocity_rad_s", self.initial_angular_velocity_rad_s),
+        )
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.shape.bounds()
+
+
+@dataclass(frozen=True)
+class Wind:
+    """A horizontal wind (parallel to the ground y = 0) with seeded gusts, and the air it moves.
+
+    The mean velocity `velocity_m_s` (y = 0) fluctuates by `gust_fraction` of its speed in modes
+    of period about `gust_period_s` and wavelength about `turbulence_length_m`, drawn from the
+    episode seed. Cloth feels it through per-triangle drag (normal `drag_normal`, skin
+    `drag_tangent`) and lift (`lift`) in air of density `air_density_kg_m3`.
+    """
+
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_fraction: float = 0.3
+    gust_period_s: float = 1.0
+    turbulence_length_m: float = 1.0
+    air_density_kg_m3: float = 1.225
+    drag_normal: float = 1.0
+    drag_tangent: float = 0.02
+    lift: float = 0.5
+
+    def __post_init__(self) -> None:
+        velocity = _vec3("Wind", "velocity_m_s", self.velocity_m_s)
+        if abs(velocity[1]) > 1e-9:
+            raise SceneError(f"Wind.velocity_m_s must be parallel to the ground (y = 0), got {velocity}: set y to 0")
+        if math.hypot(velocity[0], velocity[2]) > 100.0:
+            raise SceneError(f"Wind speed {math.hypot(velocity[0], velocity[2]):.4g} m/s must be at most 100 m/s")
+        object.__setattr__(self, "velocity_m_s", velocity)
+        for name, high in (("gust_fraction", 2.0), ("air_density_kg_m3", 10.0), ("drag_normal", 10.0),
+                           ("drag_tangent", 10.0), ("lift", 10.0)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= high):
+                raise SceneError(f"Wind.{name} = {value!r} must be in [0, {high:g}]")
+        for name in ("gust_period_s", "turbulence_length_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= 1e3):
+                raise SceneError(f"Wind.{name} = {value!r} must be in (0, 1000]")
 
 
 @dataclass(frozen=True)
@@ -179,7 +301,28 @@ class Muscle:
         return 0.0 if self.canonical is None else self.canonical(time_s)
 
 
-Actuator = BodyForce | Muscle
+@dataclass(frozen=True)
+class WindControl:
+    """Action = a change of the mean wind velocity, 2 components (x, z) in [-1, 1].
+
+    This frame's mean wind is the scene's `Wind.velocity_m_s` + action * max_change_m_s along
+    x and z (the wind stays parallel to the ground). Zero keeps the scene's wind.
+    """
+
+    name: str
+    max_change_m_s: float = 5.0
+
+    action_size = 2
+    body = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "name", _name("WindControl", self.name))
+        if not (math.isfinite(self.max_change_m_s) and 0.0 < self.max_change_m_s <= 50.0):
+            raise SceneError(f"WindControl({self.name!r}).max_change_m_s = {self.max_change_m_s!r} must be in (0, 50]")
+
+
+Actuator = BodyForce | Muscle | WindControl
+AnyBody = Body | Cloth | RigidBody
 
 
 @dataclass(frozen=True)
@@ -191,7 +334,7 @@ class Scene:
 
     name: str
     materials: Mapping[str, Material]
-    bodies: tuple[Body, ...]
+    bodies: tuple[AnyBody, ...]
     colliders: tuple[Collider, ...]
     actuators: tuple[Actuator, ...]
     camera_rig: CameraRig
@@ -201,12 +344,15 @@ class Scene:
     duration_s: float = 10.0
     fps: float = 24.0
     gravity_m_s2: tuple[float, float, float] = (0.0, -9.81, 0.0)
+    wind: Wind | None = None
     background: tuple[float, float, float] = (0.92, 0.93, 0.95)
     description: str = ""
     metadata: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         owner = f"Scene({self.name!r})"
+        if self.wind is not None and not isinstance(self.wind, Wind):
+            raise SceneError(f"{owner}.wind must be a Wind or None, got {type(self.wind).__name__}")
         object.__setattr__(self, "bodies", tuple(self.bodies))
         object.__setattr__(self, "colliders", tuple(self.colliders))
         object.__setattr__(self, "actuators", tuple(self.actuators))
@@ -225,6 +371,14 @@ class Scene:
         if duplicates:
             raise SceneError(f"{owner}: names must be unique across bodies and colliders, repeated: {duplicates}")
         for body in self.bodies:
+            if not isinstance(body, (Body, Cloth, RigidBody)):
+                raise SceneError(f"{owner}: bodies must be Body, Cloth or RigidBody, got {type(body).__name__}")
+            expected = {Body: "mpm", Cloth: "xpbd", RigidBody: "rigid"}[type(body)]
+            if body.material in self.materials and self.materials[body.material].solver != expected:
+                raise SceneError(
+                    f"{owner}: {type(body).__name__} {body.name!r} needs a material simulated by {expected!r}, "
+                    f"but {body.material!r} is a {type(self.materials[body.material]).__name__} ({self.materials[body.material].solver!r})"
+                )
             if body.material not in self.materials:
                 raise SceneError(
                     f"{owner}: body {body.name!r} uses material {body.material!r}, "
@@ -235,9 +389,15 @@ class Scene:
         if len(set(actuator_names)) != len(actuator_names):
             raise SceneError(f"{owner}: actuator names must be unique, got {actuator_names}")
         for actuator in self.actuators:
+            if isinstance(actuator, WindControl):
+                if self.wind is None:
+                    raise SceneError(f"{owner}: actuator {actuator.name!r} controls the wind, but the scene has no Wind")
+                continue
             if actuator.body not in bodies:
                 raise SceneError(f"{owner}: actuator {actuator.name!r} drives unknown body {actuator.body!r}; bodies: {sorted(bodies)}")
             if isinstance(actuator, Muscle):
+                if not isinstance(bodies[actuator.body], Body):
+                    raise SceneError(f"{owner}: muscle {actuator.name!r} needs an MPM Body, {actuator.body!r} is not one")
                 missing = sorted(set(actuator.parts) - set(bodies[actuator.body].part_names))
                 if missing:
                     raise SceneError(
@@ -259,7 +419,7 @@ class Scene:
         if not (hi > lo).all():
             raise SceneError(f"{owner}: domain_hi_m {self.domain_hi_m} must exceed domain_lo_m {self.domain_lo_m} on every axis")
         for body in self.bodies:
-            b_lo, b_hi = body.shape.bounds()
+            b_lo, b_hi = body.shape.bounds() if isinstance(body, Body) else body.bounds()
             if (b_lo < lo).any() or (b_hi > hi).any():
                 raise SceneError(
                     f"{owner}: body {body.name!r} (bounds {np.round(b_lo, 3).tolist()} .. {np.round(b_hi, 3).tolist()}) "
@@ -315,6 +475,8 @@ def describe_actions(actuators: Sequence[Actuator]) -> list[str]:
     for actuator in actuators:
         if isinstance(actuator, BodyForce):
             labels += [f"{actuator.name}: {axis} acceleration of {actuator.body} / {actuator.max_accel_m_s2:g} m/s^2" for axis in "xyz"]
+        elif isinstance(actuator, WindControl):
+            labels += [f"{actuator.name}: change of the mean wind along {axis} / {actuator.max_change_m_s:g} m/s" for axis in "xz"]
         else:
             labels.append(f"{actuator.name}: extra activation of {actuator.body} parts {list(actuator.parts)}")
     return labels

@@ -1,0 +1,95 @@
+"""The one description of a simulated instant that every reader uses.
+
+`World.snapshot()` returns a `Snapshot`; the renderer, `info`, the episode recorder, point
+tracks and the release exporter all read it and nothing else, so a new solver only has to
+fill it. Ground truth is one point cloud in canonical order:
+
+- MPM particles (`POINT_PARTICLE`): drawn as sphere splats of radius `radius_m`;
+- cloth vertices (`POINT_CLOTH_VERTEX`): persistent mesh vertex order, drawn through the mesh
+  in `meshes` whose `point_rows` are these rows;
+- rigid surface points (`POINT_RIGID_SURFACE`): a fixed sample of each rigid body's surface
+  moved by its pose, so trajectory metrics score rigid bodies like particles; the body is drawn
+  as its mesh in `meshes` (moved by the same pose).
+
+`body_id` indexes `Scene.bodies` (then colliders), as in `info["body_names"]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+POINT_PARTICLE = 0
+POINT_CLOTH_VERTEX = 1
+POINT_RIGID_SURFACE = 2
+POINT_KIND_NAMES = ("particle", "cloth_vertex", "rigid_surface")
+
+
+@dataclass(frozen=True)
+class MeshPart:
+    """A triangle mesh in world coordinates at this instant (a cloth, or a posed rigid body)."""
+
+    body_id: int
+    vertices_m: np.ndarray  # (V, 3) float32
+    triangles: np.ndarray  # (T, 3) int32, the same every frame
+    color: tuple[float, float, float]
+    point_rows: tuple[int, int] | None = None  # [start, stop) rows of Snapshot.positions_m (cloth) or None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Ground-truth points, meshes and rigid poses after a frame (see the module docstring)."""
+
+    positions_m: np.ndarray  # (N, 3) float32
+    velocities_m_s: np.ndarray  # (N, 3) float32
+    body_id: np.ndarray  # (N,) int32
+    material_id: np.ndarray  # (N,) int32
+    colors: np.ndarray  # (N, 3) float32
+    radius_m: float  # splat radius of the particles
+    point_kind: np.ndarray | None = None  # (N,) uint8 POINT_*; None: all particles
+    meshes: tuple[MeshPart, ...] = ()
+    rigid_body_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (R,) body ids
+    rigid_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))  # (R, 7) xyz + quat wxyz
+
+    @property
+    def kinds(self) -> np.ndarray:
+        """`point_kind`, with the all-particle default filled in."""
+        if self.point_kind is None:
+            return np.zeros(len(self.positions_m), np.uint8)
+        return self.point_kind
+
+    @property
+    def splat_rows(self) -> np.ndarray:
+        """Rows drawn as sphere splats (the particles)."""
+        return np.flatnonzero(self.kinds == POINT_PARTICLE)
+
+
+def concatenate(parts) -> Snapshot:
+    """One Snapshot from the parts each solver family contributes (rows in the given order).
+
+    Mesh `point_rows` are shifted by the rows before their part; the splat radius is the
+    first part with particles (one MPM solver per world).
+    """
+    parts = list(parts)
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.cumsum([0] + [len(p.positions_m) for p in parts])
+    meshes = []
+    for part, offset in zip(parts, offsets[:-1].tolist()):
+        for mesh in part.meshes:
+            rows = None if mesh.point_rows is None else (mesh.point_rows[0] + offset, mesh.point_rows[1] + offset)
+            meshes.append(MeshPart(mesh.body_id, mesh.vertices_m, mesh.triangles, mesh.color, rows))
+    radius = next((p.radius_m for p in parts if (p.kinds == POINT_PARTICLE).any()), parts[0].radius_m)
+    return Snapshot(
+        positions_m=np.concatenate([p.positions_m for p in parts]),
+        velocities_m_s=np.concatenate([p.velocities_m_s for p in parts]),
+        body_id=np.concatenate([p.body_id for p in parts]),
+        material_id=np.concatenate([p.material_id for p in parts]),
+        colors=np.concatenate([p.colors for p in parts]),
+        radius_m=radius,
+        point_kind=np.concatenate([p.kinds for p in parts]),
+        meshes=tuple(meshes),
+        rigid_body_ids=np.concatenate([p.rigid_body_ids for p in parts]).astype(np.int32),
+        rigid_poses=np.concatenate([p.rigid_poses for p in parts]).astype(np.float32),
+    )
