@@ -41,7 +41,7 @@ def time_scene(scene: str, quality: str, frames: int) -> dict:
         substeps.append(stats.substeps)
     result = {
         "particles": world.n_particles,
-        "grid": "x".join(map(str, world.solver.grid_shape)),
+        "grid": "x".join(map(str, world.family("mpm").solver.grid_shape)),
         "substeps": float(np.mean(substeps)),
         "sim_s": float(np.mean(sim)),
         "render_s": float(np.mean(render)),

@@ -120,20 +120,17 @@ class PhysGaiaEnv(gym.Env):
         self._track_ids: dict[str, np.ndarray] = {}
         self.metadata = {**self.metadata, "render_fps": self.scene.fps}
 
-        from .world import IMPLEMENTED_SOLVERS  # imports Taichi's module, starts no runtime
+        from .world import IMPLEMENTED_SOLVER_SETS  # imports Taichi's module, starts no runtime
 
-        missing = self.scene.solvers - IMPLEMENTED_SOLVERS
-        if missing:
+        if self.scene.solvers not in IMPLEMENTED_SOLVER_SETS:
             raise NotImplementedError(
-                f"scene {self.scene.name!r} needs solver(s) {sorted(missing)}, which are not implemented yet; "
-                f"implemented: {sorted(IMPLEMENTED_SOLVERS)}"
+                f"scene {self.scene.name!r} needs solver(s) {sorted(self.scene.solvers)}, a combination that is not "
+                f"implemented yet; implemented: {[sorted(s) for s in IMPLEMENTED_SOLVER_SETS]}"
             )
         check_arch(arch)  # a bad or conflicting backend fails here; Taichi itself starts at the first reset
         self._arch = arch
-        from .solvers.mpm_scene import material_table
-
         self.body_names = tuple(b.name for b in self.scene.bodies) + tuple(c.name for c in self.scene.colliders)
-        self.material_names = tuple(material_table(self.scene)[0])
+        self.material_names = tuple(sorted(self.scene.materials))
         self.action_labels = tuple(describe_actions(self.scene.actuators))
         self.action_space = spaces.Box(-1.0, 1.0, (self.scene.action_size,), np.float32)
         self.observation_space = self._make_observation_space()
@@ -164,7 +161,8 @@ class PhysGaiaEnv(gym.Env):
                 from .world import World
 
                 world = World(self.base_scene, self.preset)
-                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_particles))
+                triangles = sum(len(mesh.triangles) for mesh in world.snapshot().meshes)
+                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_points, triangles))
             else:  # a closed env's parts: put them in the state a new World starts in
                 parts[0].reset(self.base_scene, 0)
             self._parts = parts
@@ -320,6 +318,17 @@ class PhysGaiaEnv(gym.Env):
             "parameters": self.scene.parameters(),
             "cameras": {name: cam.as_dict() for name, cam in self._cameras(self.scene.camera_rig.camera_names).items()},
             "telemetry": self.world.telemetry(),
+            "point_kind": snap.kinds.copy(),
+            "rigid_poses": snap.rigid_poses.copy(),
+            "rigid_body_ids": snap.rigid_body_ids.copy(),
+            "meshes": {
+                self.body_names[m.body_id]: {
+                    "triangles": m.triangles,
+                    "point_rows": m.point_rows,
+                    "vertices_body_m": m.vertices_body_m,
+                }
+                for m in snap.meshes
+            },
             **({"tracks": self._tracks(snap)} if self.point_tracks is not None else {}),
         }
 

@@ -2,7 +2,8 @@
 
 A preset fixes the grid resolution (cells along the longest axis of the scene's simulation
 domain), the particle density (particles per cell along each axis, so ppc^3 per cell) and the
-CFL number of the adaptive time step. Costs grow roughly as grid_cells^3 * ppc^3 particles times
+CFL number of the adaptive time step; for cloth, the edges along the longest cloth side
+(`cloth_edges`: the mesh resolution) and the XPBD motion CFL. Costs grow roughly as grid_cells^3 * ppc^3 particles times
 grid_cells / cfl substeps; ``benchmarks/bench_scenes.py`` measures seconds per frame for every
 scene and preset and the error each preset makes against ``reference`` (README table).
 """
@@ -20,12 +21,17 @@ class QualityPreset:
     cfl: float
     max_substeps_per_frame: int
     render_radius_factor: float = 0.75  # splat radius / particle spacing
+    cloth_edges: int = 24  # edges along the longest side of the scene's largest cloth
+    cloth_cfl: float = 0.5  # a cloth vertex moves at most this fraction of its thickness per substep
 
 
 PRESETS: dict[str, QualityPreset] = {
-    "draft": QualityPreset("draft", grid_cells=32, particles_per_cell_axis=2, cfl=0.6, max_substeps_per_frame=2000),
-    "default": QualityPreset("default", grid_cells=64, particles_per_cell_axis=2, cfl=0.5, max_substeps_per_frame=4000),
-    "reference": QualityPreset("reference", grid_cells=128, particles_per_cell_axis=2, cfl=0.3, max_substeps_per_frame=16000),
+    "draft": QualityPreset("draft", grid_cells=32, particles_per_cell_axis=2, cfl=0.6, max_substeps_per_frame=2000,
+                           cloth_edges=16, cloth_cfl=0.8),
+    "default": QualityPreset("default", grid_cells=64, particles_per_cell_axis=2, cfl=0.5, max_substeps_per_frame=4000,
+                             cloth_edges=32, cloth_cfl=0.5),
+    "reference": QualityPreset("reference", grid_cells=128, particles_per_cell_axis=2, cfl=0.3,
+                               max_substeps_per_frame=16000, cloth_edges=64, cloth_cfl=0.3),
 }
 
 

@@ -31,6 +31,7 @@ from .geometry import Shape
 from .materials import Material, ParameterError
 from .render.camera import CameraRig
 from .render.primitives import PointLight
+from .solvers import cloth_mesh
 
 
 class SceneError(ValueError):
@@ -91,58 +92,108 @@ class Body:
             raise SceneError(f"{owner}: part_fn and part_names must be given together")
 
 
-def _index_array(owner: str, name: str, value: Any, n: int) -> np.ndarray:
-    array = np.asarray(value)
-    if array.size == 0:
-        return np.zeros(0, np.int32)
-    if not np.issubdtype(array.dtype, np.integer) or array.ndim != 1 or array.min() < 0 or array.max() >= n:
-        raise SceneError(f"{owner}.{name} must be distinct vertex indices in [0, {n - 1}], got {value!r}")
-    if len(np.unique(array)) != len(array):
-        raise SceneError(f"{owner}.{name} lists a vertex more than once")
-    return array.astype(np.int32)
+@dataclass(frozen=True)
+class SheetMesh:
+    """A flat rectangular cloth: corner `origin_m`, sides `size_u_m` along `axis_u` and `size_v_m`
+    along `axis_v` (unit vectors, perpendicular). Meshed by `build` at any edge length, so a
+    quality preset chooses the resolution (ground-truth vertex count depends on the preset)."""
+
+    origin_m: tuple[float, float, float]
+    size_u_m: float
+    size_v_m: float
+    axis_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    axis_v: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "origin_m", _vec3("SheetMesh", "origin_m", self.origin_m))
+        u, v = np.asarray(_vec3("SheetMesh", "axis_u", self.axis_u)), np.asarray(_vec3("SheetMesh", "axis_v", self.axis_v))
+        if abs(np.linalg.norm(u) - 1) > 1e-6 or abs(np.linalg.norm(v) - 1) > 1e-6 or abs(u @ v) > 1e-6:
+            raise SceneError(f"SheetMesh axes must be perpendicular unit vectors, got {self.axis_u}, {self.axis_v}")
+        object.__setattr__(self, "axis_u", tuple(u.tolist()))
+        object.__setattr__(self, "axis_v", tuple(v.tolist()))
+        for name in ("size_u_m", "size_v_m"):
+            if not (math.isfinite(getattr(self, name)) and 0.0 < getattr(self, name) <= 100.0):
+                raise SceneError(f"SheetMesh.{name} = {getattr(self, name)!r} must be in (0, 100] m")
+
+    @property
+    def longest_side_m(self) -> float:
+        return max(self.size_u_m, self.size_v_m)
+
+    def build(self, edge_m: float) -> tuple[np.ndarray, np.ndarray]:
+        n_u = max(2, int(round(self.size_u_m / edge_m)) + 1)
+        n_v = max(2, int(round(self.size_v_m / edge_m)) + 1)
+        return cloth_mesh.grid_cloth(n_u, n_v, self.size_u_m, self.size_v_m, self.origin_m, self.axis_u, self.axis_v)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True)
+class TubeMesh:
+    """An open tube (the tube flag) about world axis `axis` (0, 1, 2 = x, y, z) through `centre_m`."""
+
+    centre_m: tuple[float, float, float]
+    radius_m: float
+    length_m: float
+    axis: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "centre_m", _vec3("TubeMesh", "centre_m", self.centre_m))
+        if self.axis not in (0, 1, 2):
+            raise SceneError(f"TubeMesh.axis must be 0, 1 or 2 (x, y, z), got {self.axis!r}")
+        for name in ("radius_m", "length_m"):
+            if not (math.isfinite(getattr(self, name)) and 0.0 < getattr(self, name) <= 100.0):
+                raise SceneError(f"TubeMesh.{name} = {getattr(self, name)!r} must be in (0, 100] m")
+
+    @property
+    def longest_side_m(self) -> float:
+        return max(self.length_m, 2.0 * math.pi * self.radius_m)
+
+    def build(self, edge_m: float) -> tuple[np.ndarray, np.ndarray]:
+        around = max(6, int(round(2.0 * math.pi * self.radius_m / edge_m)))
+        along = max(2, int(round(self.length_m / edge_m)) + 1)
+        return cloth_mesh.tube_cloth(around, along, self.radius_m, self.length_m, self.centre_m, self.axis)
+
+
+@dataclass(frozen=True)
 class Cloth:
-    """A cloth: a triangle mesh (world coordinates; the rest shape is the initial shape) of a
-    `ClothMaterial`, with `pinned_vertices` held where they start (on a pole, a frame).
+    """A cloth of a `ClothMaterial`: a mesh spec (`SheetMesh` / `TubeMesh`, meshed at the quality
+    preset's edge length; the rest shape is the initial shape) and the vertices held where they
+    start: those inside `pin_region` (a Shape, e.g. a thin box along the pole), so pins do not
+    depend on the resolution.
 
     `self_collision` turns on cloth-cloth contact (costly: a host-side pair search, see the XPBD
     solver); `attachments` adds long-range attachments to the pins (caps the slow stretch of a
-    big hanging cloth). Compared by identity (it holds arrays).
+    big hanging cloth).
     """
 
     name: str
-    vertices_m: np.ndarray
-    triangles: np.ndarray
+    mesh: SheetMesh | TubeMesh
     material: str
     color: tuple[float, float, float] = (0.8, 0.8, 0.8)
-    pinned_vertices: tuple[int, ...] | np.ndarray = ()
+    pin_region: Shape | None = None
     self_collision: bool = False
     attachments: bool = False
+    initial_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         owner = f"Cloth({self.name!r})"
         object.__setattr__(self, "name", _name("Cloth", self.name))
-        vertices = np.array(self.vertices_m, dtype=np.float32)
-        triangles = np.array(self.triangles)
-        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3 or not np.isfinite(vertices).all():
-            raise SceneError(f"{owner}.vertices_m must be finite with shape (V >= 3, 3), got {vertices.shape}")
-        if (triangles.ndim != 2 or triangles.shape[1] != 3 or not np.issubdtype(triangles.dtype, np.integer)
-                or len(triangles) == 0 or triangles.min() < 0 or triangles.max() >= len(vertices)):
-            raise SceneError(f"{owner}.triangles must be (T, 3) vertex indices in [0, {len(vertices) - 1}]")
-        vertices.setflags(write=False)
-        triangles = triangles.astype(np.int32)
-        triangles.setflags(write=False)
-        pins = _index_array(owner, "pinned_vertices", self.pinned_vertices, len(vertices))
-        pins.setflags(write=False)
-        object.__setattr__(self, "vertices_m", vertices)
-        object.__setattr__(self, "triangles", triangles)
-        object.__setattr__(self, "pinned_vertices", pins)
+        if not isinstance(self.mesh, (SheetMesh, TubeMesh)):
+            raise SceneError(f"{owner}.mesh must be a SheetMesh or TubeMesh, got {type(self.mesh).__name__}")
+        if self.pin_region is not None and not isinstance(self.pin_region, Shape):
+            raise SceneError(f"{owner}.pin_region must be a geometry Shape or None, got {type(self.pin_region).__name__}")
         object.__setattr__(self, "color", _color(owner, self.color))
+        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
+
+    def build(self, edge_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vertices (V, 3) float32, triangles (T, 3) int32, pinned vertex ids) at edge length `edge_m`."""
+        vertices, triangles = self.mesh.build(edge_m)
+        pins = np.zeros(0, np.int32)
+        if self.pin_region is not None:
+            pins = np.flatnonzero(self.pin_region.sdf(vertices.astype(np.float64)) <= 0.0).astype(np.int32)
+        return vertices, triangles, pins
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.vertices_m.min(axis=0).astype(np.float64), self.vertices_m.max(axis=0).astype(np.float64)
+        vertices, _ = self.mesh.build(self.mesh.longest_side_m / 4)
+        return vertices.min(axis=0).astype(np.float64), vertices.max(axis=0).astype(np.float64)
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ class MeshPart:
     triangles: np.ndarray  # (T, 3) int32, the same every frame
     color: tuple[float, float, float]
     point_rows: tuple[int, int] | None = None  # [start, stop) rows of Snapshot.positions_m (cloth) or None
+    vertices_body_m: np.ndarray | None = None  # rigid: the rest mesh in the body frame (the pose moves it)
 
 
 @dataclass(frozen=True)
@@ -60,9 +61,11 @@ class Snapshot:
         return self.point_kind
 
     @property
-    def splat_rows(self) -> np.ndarray:
-        """Rows drawn as sphere splats (the particles)."""
-        return np.flatnonzero(self.kinds == POINT_PARTICLE)
+    def splat_rows(self) -> np.ndarray | slice:
+        """Rows drawn as sphere splats (the particles): an index array, or all rows as a slice."""
+        if self.point_kind is None:
+            return slice(None)
+        return np.flatnonzero(self.point_kind == POINT_PARTICLE)
 
 
 def concatenate(parts) -> Snapshot:
@@ -79,7 +82,7 @@ def concatenate(parts) -> Snapshot:
     for part, offset in zip(parts, offsets[:-1].tolist()):
         for mesh in part.meshes:
             rows = None if mesh.point_rows is None else (mesh.point_rows[0] + offset, mesh.point_rows[1] + offset)
-            meshes.append(MeshPart(mesh.body_id, mesh.vertices_m, mesh.triangles, mesh.color, rows))
+            meshes.append(MeshPart(mesh.body_id, mesh.vertices_m, mesh.triangles, mesh.color, rows, mesh.vertices_body_m))
     radius = next((p.radius_m for p in parts if (p.kinds == POINT_PARTICLE).any()), parts[0].radius_m)
     return Snapshot(
         positions_m=np.concatenate([p.positions_m for p in parts]),

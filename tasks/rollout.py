@@ -193,7 +193,8 @@ class Simulator:
         positions[0], velocities[0] = snap.positions_m, snap.velocities_m_s
         for t in range(1, frames):
             world.advance(action)
-            positions[t], velocities[t] = world.solver.positions(), world.solver.velocities()
+            snap = world.snapshot()
+            positions[t], velocities[t] = snap.positions_m, snap.velocities_m_s
         return Trajectory(
             scene=scene.name,
             seed=seed,
@@ -205,6 +206,6 @@ class Simulator:
             body_id=snap.body_id.copy(),
             material_id=snap.material_id.copy(),
             body_names=tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders),
-            material_names=tuple(world.material_names),
+            material_names=tuple(sorted(scene.materials)),
             frame_indices=np.arange(frames),
         )

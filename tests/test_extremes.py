@@ -44,7 +44,7 @@ def run_to_completion(env, params: dict) -> None:
     """
     _, info = env.reset(seed=0, options={"params": {"jelly": params}})
     y0 = float(info["positions"][:, 1].mean())  # one material: equal particle masses
-    dx = env.unwrapped.world.solver.dx
+    dx = env.unwrapped.world.family("mpm").solver.dx
     for _ in range(FRAMES):
         _, _, _, _, info = env.step(np.zeros(3))
         positions, telemetry = info["positions"], info["telemetry"]

@@ -32,7 +32,7 @@ def test_free_flight_conserves_mass_and_momentum_without_gravity():
     world.reset(scene, seed=1)
     world.advance(NO_ACTION)
     mass0, p0 = world.last_stats.mass_kg, total_momentum(world)
-    expected_mass = scene.materials["block"].density_kg_m3 * world.layout.spacing_m**3 * world.n_particles
+    expected_mass = scene.materials["block"].density_kg_m3 * world.family("mpm").layout.spacing_m**3 * world.n_particles
     assert mass0 == pytest.approx(expected_mass, rel=1e-6)
     # the spin adds omega x (x - centroid), which sums to ~0 (jitter moves the centroid slightly)
     np.testing.assert_allclose(p0, mass0 * np.array([0.3, 0.1, -0.2]), rtol=1e-3)
@@ -107,7 +107,7 @@ def settled_height(world: World, scene, seconds: float) -> tuple[float, float]:
     The height is measured between the particles of the top and bottom rest-lattice layers,
     the same material points whatever the deformation.
     """
-    rest_y = world.layout.lattice_m[:, 1]
+    rest_y = world.family("mpm").layout.lattice_m[:, 1]
     top, bottom = rest_y > rest_y.max() - 1e-6, rest_y < rest_y.min() + 1e-6
     frames = int(seconds * scene.fps)
     heights = []
@@ -136,7 +136,7 @@ def test_elastic_block_settles_to_the_analytic_static_compression():
         heights[e], ke = settled_height(world, scene, 2.0)
         potential_scale = world.last_stats.mass_kg * g * 0.2
         assert ke < 1e-3 * potential_scale, f"E={e}: block did not come to rest (KE {ke:.3g} J)"
-    rest_y = world.layout.lattice_m[:, 1]
+    rest_y = world.family("mpm").layout.lattice_m[:, 1]
     h = rest_y.max() - rest_y.min()
     measured = heights[2e6] - heights[2e4]
     analytic = rho * g * h * h / 2.0 * (1.0 / 2e4 - 1.0 / 2e6)
@@ -162,7 +162,7 @@ def test_an_override_that_adds_viscosity_rebuilds_the_kernels_and_damps():
     that adds viscosity to an inviscid scene gets a solver that has it (and damps the bounce)."""
     scene = block_scene(youngs_modulus_pa=2e4, centre=(0.0, 0.15, 0.0), velocity=(0.0, -1.0, 0.0))
     world = World(scene, DRAFT)
-    assert not world.solver.viscous_terms
+    assert not world.family("mpm").solver.viscous_terms
 
     def mean_kinetic_energy_after_impact() -> float:  # frames 6-11: the block rings on the floor
         energies = []
@@ -175,9 +175,9 @@ def test_an_override_that_adds_viscosity_rebuilds_the_kernels_and_damps():
     inviscid = mean_kinetic_energy_after_impact()
     viscous_scene = scene.with_parameters({"block": {"shear_viscosity_pa_s": 50.0}})
     with pytest.raises(ValueError, match="compiled into the solver's kernels"):
-        world.solver.set_materials(mpm_scene.material_table(viscous_scene)[1])
+        world.family("mpm").solver.set_materials(mpm_scene.material_table(viscous_scene)[1])
     world.reset(viscous_scene, seed=0)
-    assert world.solver.viscous_terms
+    assert world.family("mpm").solver.viscous_terms
     assert mean_kinetic_energy_after_impact() < 0.5 * inviscid
 
 
@@ -277,11 +277,11 @@ def rigid_motion(world: World) -> dict:
     """
     state = world.get_state()
     x, v, C = (state[k].astype(np.float64) for k in ("x", "v", "C"))
-    m = world.solver.model.particle_mass_kg.astype(np.float64)
+    m = world.family("mpm").solver.model.particle_mass_kg.astype(np.float64)
     centre = (m[:, None] * x).sum(0) / m.sum()
     rel = x - centre
     axial = np.stack([C[:, 2, 1] - C[:, 1, 2], C[:, 0, 2] - C[:, 2, 0], C[:, 1, 0] - C[:, 0, 1]], axis=1)
-    affine = (world.solver.dx**2 / 4.0) * (m[:, None] * axial).sum(0)
+    affine = (world.family("mpm").solver.dx**2 / 4.0) * (m[:, None] * axial).sum(0)
     return {
         "ke": 0.5 * float((m * (v * v).sum(1)).sum()),
         "L": (m[:, None] * np.cross(rel, v)).sum(0) + affine,
@@ -368,7 +368,7 @@ def test_a_spinning_ball_dropped_on_a_rough_floor_rolls_away():
     scene = rolling_ball_scene(radius, spin)
     world = World(scene, PRESETS["default"])
     world.reset(scene, seed=0)
-    m = world.solver.model.particle_mass_kg.astype(np.float64)
+    m = world.family("mpm").solver.model.particle_mass_kg.astype(np.float64)
 
     def centre_and_rel():
         x = world.snapshot().positions_m.astype(np.float64)

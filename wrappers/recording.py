@@ -129,7 +129,7 @@ class RecordEpisode(gym.Wrapper):
         solver_settings = {
             "quality": preset.name,
             **{k: v for k, v in dataclasses.asdict(preset).items() if k != "name"},
-            "grid_dx_m": float(base.world.solver.dx),
+            **({"grid_dx_m": float(base.world.family("mpm").solver.dx)} if "mpm" in scene.solvers else {}),
             "solvers": sorted(scene.solvers),
             "gravity_m_s2": list(scene.gravity_m_s2),
             "domain_lo_m": list(scene.domain_lo_m),

@@ -4,7 +4,9 @@
 colliders into what the renderer draws (the ground half-space into the checkered ground plane,
 another half-space into a wall, every other collider into a triangle mesh with its colour and
 opacity), assigns body ids (bodies first, in scene order, then colliders) and renders every
-requested camera from one snapshot. Depth for pixels without a surface is reported as 0.
+requested camera from one snapshot: its particles as sphere splats, its meshes (cloth, posed
+rigid bodies; smooth normals, lit on both sides) as opaque triangles. Depth for pixels without a
+surface is reported as 0.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ COLLIDER_MESH_RESOLUTION = 48
 class SceneRenderer:
     """One `Renderer` per image size, configured from `scene`'s colliders and lights."""
 
-    def __init__(self, scene: Scene, width: int, height: int, max_particles: int):
+    def __init__(self, scene: Scene, width: int, height: int, max_particles: int, max_dynamic_triangles: int = 0):
         n_bodies = len(scene.bodies)
         self.body_names = tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders)
         ground = wall = None
@@ -53,14 +55,21 @@ class SceneRenderer:
             background=scene.background,
             ground=ground,
             wall=wall,
-            max_mesh_triangles=max(triangles, 1),
+            max_mesh_triangles=max(triangles + max_dynamic_triangles, 1),
         )
 
     def render(self, snapshot, cameras: Mapping[str, Camera], kinds: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
         """``{kind: {camera: image}}`` for kinds among rgb, depth, mask."""
         out: dict[str, dict[str, np.ndarray]] = {kind: {} for kind in kinds}
+        rows = snapshot.splat_rows
+        dynamic = tuple(Mesh(m.vertices_m, m.triangles, m.color, m.body_id) for m in snapshot.meshes)
         images = self.renderer.render_views(
-            tuple(cameras.values()), snapshot.positions_m, snapshot.radius_m, snapshot.colors, snapshot.body_id, self.meshes
+            tuple(cameras.values()),
+            snapshot.positions_m[rows],
+            snapshot.radius_m,
+            snapshot.colors[rows],
+            snapshot.body_id[rows],
+            self.meshes + dynamic,
         )
         for name, image in zip(cameras, images):
             if "rgb" in out:
