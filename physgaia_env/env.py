@@ -323,9 +323,9 @@ class PhysGaiaEnv(gym.Env):
             "rigid_body_ids": snap.rigid_body_ids.copy(),
             "meshes": {
                 self.body_names[m.body_id]: {
-                    "triangles": m.triangles,
+                    "triangles": m.triangles.copy(),
                     "point_rows": m.point_rows,
-                    "vertices_body_m": m.vertices_body_m,
+                    "vertices_body_m": None if m.vertices_body_m is None else m.vertices_body_m.copy(),
                 }
                 for m in snap.meshes
             },

@@ -29,6 +29,7 @@ SCENES: dict[str, SceneEntry] = {
     "Cow": SceneEntry("physgaia_env.scenes.cow", "cow", ("elastic",), ("mpm",), "180"),
     "Pancake": SceneEntry("physgaia_env.scenes.pancake", "pancake", ("viscous", "chunky"), ("mpm",), "360"),
     "SingleFlag": SceneEntry("physgaia_env.scenes.pinned_flag", "pinned_flag", ("cloth",), ("xpbd",), "180"),
+    "Tube": SceneEntry("physgaia_env.scenes.tube_flag", "tube_flag", ("cloth",), ("xpbd",), "180"),
 }
 
 

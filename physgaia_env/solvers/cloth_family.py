@@ -17,6 +17,7 @@ seed) plus the `WindControl` action.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict
 
@@ -90,6 +91,7 @@ class ClothFamily:
         self._gravity = np.asarray(scene.gravity_m_s2, np.float64)
         self._wind_seed = 0
         self._stats: ClothFrameStats | None = None
+        self._term = "min_substeps"
 
     # ------------------------------------------------------------------ building
     def _physics(self, scene: Scene) -> dict:
@@ -190,10 +192,11 @@ class ClothFamily:
         self.solver.set_physics(**changes)
 
     def substeps_for_frame(self, frame_dt: float) -> int:
-        return self.solver.substeps_for_frame(frame_dt)[0]
+        substeps, self._term = self.solver.substeps_for_frame(frame_dt)
+        return substeps
 
     def advance(self, frame_dt: float, substeps: int) -> ClothFrameStats:
-        self._stats = self.solver.advance(frame_dt, substeps)
+        self._stats = dataclasses.replace(self.solver.advance(frame_dt, substeps), limiting_term=self._term)
         return self._stats
 
     def likely_cause(self) -> str:
