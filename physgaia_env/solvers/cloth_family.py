@@ -6,7 +6,7 @@ stretch and bend stiffness. Each cloth is meshed at the preset's edge length: th
 of the scene's largest cloth divided by `QualityPreset.cloth_edges`, so the ground-truth vertex
 count depends on the preset as MPM's particle count does. Pins are the vertices inside the
 cloth's `pin_region`; static colliders are the scene's (the ground plane exact, the rest
-sampled on a grid of `collider_dx_m` = half an edge, at least `MIN_COLLIDER_DX_M`).
+sampled on a grid of half an edge, clipped to [`MIN_COLLIDER_DX_M`, `MAX_COLLIDER_DX_M`]).
 
 Shared by all cloths of a scene (one value in the solver; a scene whose cloths differ in them is
 refused with the reason): areal density, damping ratios, thickness, cloth-cloth friction.
@@ -29,8 +29,9 @@ from ..snapshot import POINT_CLOTH_VERTEX, MeshPart, Snapshot
 from .family import Forcing
 from .xpbd import ClothFrameStats, WindField, XPBDClothSolver, make_cloth_model
 
-#: Finest collider grid spacing (m) the cloth samples static colliders on.
+#: Collider grid spacing (m): half an edge, within these bounds (fine enough for a 2.5 cm statue wing).
 MIN_COLLIDER_DX_M = 0.005
+MAX_COLLIDER_DX_M = 0.01
 #: Parameters every cloth of one scene must share (one value in the solver).
 SHARED_PARAMETERS = ("areal_density_kg_m2", "stretch_damping_ratio", "bend_damping_ratio", "thickness_m", "friction")
 ADVICE = {
@@ -77,7 +78,7 @@ class ClothFamily:
             np.concatenate(triangles),
             pin_ids=np.concatenate(pins),
             colliders=scene.colliders,
-            collider_dx_m=max(self.edge_m / 2, MIN_COLLIDER_DX_M),
+            collider_dx_m=float(np.clip(self.edge_m / 2, MIN_COLLIDER_DX_M, MAX_COLLIDER_DX_M)),
             self_collision=any(c.self_collision for c in cloths),
             attachments=any(c.attachments for c in cloths),
             **self._model_keywords(self._physics(scene)),
