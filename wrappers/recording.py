@@ -2,10 +2,12 @@
 
 The recorder stores what the env returns, frame by frame: the images of the observation
 (``obs[kind][camera]`` for rgb, depth and mask, whichever the env renders), and from ``info``
-the camera poses, particle positions, velocities and ids, the physical parameters and the
-step's telemetry, plus the action. What is fixed for an episode (scene, seed, quality preset,
-solver settings, material units, body and collider geometry, particle colours) comes from the
-unwrapped env when the episode starts. The layout is `physgaia_env.data.schema`.
+the camera poses, point positions, velocities, ids and kinds (MPM particles, cloth vertices,
+rigid surface points), the rigid bodies' poses, the physical parameters and the step's
+telemetry, plus the action. What is fixed for an episode (scene, seed, quality preset, solver
+settings, material units, body and collider geometry, the cloth and rigid meshes of
+``info["meshes"]``, particle colours) comes from the unwrapped env and the first ``info`` when
+the episode starts. The layout is `physgaia_env.data.schema`.
 
 An episode's file is written under a temporary name and renamed when the episode ends
 (terminated or truncated), when `finish` or `close` is called, or when the next `reset`
@@ -30,10 +32,11 @@ import gymnasium as gym
 import numpy as np
 
 from ..data import schema
-from ..data.writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
+from ..data.writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData, MeshRecord
 from ..env import PhysGaiaEnv
 from ..geometry import HalfSpace
 from ..render.camera import Camera
+from ..scene import Cloth, RigidBody
 
 BODY_MESH_RESOLUTION = 16  # rest surfaces are for reference and initialisation; the renderer draws particles
 
@@ -161,6 +164,7 @@ class RecordEpisode(gym.Wrapper):
             description=scene.description,
             bodies=_body_records(scene),
             particle_color=base.world.snapshot().colors,
+            meshes=mesh_records(info.get("meshes") or {}),
         )
 
     @staticmethod
@@ -184,16 +188,37 @@ class RecordEpisode(gym.Wrapper):
             telemetry=None if action is None else info["telemetry"],
             action=None if action is None or not np.size(action) else np.asarray(action, np.float32),  # scenes without actuators store none
             tracks=info.get("tracks"),
+            point_kind=info.get("point_kind"),
+            rigid_body_ids=info.get("rigid_body_ids"),
+            rigid_poses=info.get("rigid_poses"),
         )
+
+
+def mesh_records(meshes: Mapping[str, Mapping[str, Any]]) -> dict[str, MeshRecord]:
+    """``info["meshes"]`` ({body: {"triangles", "point_rows", "vertices_body_m"}}) as the writer's `MeshRecord`s."""
+    records = {}
+    for name, mesh in meshes.items():
+        rows = mesh.get("point_rows")
+        vertices = mesh.get("vertices_body_m")
+        records[name] = MeshRecord(
+            triangles=np.asarray(mesh["triangles"]),
+            point_rows=None if rows is None else (int(rows[0]), int(rows[1])),
+            body_vertices=None if vertices is None else np.asarray(vertices, np.float32),
+        )
+    return records
 
 
 def _body_records(scene) -> tuple[BodyRecord, ...]:
     """Bodies (rest surface at frame 0) then colliders (static surface or plane), as the mask ids order them."""
     records = []
     for body in scene.bodies:
+        attributes = {"material": body.material, "color": body.color}
+        if isinstance(body, Cloth):
+            records.append(BodyRecord(body.name, "cloth", {**attributes, "shape": "Cloth"}, body.vertices_m, body.triangles))
+            continue
         vertices, faces = body.shape.mesh(BODY_MESH_RESOLUTION)
-        attributes = {"material": body.material, "color": body.color, "shape": type(body.shape).__name__}
-        records.append(BodyRecord(body.name, "body", attributes, vertices, faces))
+        attributes["shape"] = type(body.shape).__name__
+        records.append(BodyRecord(body.name, "rigid" if isinstance(body, RigidBody) else "body", attributes, vertices, faces))
     for collider in scene.colliders:
         shape = collider.shape
         attributes = {"friction": collider.friction, "color": collider.color, "shape": type(shape).__name__}

@@ -21,6 +21,7 @@ _EXPORTS = {
     "EpisodeHeader": ".writer",
     "EpisodeWriter": ".writer",
     "FrameData": ".writer",
+    "MeshRecord": ".writer",
     "Episode": ".episode",
     "EpisodeFormatError": ".episode",
     "EpisodeValidationError": ".validation",

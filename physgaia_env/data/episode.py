@@ -31,9 +31,11 @@ import h5py
 import numpy as np
 
 from ..render.camera import Camera
+from ..snapshot import POINT_KIND_NAMES
 from . import schema
 from .checksums import METADATA_ATTRIBUTE, dataset_digest, metadata_digest
 from .structure import structure_problems
+from .writer import MeshRecord
 
 VERIFY_MODES = ("none", "metadata", "data")
 #: what h5py raises for missing or unreadable objects and chunks, and for datasets shorter than the metadata says
@@ -114,9 +116,15 @@ def check_root(handle: h5py.File, path: Path) -> None:
             f"expected {schema.FORMAT_NAME!r})"
         )
     version = str(attrs.get("schema_version", ""))
-    if version.split(".")[0] != schema.SCHEMA_VERSION.split(".")[0]:
+    ours, theirs = schema.version_tuple(schema.SCHEMA_VERSION), schema.version_tuple(version)
+    if theirs is None or theirs[0] != ours[0]:
+        advice = (
+            "it was written by a newer physgaia-env: upgrade (pip install -U physgaia-env)"
+            if theirs is not None and theirs[0] > ours[0] else "regenerate or re-import it with this version"
+        )
         raise EpisodeFormatError(
-            f"{path}: schema version {version!r} is not readable by this library (reads {schema.SCHEMA_VERSION.split('.')[0]}.x)"
+            f"{path}: schema version {version!r} is not readable by this library (reads {ours[0]}.x, writes "
+            f"{schema.SCHEMA_VERSION}); {advice}"
         )
     if not bool(attrs.get("complete", False)):
         raise EpisodeFormatError(f"{path}: the episode was not completed (interrupted writer); regenerate it")
@@ -459,6 +467,21 @@ class Episode:
     def particle_ids(self) -> np.ndarray:
         return self._read("particles/id")
 
+    @cached_property
+    def point_kind(self) -> np.ndarray:
+        """(N,) uint8 what each row is (`physgaia_env.snapshot.POINT_*`: particle, cloth vertex, rigid surface
+        point); all particles in files before schema 1.3."""
+        if "particles/kind" not in self._file:
+            return np.zeros(self.n_particles, np.uint8)
+        return self._read("particles/kind")
+
+    def rows_of_kind(self, kind: int | str) -> np.ndarray:
+        """Rows of one point kind, by code or name (``"cloth_vertex"``)."""
+        code = POINT_KIND_NAMES.index(kind) if isinstance(kind, str) and kind in POINT_KIND_NAMES else kind
+        if not isinstance(code, (int, np.integer)) or not 0 <= code < len(POINT_KIND_NAMES):
+            raise ValueError(f"kind must be one of {POINT_KIND_NAMES} or its index, got {kind!r}")
+        return np.flatnonzero(self.point_kind == code)
+
     @property
     def particle_color(self) -> np.ndarray | None:
         """(N, 3) albedo in [0, 1] used by the renderer, None when not recorded."""
@@ -479,6 +502,45 @@ class Episode:
         if group is None or "mesh_vertices" not in group:
             return None
         return self._read(f"bodies/{name}/mesh_vertices"), self._read(f"bodies/{name}/mesh_faces")
+
+    @cached_property
+    def meshes(self) -> dict[str, MeshRecord]:
+        """Triangle meshes of the cloths (vertices: `MeshRecord.point_rows` of the positions) and rigid bodies
+        (`MeshRecord.body_vertices` in the body frame), by body name; {} before schema 1.3 and for MPM scenes."""
+        group = self._file.get("meshes")
+        meshes = {}
+        for name in group or ():
+            attrs = self._object(f"meshes/{name}").attrs
+            rows = attrs.get("point_rows")
+            meshes[name] = MeshRecord(
+                triangles=self._read(f"meshes/{name}/triangles"),
+                point_rows=None if rows is None else (int(rows[0]), int(rows[1])),
+                body_vertices=self._read(f"meshes/{name}/body_vertices") if rows is None else None,
+            )
+        return meshes
+
+    def mesh_vertices(self, name: str, frame: int) -> np.ndarray:
+        """(V, 3) world vertices of a cloth's or rigid body's mesh at `frame` (triangles: ``meshes[name].triangles``)."""
+        if name not in self.meshes:
+            raise KeyError(f"{self.path}: no mesh for {name!r}; meshes: {list(self.meshes)}")
+        mesh = self.meshes[name]
+        if mesh.point_rows is not None:
+            return self.positions(frame)[mesh.point_rows[0] : mesh.point_rows[1]]
+        row = self.rigid_body_ids.tolist().index(self.body_names.index(name))
+        return mesh.world_vertices(None, self.rigid_poses(frame)[row])
+
+    @cached_property
+    def rigid_body_ids(self) -> np.ndarray:
+        """(R,) int32 body ids of the rigid bodies, the rows of `rigid_poses`; (0,) when there are none."""
+        return self._read("rigid/body_id") if "rigid/body_id" in self._file else np.zeros(0, np.int32)
+
+    def rigid_poses(self, frame: int | None = None) -> np.ndarray:
+        """Rigid body poses: centre of mass xyz (m) then unit quaternion wxyz (body frame to world), as
+        ``info["rigid_poses"]``. Frame `frame`: (R, 7) float32; ``None``: all frames (T, R, 7)."""
+        selection = () if frame is None else self._frame(frame)
+        if not len(self.rigid_body_ids):
+            return np.zeros((len(self), 0, 7) if frame is None else (0, 7), np.float32)
+        return np.concatenate([self._read("rigid/positions", selection), self._read("rigid/quaternions", selection)], axis=-1)
 
     @cached_property
     def telemetry(self) -> dict[str, np.ndarray]:

@@ -10,7 +10,9 @@ repository read unchanged::
     camera_info_train_multi.json           every training camera
     camera_info_test.json                  cameras 1 and 2
     particles/<body>/particles_frame_{frame:04d}.json   [{"id": int, "position": [x, y, z]}, ...]
-    point_cloud.ply                        frame-0 particles with colours, for Gaussian initialisation
+                                           (MPM particles, cloth vertices and rigid surface points alike)
+    meshes/<body>.obj, meshes/<body>_poses.json   cloth and rigid meshes, rigid poses (`release_meshes`)
+    point_cloud.ply                        frame-0 points with colours, for Gaussian initialisation
     physgaia_env.json                      what the release lacks (scene, seed, parameters, colliders, ...) and
                                            the manifest of files written; see `physgaia_env.data.release_extras`
     physgaia_env_arrays.npz                arrays the release has no place for (velocities, masks, meshes, ...)
@@ -24,7 +26,8 @@ is release frame t + 1. Particle ids are our canonical particle indices.
 `import_release` reads such a folder (one of ours or a real PhysGaia scene) into an episode
 file, so every reader and metric works on real PhysGaia data: cameras ``train_<k>`` /
 ``test_<k>``, particles grouped per object folder in order of first appearance (smoke tracers
-that appear later get later rows). A folder we exported comes back whole: everything the two
+that appear later get later rows), point kinds, cloth and rigid meshes and rigid poses from
+``meshes/`` where it exists. A folder we exported comes back whole: everything the two
 ``physgaia_env`` files hold is restored. For a real release folder, what it cannot hold is
 listed in the episode's ``metadata_json["release"]["absent"]`` (velocities, masks, material
 names, colliders, parameters, ...). A malformed folder raises `ReleaseFormatError` naming the
@@ -50,6 +53,7 @@ import numpy as np
 from ..render.camera import OPENCV_TO_OPENGL_AXES, Camera, intrinsics_from_fov
 from .episode import Episode
 from .release_extras import SIDECAR, WRITTEN_BY, ReleaseFormatError, Restored, absent, check_replaceable, read_json, write_extras
+from .release_meshes import export_meshes, read_meshes
 from .writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
 
 __all__ = ["ReleaseFormatError", "export_release", "import_release", "write_ply"]
@@ -145,6 +149,7 @@ def _export_into(episode: Episode, folder: Path, cameras: tuple[str, ...], max_p
         if all(number in available for number in numbers):
             _write_json(folder / file_name, _camera_json(episode, split, [available[n] for n in numbers]))
     _export_particles(episode, folder / "particles")
+    export_meshes(episode, folder)
     write_ply(folder / POINT_CLOUD, *_initial_point_cloud(episode, max_points))
     write_extras(episode, folder)
 
@@ -234,8 +239,11 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
     fps_hz = _positive(fps_hz or sidecar.get("fps_hz") or DEFAULT_RELEASE_FPS, f"{folder / SIDECAR}: fps_hz")
     poses, frame_numbers = _read_camera_files(folder)
     objects = _read_particles(folder, frame_numbers)
+    meshes = read_meshes(folder, objects.names, objects.rows, frame_numbers)
     ours = Restored(folder, sidecar, objects, frame_numbers) if sidecar.get("written_by") == WRITTEN_BY else None
     body_names = ours.body_names if ours else tuple(objects.names)
+    body_of_object = ours.body_of_object if ours else np.arange(len(objects.names), dtype=np.int32)
+    rigid_body_ids = body_of_object[list(meshes.rigid_objects)].astype(np.int32)
     header = EpisodeHeader(
         scene=scene or sidecar.get("scene") or folder.name,
         source="physgaia_release",
@@ -252,11 +260,12 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
             "folder": folder.name, "camera_files": sorted(n for n in CAMERA_FILES if (folder / n).is_file()),
             "frame_numbers": [frame_numbers[0], frame_numbers[-1]], "written_by_physgaia_env": ours is not None,
             "exported_from_source": sidecar.get("source"),
-            "absent": absent(ours, sidecar),
+            "absent": absent(ours, sidecar, meshes.present),
         }},
         description=str(sidecar.get("description") or "") if ours else "",
         bodies=ours.bodies if ours else tuple(BodyRecord(name, "body") for name in objects.names),
         particle_color=ours.array("particle_color") if ours else None,
+        meshes=meshes.meshes,
     )
     try:
         with EpisodeWriter(out_path, header) as writer:
@@ -268,7 +277,8 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
                 n = len(positions)
                 frame = FrameData(
                     index=number - 1, time_s=(number - 1) / fps_hz, cameras=cameras, images={"rgb": images}, positions=positions,
-                    body_id=body_id, material_id=np.full(n, -1, np.int32), particle_id=ids,
+                    body_id=body_id, material_id=np.full(n, -1, np.int32), particle_id=ids, point_kind=meshes.kinds[body_id],
+                    rigid_body_ids=rigid_body_ids, rigid_poses=meshes.rigid_poses[t],
                 )
                 writer.add_frame(ours.restore(frame, t, set(poses)) if ours else frame)
             return writer.close("imported")

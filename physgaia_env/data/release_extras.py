@@ -31,6 +31,7 @@ from .writer import BodyRecord, FrameData
 SIDECAR = "physgaia_env.json"
 ARRAYS = "physgaia_env_arrays.npz"
 WRITTEN_BY = "physgaia-env"
+BODY_KINDS = ("body", "cloth", "rigid", "collider")  # /bodies/<name>@kind
 
 
 class ReleaseFormatError(ValueError):
@@ -137,9 +138,11 @@ def write_arrays(path: Path, arrays) -> None:
                 np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
 
 
-def absent(ours: "Restored | None", sidecar: dict) -> list[str]:
+def absent(ours: "Restored | None", sidecar: dict, has_meshes: bool = False) -> list[str]:
     """What the imported episode lacks, named for its readers."""
     absent = []
+    if ours is None and not has_meshes:
+        absent.append("point kinds, cloth and rigid meshes and rigid poses (every point reads as a particle)")
     if not sidecar.get("parameters"):
         absent.append("physical parameters")
     has = (lambda name: ours is not None and ours.has(name))  # noqa: E731
@@ -180,7 +183,7 @@ class Restored:
         self.rows = self._rows(objects) if self.arrays else None
 
     def _record(self, name: str, attributes: dict) -> BodyRecord:
-        kind = "collider" if attributes.get("kind") == "collider" else "body"
+        kind = attributes.get("kind") if attributes.get("kind") in BODY_KINDS else "body"
         attributes = {key: value for key, value in attributes.items() if key not in ("body_id", "kind")}
         vertices, faces = self.arrays.get(f"mesh_vertices/{name}"), self.arrays.get(f"mesh_faces/{name}")
         return BodyRecord(name, kind, attributes, vertices, faces if vertices is not None else None)
@@ -220,9 +223,8 @@ class Restored:
         velocities = self.arrays["velocities"][t][rows] if "velocities" in self.arrays else None
         telemetry = {name[len("telemetry/") :]: values[t - 1] for name, values in self.arrays.items() if name.startswith("telemetry/")}
         action = self.arrays["actions"][t - 1] if "actions" in self.arrays and t > 0 else None
-        return FrameData(
-            index=frame.index, time_s=frame.time_s, cameras=frame.cameras, images=images, positions=frame.positions,
-            body_id=self.body_of_object[frame.body_id], material_id=material_id, particle_id=frame.particle_id,
+        return dataclasses.replace(
+            frame, images=images, body_id=self.body_of_object[frame.body_id], material_id=material_id,
             velocities=velocities, telemetry=(telemetry or None) if t > 0 else None, action=action,
         )
 

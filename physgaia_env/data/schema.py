@@ -14,7 +14,12 @@ name). A path ending in ``@name`` is an attribute of the object before the ``@``
 Versioning: ``MAJOR.MINOR``. A reader accepts any file of its major version; a minor bump only
 adds fields. 1.1 added ``/@metadata_sha256``, the checksum of every attribute: 1.0 files are
 still read, and reported as having unverified metadata. 1.2 added the optional per-camera point
-tracks under ``/tracks``.
+tracks under ``/tracks``. 1.3 added the point kind of every row (``/particles/kind``: MPM
+particle, cloth vertex or rigid surface point, `physgaia_env.snapshot.POINT_KIND_NAMES`), the
+triangle meshes of cloths and rigid bodies (``/meshes``) and the rigid bodies' poses per frame
+(``/rigid``). A field's `Field.since` is the version that added it: a required field is only
+required of files of that version or newer, so a 1.2 file reads with every row a particle, no
+meshes and no rigid bodies.
 """
 
 from __future__ import annotations
@@ -22,8 +27,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from ..snapshot import POINT_KIND_NAMES
+
 FORMAT_NAME = "physgaia-env-episode"
-SCHEMA_VERSION = "1.2"
+SCHEMA_VERSION = "1.3"
 #: First minor version whose files carry ``/@metadata_sha256``; older 1.x files read as unverified.
 METADATA_CHECKSUM_SINCE = (1, 1)
 CAMERA_CONVENTION = "opencv_world_to_camera"
@@ -42,6 +49,7 @@ DIMENSIONS = {
     "V": "mesh vertices",
     "F": "mesh triangles",
     "Q": "tracked points (query set) of one camera",
+    "R": "rigid bodies",
 }
 
 
@@ -55,18 +63,22 @@ class Field:
     unit: str  # "1" for dimensionless numbers and counts, "" where a unit makes no sense
     required: bool
     description: str
+    since: tuple[int, int] = (1, 0)  # schema version that added the field; `required` applies from there on
 
     @property
     def is_attribute(self) -> bool:
         return "@" in self.path
 
 
-def _attr(path, dtype, unit, required, description):
-    return Field(path, dtype, None, unit, required, description)
+def _attr(path, dtype, unit, required, description, since=(1, 0)):
+    return Field(path, dtype, None, unit, required, description, since)
 
 
-def _data(path, dtype, shape, unit, required, description):
-    return Field(path, dtype, tuple(shape), unit, required, description)
+def _data(path, dtype, shape, unit, required, description, since=(1, 0)):
+    return Field(path, dtype, tuple(shape), unit, required, description, since)
+
+
+_KINDS = ", ".join(f"{code} {name}" for code, name in enumerate(POINT_KIND_NAMES))
 
 
 FIELDS: tuple[Field, ...] = (
@@ -131,6 +143,26 @@ FIELDS: tuple[Field, ...] = (
     _data("/particles/id", "int64", ("N",), "1", True,
           "particle identity: the canonical particle index for simulations, the release's id at first appearance for imports"),
     _data("/particles/color", "float32", ("N", 3), "1", False, "albedo in [0, 1] the renderer used for each particle (initial point cloud colours)"),
+    _data("/particles/kind", "uint8", ("N",), "1", True,
+          f"what each row is: {_KINDS} (a fixed sample of a rigid body's surface moved by its pose); "
+          "absent in files before 1.3, whose rows are all particles", since=(1, 3)),
+    # ---------------------------------------------------------------- meshes of cloths and rigid bodies (1.3)
+    _attr("/meshes/{body}@body_id", "int64", "1", True, "index of the mesh's body in body_names", since=(1, 3)),
+    _attr("/meshes/{body}@point_rows", "int64", "1", False,
+          "cloth meshes: [start, stop), the rows of /particles holding the mesh's vertices in vertex order "
+          "(their kind is cloth_vertex)", since=(1, 3)),
+    _data("/meshes/{body}/triangles", "int32", ("F", 3), "1", True,
+          "triangles as vertex indices (cloth: into its point_rows, 0 = row start; rigid: into body_vertices), "
+          "the same every frame", since=(1, 3)),
+    _data("/meshes/{body}/body_vertices", "float32", ("V", 3), "m", False,
+          "rigid meshes: vertices in the body frame (world axes at rest, origin at the rest centre of mass); "
+          "at frame t a vertex is at R(q) v + p with the body's /rigid pose", since=(1, 3)),
+    # ---------------------------------------------------------------- rigid bodies (1.3; present when R > 0)
+    _data("/rigid/body_id", "int32", ("R",), "1", False, "body of each rigid body row (index into body_names)", since=(1, 3)),
+    _data("/rigid/positions", "float32", ("T", "R", 3), "m", False,
+          "world position p of each rigid body's centre of mass per frame", since=(1, 3)),
+    _data("/rigid/quaternions", "float32", ("T", "R", 4), "1", False,
+          "unit quaternion q = (w, x, y, z) per frame rotating the body frame to the world", since=(1, 3)),
     # ---------------------------------------------------------------- point tracks (envs made with point_tracks=)
     _data("/tracks/{camera}/ids", "int64", ("Q",), "1", False,
           "particle rows tracked in this camera (its query set, fixed for the episode; index into /particles)"),
@@ -141,7 +173,8 @@ FIELDS: tuple[Field, ...] = (
           "in front of the camera, inside the image and within two splat radii of the rendered depth at its pixel"),
     # ---------------------------------------------------------------- bodies, colliders, meshes
     _attr("/bodies/{body}@body_id", "int64", "1", True, "index of this entry in body_names"),
-    _attr("/bodies/{body}@kind", "str", "", True, "body (deformable, made of particles) or collider (static)"),
+    _attr("/bodies/{body}@kind", "str", "", True,
+          "body (deformable, made of particles), cloth (a triangle mesh, 1.3), rigid (a rigid body, 1.3) or collider (static)"),
     _attr("/bodies/{body}@shape", "str", "", False, "geometry type of the body's shape (Transformed, HalfSpace, ...)"),
     _attr("/bodies/{body}@color", "float64", "1", False, "base colour (3,) in [0, 1]"),
     _attr("/bodies/{body}@material", "str", "", False, "material name of a body"),
@@ -209,6 +242,11 @@ def field_for(path: str) -> Field | None:
     return None
 
 
+def is_required(entry: Field, version: tuple[int, int] | None) -> bool:
+    """Whether a file of schema `version` must hold `entry` (required fields added later are not required of older files)."""
+    return entry.required and (version is None or version >= entry.since)
+
+
 def version_tuple(version: str) -> tuple[int, int] | None:
     """``"1.1"`` -> (1, 1); None for text that is not MAJOR.MINOR."""
     match = re.fullmatch(r"(\d+)\.(\d+)", str(version))
@@ -228,7 +266,8 @@ def markdown_table() -> str:
     lines = ["| path | dtype | shape | unit | required | meaning |", "|---|---|---|---|---|---|"]
     for f in FIELDS:
         shape = "attribute" if f.shape is None else "(" + ", ".join(str(s) for s in f.shape) + ")"
-        cells = (f"`{f.path}`", f.dtype, shape, f.unit or "-", "yes" if f.required else "no", f.description)
+        required = ("yes" if f.since == (1, 0) else f"from {f.since[0]}.{f.since[1]}") if f.required else "no"
+        cells = (f"`{f.path}`", f.dtype, shape, f.unit or "-", required, f.description)
         lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     return "\n".join(lines)
 

@@ -1,10 +1,11 @@
 """Cheap structural checks of an open episode file: required fields present, shapes as declared.
 
 Both `Episode` (on every open, unless told not to verify) and `validate` use these: they read
-attributes and dataset shapes only, never data, so they cost the same for a 10 MB and a 10 GB
+attributes and dataset shapes only, never bulk data (only the few rigid body ids), so they cost the same for a 10 MB and a 10 GB
 file. They catch what a reader would otherwise trip over deep inside h5py or numpy: a missing
 dataset, a positions dataset shorter than ``n_frames`` (which would yield empty windows), a
-camera whose intrinsics have another length than its poses.
+camera whose intrinsics have another length than its poses, rigid poses without their body ids,
+a mesh that is neither a cloth's nor a rigid body's, cloth rows outside the particle rows.
 """
 
 from __future__ import annotations
@@ -40,17 +41,53 @@ def _exists(handle: h5py.File, path: str) -> bool:
     return attribute in handle[head].attrs if attribute else True
 
 
+RIGID_DATASETS = ("rigid/body_id", "rigid/positions", "rigid/quaternions")
+
+
 def missing_required(handle: h5py.File) -> list[str]:
-    """One message per required attribute or dataset that is absent (and for a file without cameras)."""
+    """One message per required attribute or dataset that is absent (and for a file without cameras).
+
+    Fields a later schema version added are required only of files of that version on."""
     problems = []
     if not (isinstance(handle.get("cameras"), h5py.Group) and len(handle["cameras"])):
         problems.append("no cameras: /cameras must hold at least one camera")
+    version = schema.version_tuple(str(handle.attrs.get("schema_version", "")))
     for entry in schema.FIELDS:
-        if not entry.required:
+        if not schema.is_required(entry, version):
             continue
         for path in expand(handle, entry.path):
             if not _exists(handle, path):
                 problems.append(f"missing required {'attribute' if entry.is_attribute else 'dataset'} {path}")
+    present = [name for name in RIGID_DATASETS if name in handle]
+    if present and len(present) < len(RIGID_DATASETS):
+        problems.append(f"rigid bodies need all of {['/' + n for n in RIGID_DATASETS]}, the file holds only {['/' + n for n in present]}")
+    return problems + mesh_problems(handle)
+
+
+def mesh_problems(handle: h5py.File) -> list[str]:
+    """Each /meshes entry is a cloth's (point_rows inside the particle rows) or a rigid body's (body_vertices, a /rigid row)."""
+    meshes = handle.get("meshes")
+    if not isinstance(meshes, h5py.Group):
+        return []
+    problems = []
+    n_rows = int(handle.attrs.get("n_particles", -1))
+    body_names = list(handle.attrs.get("body_names", ()))
+    rigid = handle.get("rigid/body_id")
+    for name, mesh in meshes.items():
+        where = f"/meshes/{name}"
+        if name not in body_names:
+            problems.append(f"{where}: {name!r} is not in body_names")
+        elif "body_id" in mesh.attrs and int(mesh.attrs["body_id"]) != body_names.index(name):
+            problems.append(f"{where}@body_id is {int(mesh.attrs['body_id'])}, but {name!r} is body {body_names.index(name)}")
+        cloth, solid = "point_rows" in mesh.attrs, "body_vertices" in mesh
+        if cloth == solid:
+            problems.append(f"{where}: a mesh needs exactly one of @point_rows (cloth) or body_vertices (rigid body)")
+        elif cloth:
+            rows = mesh.attrs["point_rows"]
+            if getattr(rows, "shape", None) != (2,) or not 0 <= int(rows[0]) < int(rows[1]) <= n_rows:
+                problems.append(f"{where}@point_rows must be [start, stop) with 0 <= start < stop <= n_particles ({n_rows}), got {rows!r}")
+        elif rigid is None or "body_id" not in mesh.attrs or int(mesh.attrs["body_id"]) not in rigid[()].tolist():
+            problems.append(f"{where}: a rigid mesh, but its body has no pose under /rigid")
     return problems
 
 
@@ -71,6 +108,8 @@ def shape_problem(handle: h5py.File, path: str, dataset: h5py.Dataset, entry: sc
         if ids is None:
             return f"dataset {path}: tracks of a camera without /ids"
         sizes["Q"] = len(ids)
+    if path.startswith("/rigid/") and "rigid/body_id" in handle:
+        sizes["R"] = len(handle["rigid/body_id"])
     expected = list(entry.shape)
     actual = dataset.shape
     if expected[-1:] == ["..."]:

@@ -4,7 +4,8 @@ The checks, in order: the file is HDF5, opens (not truncated), is a complete Phy
 episode of a readable schema version; every attribute and dataset is in `schema.FIELDS` and
 every required one is present with the right dtype and shape; the values make sense (no NaN
 where the schema has none, ids in range, counts non-decreasing, rotations orthonormal, masks
-index body_names); the root ``metadata_sha256`` matches every attribute (schema 1.1 on; a 1.0
+index body_names, point kinds known, rigid quaternions of unit norm, mesh triangles indexing
+their vertices, a cloth's rows being that cloth's vertices); the root ``metadata_sha256`` matches every attribute (schema 1.1 on; a 1.0
 file gets a note that its metadata is unverified); and every dataset's ``sha256`` attribute
 matches its bytes. All problems
 are collected, so one run lists everything that is wrong with a file.
@@ -21,8 +22,10 @@ import h5py
 import numpy as np
 
 from . import schema, structure
+from ..snapshot import POINT_CLOTH_VERTEX, POINT_KIND_NAMES
 from .checksums import StreamHash
 from .episode import EpisodeFormatError, metadata_status, open_episode_file
+from .writer import QUATERNION_TOLERANCE
 
 PARTICLE_FRAME_DATASETS = ("/particles/positions", "/particles/velocities")
 ORTHONORMAL_TOLERANCE = 1e-5
@@ -126,6 +129,7 @@ class _Checker:
         self.counts = self.f["particles/count"][:]
         self.check_counts()
         self.f.visititems(self.check_dataset)
+        self.check_cloth_rows()
 
     # ------------------------------------------------------------------ structure
     def check_structure(self) -> None:
@@ -160,6 +164,25 @@ class _Checker:
         problem = structure.shape_problem(self.f, path, dataset, entry)
         if problem:
             self.problem(problem)
+
+    def check_cloth_rows(self) -> None:
+        """Every cloth mesh's rows are cloth vertices of that cloth (the structure check has placed them inside the rows)."""
+        kinds = self.f["particles/kind"][:] if "particles/kind" in self.f else np.zeros(self.n_particles, np.uint8)
+        body_id = self.f["particles/body_id"][:]
+        for name, mesh in (self.f.get("meshes") or {}).items():
+            if "point_rows" not in mesh.attrs:
+                continue
+            start, stop = (int(v) for v in mesh.attrs["point_rows"])
+            if (kinds[start:stop] != POINT_CLOTH_VERTEX).any() or (body_id[start:stop] != int(mesh.attrs.get("body_id", -1))).any():
+                self.problem(f"/meshes/{name}@point_rows: rows {start}..{stop - 1} must all be cloth vertices (kind "
+                             f"{POINT_CLOTH_VERTEX}) of body {int(mesh.attrs.get('body_id', -1))}")
+
+    def _mesh_vertex_count(self, path: str) -> int:
+        group = self.f[path.rsplit("/", 1)[0]]
+        if "point_rows" in group.attrs:
+            start, stop = (int(v) for v in group.attrs["point_rows"])
+            return stop - start
+        return group["body_vertices"].shape[0] if "body_vertices" in group else 0
 
     def check_metadata(self) -> None:
         """The metadata checksum over every attribute (schema 1.1 on); 1.0 files get a note instead."""
@@ -245,6 +268,18 @@ class _Checker:
             vertices = self.f[path.rsplit("/", 1)[0] + "/mesh_vertices"].shape[0]
             if values.min() < 0 or values.max() >= vertices:
                 bad(f"face indices must be in [0, {vertices})")
+        elif path == "/particles/kind" and values.size and values.max() >= len(POINT_KIND_NAMES):
+            bad(f"point kinds must be in [0, {len(POINT_KIND_NAMES)}) ({', '.join(POINT_KIND_NAMES)})")
+        elif path == "/rigid/body_id" and values.size and (values.min() < 0 or values.max() >= self.n_bodies or len(np.unique(values)) != len(values)):
+            bad(f"rigid body ids must be distinct and in [0, {self.n_bodies})")
+        elif path == "/rigid/quaternions" and values.size:
+            error = np.abs(np.linalg.norm(values.astype(np.float64), axis=-1) - 1.0).max()
+            if error > QUATERNION_TOLERANCE:
+                bad(f"quaternions must have unit norm (| |q| - 1 | <= {QUATERNION_TOLERANCE}), largest deviation {error:.3g}")
+        elif path.startswith("/meshes/") and path.endswith("/triangles") and values.size:
+            vertices = self._mesh_vertex_count(path)
+            if values.min() < 0 or values.max() >= vertices:
+                bad(f"triangle indices must be in [0, {vertices}) (the mesh's vertices), got [{values.min()}, {values.max()}]")
         elif path == "/frames/time_s" and np.any(np.diff(values) < 0):
             bad("time must not decrease")
 

@@ -12,6 +12,10 @@ Frame-wise datasets grow along their first axis with one chunk per frame (images
 compressed, particle arrays shuffled and compressed), and every dataset's SHA-256 is computed
 from the bytes as they are appended. Particle rows may be added over time (emitted tracers):
 the particle datasets then also grow along their second axis, earlier frames read as NaN there.
+
+Cloths and rigid bodies (schema 1.3): their points are rows of the particle datasets like MPM
+particles, told apart by `FrameData.point_kind`; their triangle meshes (`MeshRecord`, fixed for
+the episode) go under ``/meshes`` and the rigid bodies' poses per frame under ``/rigid``.
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ from typing import Any, Mapping, Sequence
 import h5py
 import numpy as np
 
+from ..geometry.rotation import rotation_from_quaternion
 from ..render.camera import Camera
+from ..snapshot import POINT_CLOTH_VERTEX, POINT_KIND_NAMES
 from . import schema
 from .checksums import StreamHash, metadata_digest
 from .locking import EpisodeLock
@@ -37,6 +43,7 @@ STATIC_CHUNK_ROWS = 16_384  # rows per chunk of meshes and per-particle arrays
 SMALL_CHUNK_ROWS = 64  # frames per chunk of cameras, times, counts, telemetry and actions
 #: Per-frame point-track datasets of a camera: row shape per tracked point and dtype.
 TRACK_DATASETS = {"uv_px": ((2,), np.float32), "depth_m": ((), np.float32), "visible": ((), np.bool_)}
+QUATERNION_TOLERANCE = 1e-4  # largest accepted | |q| - 1 | of a rigid pose (float32 rounding is about 1e-7)
 
 
 def partial_path(path: Path) -> Path:
@@ -49,10 +56,52 @@ class BodyRecord:
     """A body or collider: attributes of ``/bodies/<name>`` and an optional surface mesh."""
 
     name: str
-    kind: str  # "body" or "collider"
+    kind: str  # "body" (MPM), "cloth", "rigid" or "collider"
     attributes: Mapping[str, Any] = field(default_factory=dict)
     mesh_vertices: np.ndarray | None = None
     mesh_faces: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MeshRecord:
+    """A body's triangle mesh, fixed for the episode (``/meshes/<body>``).
+
+    A cloth's vertices are the particle rows ``point_rows = (start, stop)`` (their positions per
+    frame); a rigid body's are `body_vertices` in its body frame, placed each frame by its pose.
+    Exactly one of the two is given; `triangles` index the vertices from 0.
+    """
+
+    triangles: np.ndarray  # (F, 3) int
+    point_rows: tuple[int, int] | None = None
+    body_vertices: np.ndarray | None = None  # (V, 3) m
+
+    @property
+    def n_vertices(self) -> int:
+        return self.point_rows[1] - self.point_rows[0] if self.point_rows is not None else len(self.body_vertices)
+
+    def world_vertices(self, positions: np.ndarray, pose: np.ndarray | None) -> np.ndarray:
+        """(V, 3) vertices in the world at a frame: the cloth's rows of `positions`, or the rigid mesh moved by `pose` (7,)."""
+        if self.point_rows is not None:
+            return positions[self.point_rows[0] : self.point_rows[1]]
+        rotation = rotation_from_quaternion(pose[3:])
+        return (self.body_vertices.astype(np.float64) @ rotation.T + pose[:3]).astype(np.float32)
+
+    def problem(self, name: str) -> str | None:
+        """Why this mesh is malformed (with what to pass instead), or None."""
+        if (self.point_rows is None) == (self.body_vertices is None):
+            return f"mesh {name!r}: give exactly one of point_rows (a cloth) or body_vertices (a rigid body)"
+        if self.point_rows is not None:
+            start, stop = (int(v) for v in self.point_rows)
+            if not 0 <= start < stop:
+                return f"mesh {name!r}: point_rows must be (start, stop) with 0 <= start < stop, got {tuple(self.point_rows)}"
+        elif np.shape(self.body_vertices)[1:] != (3,) or not len(self.body_vertices) or not np.isfinite(self.body_vertices).all():
+            return f"mesh {name!r}: body_vertices must be finite with shape (V >= 1, 3), got {np.shape(self.body_vertices)}"
+        triangles = np.asarray(self.triangles)
+        if triangles.ndim != 2 or triangles.shape[1:] != (3,) or not len(triangles) or triangles.dtype.kind not in "iu":
+            return f"mesh {name!r}: triangles must be integer vertex indices of shape (F >= 1, 3), got {triangles.dtype} {triangles.shape}"
+        if triangles.min() < 0 or triangles.max() >= self.n_vertices:
+            return f"mesh {name!r}: triangles must index its {self.n_vertices} vertices, got indices in [{triangles.min()}, {triangles.max()}]"
+        return None
 
 
 @dataclass(frozen=True)
@@ -74,6 +123,7 @@ class EpisodeHeader:
     description: str = ""
     bodies: Sequence[BodyRecord] = ()
     particle_color: np.ndarray | None = None  # (N, 3) float32 in [0, 1]
+    meshes: Mapping[str, MeshRecord] = field(default_factory=dict)  # {body name: mesh} of cloths and rigid bodies
 
 
 @dataclass(frozen=True)
@@ -92,6 +142,9 @@ class FrameData:
     telemetry: Mapping[str, Any] | None = None  # ignored at the first frame
     action: np.ndarray | None = None  # ignored at the first frame
     tracks: Mapping[str, Mapping[str, np.ndarray]] | None = None  # {camera: ids, uv_px, depth_m, visible} (info["tracks"])
+    point_kind: np.ndarray | None = None  # (n,) uint8 physgaia_env.snapshot.POINT_*, default: all particles
+    rigid_body_ids: np.ndarray | None = None  # (R,) body ids, the same every frame (info["rigid_body_ids"])
+    rigid_poses: np.ndarray | None = None  # (R, 7): centre of mass xyz (m), quaternion wxyz (info["rigid_poses"])
 
 
 def _json(value: Any) -> str:
@@ -125,7 +178,9 @@ class EpisodeWriter:
         self._hashes: dict[str, StreamHash] = {}
         self._frames = 0
         self._rows = 0
-        self._row_labels = {"body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64)}
+        self._row_labels = {
+            "body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64), "kind": np.zeros(0, np.uint8),
+        }
         self._layout: dict | None = None  # fixed by the first frame: cameras, image kinds, optional datasets
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = EpisodeLock(self.path)
@@ -179,6 +234,19 @@ class EpisodeWriter:
             if record.mesh_vertices is not None:
                 self._static(f"bodies/{record.name}/mesh_vertices", np.asarray(record.mesh_vertices, np.float32), compress=True)
                 self._static(f"bodies/{record.name}/mesh_faces", np.asarray(record.mesh_faces, np.int32), compress=True)
+        for name, mesh in h.meshes.items():
+            problem = mesh.problem(name)
+            if problem is None and name not in h.body_names:
+                problem = f"mesh {name!r} belongs to no body; body_names: {list(h.body_names)}"
+            if problem:
+                raise ValueError(f"header.meshes: {problem}")
+            group = f.create_group(f"meshes/{name}")
+            group.attrs["body_id"] = list(h.body_names).index(name)
+            self._static(f"meshes/{name}/triangles", np.asarray(mesh.triangles, np.int32), compress=True)
+            if mesh.point_rows is not None:
+                group.attrs["point_rows"] = np.asarray(mesh.point_rows, np.int64)
+            else:
+                self._static(f"meshes/{name}/body_vertices", np.asarray(mesh.body_vertices, np.float32), compress=True)
         f.create_group("telemetry").attrs["first_frame"] = 1
 
     def _static(self, path: str, array: np.ndarray, *, compress: bool = False) -> None:
@@ -231,6 +299,7 @@ class EpisodeWriter:
             "kinds": kinds,
             "velocities": frame.velocities is not None,
             "tracks": {name: np.asarray(t["ids"], np.int64) for name, t in (frame.tracks or {}).items()},
+            "rigid": _rigid_ids(frame),
             "telemetry": None,
             "action": None,
         }
@@ -261,6 +330,32 @@ class EpisodeWriter:
             self._static(f"tracks/{name}/ids", ids)
             for key, (row_shape, dtype) in TRACK_DATASETS.items():
                 self._growing(f"tracks/{name}/{key}", (len(ids), *row_shape), dtype, chunk_rows=1, compress=True)
+        rigid = self._layout["rigid"]
+        if rigid.max(initial=-1) >= len(self.header.body_names):
+            raise ValueError(f"rigid_body_ids {rigid.tolist()} must index body_names ({len(self.header.body_names)} entries)")
+        if len(rigid):
+            self._static("rigid/body_id", rigid)
+            self._growing("rigid/positions", (len(rigid), 3), np.float32)
+            self._growing("rigid/quaternions", (len(rigid), 4), np.float32)
+        self._check_meshes(frame, n)
+
+    def _check_meshes(self, frame: FrameData, n: int) -> None:
+        """The header's meshes against the first frame: cloth rows exist and are that cloth's vertices, rigid meshes have poses."""
+        kinds = np.zeros(n, np.uint8) if frame.point_kind is None else np.asarray(frame.point_kind)
+        body_id = np.asarray(frame.body_id)
+        for name, mesh in self.header.meshes.items():
+            index = list(self.header.body_names).index(name)
+            if mesh.point_rows is None:
+                if index not in self._layout["rigid"].tolist():
+                    raise ValueError(f"mesh {name!r} is a rigid mesh (body_vertices), but body {index} is not in frame.rigid_body_ids")
+                continue
+            start, stop = (int(v) for v in mesh.point_rows)
+            if stop > n:
+                raise ValueError(f"mesh {name!r}: point_rows {(start, stop)} exceed the {n} rows of the first frame")
+            if (kinds[start:stop] != POINT_CLOTH_VERTEX).any() or (body_id[start:stop] != index).any():
+                raise ValueError(
+                    f"mesh {name!r}: rows {start}..{stop - 1} must be cloth vertices (point_kind {POINT_CLOTH_VERTEX}) of body {index}"
+                )
 
     def _check_frame(self, frame: FrameData, n: int) -> None:
         layout = self._layout
@@ -276,6 +371,8 @@ class EpisodeWriter:
             not np.array_equal(tracks[name]["ids"], ids) for name, ids in layout["tracks"].items()
         ):
             raise ValueError(f"frame {frame.index}: point tracks must cover the first frame's cameras and query sets in every frame")
+        if not np.array_equal(_rigid_ids(frame), layout["rigid"]):
+            raise ValueError(f"frame {frame.index}: rigid_body_ids {_rigid_ids(frame).tolist()} differ from the first frame's {layout['rigid'].tolist()}")
         if n < self._rows:
             raise ValueError(
                 f"frame {frame.index}: {n} particle rows but {self._rows} existed before; rows never disappear "
@@ -295,7 +392,10 @@ class EpisodeWriter:
             "body_id": np.asarray(frame.body_id, np.int32),
             "material_id": np.asarray(frame.material_id, np.int32),
             "id": np.arange(n, dtype=np.int64) if frame.particle_id is None else np.asarray(frame.particle_id, np.int64),
+            "kind": np.zeros(n, np.uint8) if frame.point_kind is None else np.asarray(frame.point_kind, np.uint8),
         }
+        if frame.point_kind is not None and np.asarray(frame.point_kind).max(initial=0) >= len(POINT_KIND_NAMES):
+            raise ValueError(f"frame {frame.index}: point_kind values must be in [0, {len(POINT_KIND_NAMES)}) ({', '.join(POINT_KIND_NAMES)})")
         for key, values in labels.items():
             if values.shape != (n,):
                 raise ValueError(f"frame {frame.index}: {key} must have shape ({n},), got {values.shape}")
@@ -365,6 +465,12 @@ class EpisodeWriter:
                     if rows.shape != (len(ids), *row_shape):
                         raise ValueError(f"frame {frame.index}: tracks[{name!r}][{key!r}] must have shape {(len(ids), *row_shape)}, got {rows.shape}")
                     self._append(f"tracks/{name}/{key}", rows[None])
+            r = len(self._layout["rigid"])
+            if r or frame.rigid_poses is not None:
+                poses = _rigid_poses(frame, r)
+                if r:
+                    self._append("rigid/positions", poses[None, :, :3])
+                    self._append("rigid/quaternions", poses[None, :, 3:])
             self._append_stepwise(frame)
         except BaseException:
             self.abort()
@@ -438,6 +544,28 @@ class EpisodeWriter:
             self.abort()
         elif not self.closed:
             self.close()
+
+
+def _rigid_ids(frame: FrameData) -> np.ndarray:
+    """The frame's rigid body ids, (0,) when it has none."""
+    ids = np.zeros(0, np.int32) if frame.rigid_body_ids is None else np.asarray(frame.rigid_body_ids)
+    if ids.ndim != 1 or ids.dtype.kind not in "iu" or len(np.unique(ids)) != len(ids) or (ids < 0).any():
+        raise ValueError(f"frame {frame.index}: rigid_body_ids must be distinct non-negative body ids, shape (R,), got {ids!r}")
+    return ids.astype(np.int32)
+
+
+def _rigid_poses(frame: FrameData, r: int) -> np.ndarray:
+    """The frame's (R, 7) rigid poses, checked: finite, unit quaternions."""
+    if frame.rigid_poses is None or np.shape(frame.rigid_poses) != (r, 7):
+        raise ValueError(f"frame {frame.index}: rigid_poses must have shape ({r}, 7) (xyz, quaternion wxyz), got {np.shape(frame.rigid_poses)}")
+    poses = np.asarray(frame.rigid_poses, np.float32)
+    norm = np.linalg.norm(poses[:, 3:].astype(np.float64), axis=1)
+    if not np.isfinite(poses).all() or (np.abs(norm - 1.0) > QUATERNION_TOLERANCE).any():
+        raise ValueError(
+            f"frame {frame.index}: rigid_poses must be finite with unit quaternions (|q| = 1 within {QUATERNION_TOLERANCE}), "
+            f"got |q| = {np.round(norm, 6).tolist()}; normalise the quaternions"
+        )
+    return poses
 
 
 def _software_version() -> str:
