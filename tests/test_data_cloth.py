@@ -272,6 +272,15 @@ def test_unknown_major_versions_are_refused_with_the_fix(copy, version, message)
     assert any(message in problem for problem in validate(path).problems)
 
 
+def test_a_newer_minor_version_reads_and_validation_says_to_upgrade(copy):
+    path = copy()
+    _edit(path, lambda f: (f.attrs.__setitem__("schema_version", "1.9"), f.create_group("future").attrs.__setitem__("x", 1)))
+    np.testing.assert_array_equal(Episode(path).point_kind, KINDS)  # additive: everything this library knows reads
+    report = validate(path)
+    assert any("unexpected attribute /future@x" in problem for problem in report.problems)
+    assert "newer than this library's 1.3" in report.summary() and "pip install -U physgaia-env" in report.summary()
+
+
 # ------------------------------------------------------------------------------ the recorder's wiring
 def test_recorder_passes_the_new_info_keys(original):
     """`RecordEpisode` turns the env's info into the writer's fields (the contract with env.py)."""
@@ -376,3 +385,24 @@ def test_malformed_meshes_are_named(release, tmp_path, case, damage, message):
     with pytest.raises(ReleaseFormatError, match=message):
         import_release(folder, tmp_path / "damaged.h5")
     assert not (tmp_path / "damaged.h5").exists()
+
+
+# ------------------------------------------------------------------------------ torch datasets
+def test_trajectory_windows_carry_point_kinds_and_rigid_poses(original, tmp_path):
+    from torch.utils.data import DataLoader
+
+    from physgaia_env.data.torch_datasets import TrajectoryWindowDataset
+
+    dataset = TrajectoryWindowDataset([original], input_frames=1, output_frames=1, particles=12, seed=1)
+    sample = dataset[0]
+    rows = sample["particle_index"].numpy()
+    np.testing.assert_array_equal(sample["point_kind"].numpy(), KINDS[rows])
+    start = int(sample["start"])
+    np.testing.assert_array_equal(sample["rigid_poses"].numpy(), np.stack([_pose(t)[None] for t in (start, start + 1)]))
+    np.testing.assert_array_equal(sample["rigid_body_id"].numpy(), [BOX])
+    assert sample["positions"].shape == (1, 12, 3)
+    # an MPM-only (schema 1.2 style) episode: every row a particle, no rigid bodies, and batches still stack
+    old = shutil.copy(original, tmp_path / "old.h5")
+    _edit(old, _as_schema_1_2)
+    batch = next(iter(DataLoader(TrajectoryWindowDataset([old], input_frames=1, output_frames=1), batch_size=2)))
+    assert (batch["point_kind"] == POINT_PARTICLE).all() and batch["rigid_poses"].shape == (1, 2, 0, 7)

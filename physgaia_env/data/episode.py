@@ -16,6 +16,11 @@ every dataset's shape agrees with ``n_frames`` and ``n_particles``. ``"data"`` a
 dataset's SHA-256 the first time it is read (which reads that dataset in full once: cheap for
 particles, costly for the images of long episodes). ``"none"`` checks only that the file is a
 complete episode, for salvaging damaged files.
+
+Schema 1.3 files also say what each point row is (`Episode.point_kind`), hold the cloth and
+rigid meshes (`Episode.meshes`) and the rigid poses (`Episode.rigid_poses`); older 1.x files
+read as all particles, no meshes and no rigid bodies. A file of another major version is
+refused, saying whether to upgrade (a newer file) or regenerate it.
 """
 
 from __future__ import annotations
@@ -537,9 +542,15 @@ class Episode:
     def rigid_poses(self, frame: int | None = None) -> np.ndarray:
         """Rigid body poses: centre of mass xyz (m) then unit quaternion wxyz (body frame to world), as
         ``info["rigid_poses"]``. Frame `frame`: (R, 7) float32; ``None``: all frames (T, R, 7)."""
-        selection = () if frame is None else self._frame(frame)
+        if frame is None:
+            return self.rigid_poses_block(0, len(self))
+        return self.rigid_poses_block(self._frame(frame), self._frame(frame) + 1)[0]
+
+    def rigid_poses_block(self, start: int, stop: int) -> np.ndarray:
+        """Rigid poses of frames [start, stop): (stop - start, R, 7) float32 (see `rigid_poses`)."""
         if not len(self.rigid_body_ids):
-            return np.zeros((len(self), 0, 7) if frame is None else (0, 7), np.float32)
+            return np.zeros((len(range(len(self))[start:stop]), 0, 7), np.float32)
+        selection = slice(start, stop)
         return np.concatenate([self._read("rigid/positions", selection), self._read("rigid/quaternions", selection)], axis=-1)
 
     @cached_property

@@ -184,6 +184,10 @@ class TrajectoryWindowDataset(Dataset):
       (`feature_names`; dimensionless values as they are, dimensional ones as log10(1 + value))
     - ``particle_index`` (P,) int64 episode rows, ``time_s`` (I + O,), ``dt_s`` (), ``episode``
       and ``start`` (int64): where the window comes from
+    - ``point_kind`` (P,) int64: what each row is (`physgaia_env.snapshot.POINT_*`: MPM particle,
+      cloth vertex, rigid surface point; all particles in files before schema 1.3)
+    - ``rigid_poses`` (I + O, R, 7): each rigid body's centre of mass xyz (m) and unit quaternion
+      wxyz at the window frames, ``rigid_body_id`` (R,) int64 (R = 0 without rigid bodies)
 
     Velocities are in m/s and accelerations in m/s^2, or normalised ``(value - mean) / std``
     with `normalization`. `stride` is the step between window starts. With `particles`, rows
@@ -308,6 +312,9 @@ class TrajectoryWindowDataset(Dataset):
             "material_features": torch.from_numpy(table[material]),
             "body_id": torch.from_numpy(episode.body_id[rows].astype(np.int64)),
             "particle_index": torch.from_numpy(rows.astype(np.int64)),
+            "point_kind": torch.from_numpy(episode.point_kind[rows].astype(np.int64)),
+            "rigid_poses": f32(episode.rigid_poses_block(start, start + self.window)),
+            "rigid_body_id": torch.from_numpy(episode.rigid_body_ids.astype(np.int64)),
             "time_s": f32(episode.time_s[start : start + self.window]),
             "dt_s": torch.tensor(dt, dtype=torch.float32),
             "episode": torch.tensor(index),

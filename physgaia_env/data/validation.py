@@ -58,7 +58,9 @@ class ValidationReport:
                 f"OK {self.path}: {self.n_frames} frames, {self.n_particles} particles, cameras {list(self.cameras)}, "
                 f"{self.datasets_checked} checksums verified"
             ) + "".join(f"\n  note: {note}" for note in self.notes)
-        return f"INVALID {self.path}:\n" + "\n".join(f"  - {problem}" for problem in self.problems)
+        return f"INVALID {self.path}:\n" + "\n".join(f"  - {problem}" for problem in self.problems) + "".join(
+            f"\n  note: {note}" for note in self.notes
+        )
 
     def raise_if_invalid(self) -> None:
         if not self.ok:
@@ -120,6 +122,12 @@ class _Checker:
         self.counts: np.ndarray | None = None
 
     def run(self) -> None:
+        version, ours = schema.version_tuple(str(self.f.attrs.get("schema_version", ""))), schema.version_tuple(schema.SCHEMA_VERSION)
+        if version is not None and version > ours:
+            self.report.notes.append(
+                f"schema {version[0]}.{version[1]} file, newer than this library's {schema.SCHEMA_VERSION}: fields it added read as "
+                "unexpected; upgrade physgaia-env (pip install -U physgaia-env) to check them"
+            )
         self.check_structure()
         self.check_required()
         broken = bool(self.report.problems)
