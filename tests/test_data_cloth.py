@@ -9,20 +9,29 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 
+import gymnasium as gym
 import h5py
 import numpy as np
 import pytest
+from conftest import block_scene
+from torch.utils.data import DataLoader
 
 from physgaia_env.data import Episode, EpisodeFormatError, export_release, import_release, validate
 from physgaia_env.data.checksums import metadata_digest
 from physgaia_env.data.release import ReleaseFormatError
+from physgaia_env.data.torch_datasets import TrajectoryWindowDataset
 from physgaia_env.data.writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData, MeshRecord
+from physgaia_env.env import PhysGaiaEnv
+from physgaia_env.geometry import Box, Transformed
 from physgaia_env.geometry.rotation import rotation_from_quaternion
+from physgaia_env.materials import ClothMaterial, RigidMaterial
 from physgaia_env.render.camera import Camera
+from physgaia_env.scene import Cloth, RigidBody
 from physgaia_env.snapshot import POINT_CLOTH_VERTEX, POINT_PARTICLE, POINT_RIGID_SURFACE
-from physgaia_env.wrappers.recording import RecordEpisode, mesh_records
+from physgaia_env.wrappers.recording import RecordEpisode, _body_records, mesh_records
 
 T = 4
 BODIES = ("blob", "flag", "box", "ground")
@@ -204,13 +213,7 @@ def test_validation_catches_bad_values(copy, case, change, message):
     path = copy()
     _edit(path, change)
     report = validate(path)
-    assert any(re_search(message, problem) for problem in report.problems), report.summary()
-
-
-def re_search(pattern, text):
-    import re
-
-    return re.search(pattern, text) is not None
+    assert any(re.search(message, problem) for problem in report.problems), report.summary()
 
 
 def _drop_quaternions(f):
@@ -239,7 +242,7 @@ def _orphan_rigid_mesh(f):
 def test_structure_problems_fail_on_open_and_in_validation(copy, case, change, message):
     path = copy()
     _edit(path, change)
-    assert any(re_search(message, problem) for problem in validate(path).problems), validate(path).summary()
+    assert any(re.search(message, problem) for problem in validate(path).problems), validate(path).summary()
     with pytest.raises(EpisodeFormatError, match=str(path) + ".*" + message):
         Episode(path)
 
@@ -389,10 +392,6 @@ def test_malformed_meshes_are_named(release, tmp_path, case, damage, message):
 
 # ------------------------------------------------------------------------------ torch datasets
 def test_trajectory_windows_carry_point_kinds_and_rigid_poses(original, tmp_path):
-    from torch.utils.data import DataLoader
-
-    from physgaia_env.data.torch_datasets import TrajectoryWindowDataset
-
     dataset = TrajectoryWindowDataset([original], input_frames=1, output_frames=1, particles=12, seed=1)
     sample = dataset[0]
     rows = sample["particle_index"].numpy()
@@ -406,3 +405,58 @@ def test_trajectory_windows_carry_point_kinds_and_rigid_poses(original, tmp_path
     _edit(old, _as_schema_1_2)
     batch = next(iter(DataLoader(TrajectoryWindowDataset([old], input_frames=1, output_frames=1), batch_size=2)))
     assert (batch["point_kind"] == POINT_PARTICLE).all() and batch["rigid_poses"].shape == (1, 2, 0, 7)
+
+
+def test_recording_an_env_whose_info_has_meshes_and_poses(tmp_path):
+    """Through `RecordEpisode.reset` / `step`: the header's meshes come from the first info, kinds and poses from every info.
+
+    A JellyParty env stands in for a cloth scene: a wrapper labels some of its rows cloth vertices and rigid surface
+    points and adds a mesh and a pose per frame, exactly the keys the env's info carries for cloth and rigid scenes."""
+    class ClothInfo(gym.Wrapper):
+        def _info(self, info):
+            body_id = info["body_id"]
+            start = int(np.flatnonzero(body_id == 1)[0])
+            kinds = np.zeros(len(body_id), np.uint8)
+            kinds[start : start + 9] = POINT_CLOTH_VERTEX
+            kinds[body_id == 0] = POINT_RIGID_SURFACE
+            meshes = {"jelly_1": {"triangles": CLOTH_TRIANGLES, "point_rows": (start, start + 9), "vertices_body_m": None},
+                      "jelly_0": {"triangles": CUBE_TRIANGLES, "point_rows": None, "vertices_body_m": CUBE}}
+            return {**info, "point_kind": kinds, "meshes": meshes, "rigid_body_ids": np.array([0], np.int32),
+                    "rigid_poses": _pose(info["frame"])[None]}
+
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            return obs, self._info(info)
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated, truncated, self._info(info)
+
+    env = ClothInfo(PhysGaiaEnv("JellyParty", quality="draft", width=16, height=18, cameras=("train_0",)))
+    recorder = RecordEpisode(env, tmp_path)
+    _, first = recorder.reset(seed=0)
+    recorder.step(np.zeros(recorder.action_space.shape, np.float32))
+    episode = Episode(recorder.finish())
+    assert validate(episode.path).ok, validate(episode.path).summary()
+    np.testing.assert_array_equal(episode.point_kind, first["point_kind"])
+    start = first["meshes"]["jelly_1"]["point_rows"][0]
+    assert episode.meshes["jelly_1"].point_rows == (start, start + 9)
+    np.testing.assert_array_equal(episode.meshes["jelly_0"].body_vertices, CUBE)
+    np.testing.assert_array_equal(episode.rigid_poses(), np.stack([_pose(0)[None], _pose(1)[None]]))
+    assert episode.body("jelly_0")["kind"] == "body"  # the scene's own bodies are MPM bodies
+
+
+def test_body_records_of_cloths_and_rigid_bodies():
+    """The recorder's /bodies entries: a cloth keeps its rest mesh, a rigid body its rest surface, each with its kind."""
+    base = block_scene()
+    cloth = Cloth("flag", CLOTH_REST, CLOTH_TRIANGLES, "cotton", color=(0.9, 0.1, 0.1))
+    box = RigidBody("box", Transformed(Box((0.05,) * 3), (0.1, 0.3, 0.0)), "wood")
+    scene = dataclasses.replace(base, materials={**base.materials, "cotton": ClothMaterial(), "wood": RigidMaterial()},
+                       bodies=(*base.bodies, cloth, box))
+    records = {record.name: record for record in _body_records(scene)}
+    assert [records[name].kind for name in ("block", "flag", "box", "ground")] == ["body", "cloth", "rigid", "collider"]
+    np.testing.assert_array_equal(records["flag"].mesh_vertices, CLOTH_REST)
+    np.testing.assert_array_equal(records["flag"].mesh_faces, CLOTH_TRIANGLES)
+    assert records["flag"].attributes["material"] == "cotton" and records["flag"].attributes["shape"] == "Cloth"
+    vertices = np.asarray(records["box"].mesh_vertices)
+    np.testing.assert_allclose(vertices.min(axis=0), (0.05, 0.25, -0.05), atol=1e-6)
