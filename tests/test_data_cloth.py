@@ -232,8 +232,18 @@ def _orphan_rigid_mesh(f):
     del f["rigid"]
 
 
+def _replace(path, values):
+    def change(f):
+        del f[path]
+        f[path] = values
+    return change
+
+
 @pytest.mark.parametrize("case, change, message", [
     ("poses without quaternions", _drop_quaternions, "rigid bodies need all of"),
+    ("poses of two bodies, one id", _replace("rigid/positions", np.zeros((T, 2, 3), np.float32)), "/rigid/positions has shape"),
+    ("a pose per frame missing", _replace("rigid/quaternions", np.ones((T - 1, 1, 4), np.float32)), "/rigid/quaternions has shape"),
+    ("kinds of too few rows", _replace("particles/kind", KINDS[:-1]), "/particles/kind has shape"),
     ("cloth rows past the end", _rows_past_the_end, "point_rows must be \\[start, stop\\)"),
     ("cloth and rigid mesh", _both_vertex_kinds, "exactly one of @point_rows"),
     ("rigid mesh without pose", _orphan_rigid_mesh, "its body has no pose under /rigid"),
