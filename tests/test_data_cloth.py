@@ -29,7 +29,7 @@ from physgaia_env.geometry import Box, Transformed
 from physgaia_env.geometry.rotation import rotation_from_quaternion
 from physgaia_env.materials import ClothMaterial, RigidMaterial
 from physgaia_env.render.camera import Camera
-from physgaia_env.scene import Cloth, RigidBody
+from physgaia_env.scene import Cloth, RigidBody, SheetMesh
 from physgaia_env.snapshot import POINT_CLOTH_VERTEX, POINT_PARTICLE, POINT_RIGID_SURFACE
 from physgaia_env.wrappers.recording import RecordEpisode, _body_records, mesh_records
 
@@ -459,14 +459,16 @@ def test_recording_an_env_whose_info_has_meshes_and_poses(tmp_path):
 def test_body_records_of_cloths_and_rigid_bodies():
     """The recorder's /bodies entries: a cloth keeps its rest mesh, a rigid body its rest surface, each with its kind."""
     base = block_scene()
-    cloth = Cloth("flag", CLOTH_REST, CLOTH_TRIANGLES, "cotton", color=(0.9, 0.1, 0.1))
+    cloth = Cloth("flag", SheetMesh((0.0, 0.5, 0.0), 0.2, 0.1), "cotton", color=(0.9, 0.1, 0.1))
     box = RigidBody("box", Transformed(Box((0.05,) * 3), (0.1, 0.3, 0.0)), "wood")
     scene = dataclasses.replace(base, materials={**base.materials, "cotton": ClothMaterial(), "wood": RigidMaterial()},
                        bodies=(*base.bodies, cloth, box))
-    records = {record.name: record for record in _body_records(scene)}
+    info = {"positions": np.concatenate([np.zeros((5, 3), np.float32), CLOTH_REST]),
+            "meshes": {"flag": {"triangles": CLOTH_TRIANGLES, "point_rows": (5, 5 + len(CLOTH_REST))}}}
+    records = {record.name: record for record in _body_records(scene, info)}
     assert [records[name].kind for name in ("block", "flag", "box", "ground")] == ["body", "cloth", "rigid", "collider"]
     np.testing.assert_array_equal(records["flag"].mesh_vertices, CLOTH_REST)
     np.testing.assert_array_equal(records["flag"].mesh_faces, CLOTH_TRIANGLES)
-    assert records["flag"].attributes["material"] == "cotton" and records["flag"].attributes["shape"] == "Cloth"
+    assert records["flag"].attributes["material"] == "cotton" and records["flag"].attributes["shape"] == "SheetMesh"
     vertices = np.asarray(records["box"].mesh_vertices)
     np.testing.assert_allclose(vertices.min(axis=0), (0.05, 0.25, -0.05), atol=1e-6)

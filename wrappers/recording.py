@@ -162,7 +162,7 @@ class RecordEpisode(gym.Wrapper):
             solver_settings=solver_settings,
             metadata={"recorder": recorder, **self.user_metadata},
             description=scene.description,
-            bodies=_body_records(scene),
+            bodies=_body_records(scene, info),
             particle_color=base.world.snapshot().colors,
             meshes=mesh_records(info.get("meshes") or {}),
         )
@@ -208,13 +208,20 @@ def mesh_records(meshes: Mapping[str, Mapping[str, Any]]) -> dict[str, MeshRecor
     return records
 
 
-def _body_records(scene) -> tuple[BodyRecord, ...]:
-    """Bodies (rest surface at frame 0) then colliders (static surface or plane), as the mask ids order them."""
+def _body_records(scene, info: Mapping[str, Any]) -> tuple[BodyRecord, ...]:
+    """Bodies (rest surface at frame 0) then colliders (static surface or plane), as the mask ids order them.
+
+    A cloth's rest mesh is the one the episode simulates (its resolution is the preset's): its
+    rows of ``info["positions"]`` at reset and its triangles from ``info["meshes"]``.
+    """
     records = []
     for body in scene.bodies:
         attributes = {"material": body.material, "color": body.color}
         if isinstance(body, Cloth):
-            records.append(BodyRecord(body.name, "cloth", {**attributes, "shape": "Cloth"}, body.vertices_m, body.triangles))
+            mesh = info["meshes"][body.name]
+            start, stop = mesh["point_rows"]
+            records.append(BodyRecord(body.name, "cloth", {**attributes, "shape": type(body.mesh).__name__},
+                                      info["positions"][start:stop], mesh["triangles"]))
             continue
         vertices, faces = body.shape.mesh(BODY_MESH_RESOLUTION)
         attributes["shape"] = type(body.shape).__name__
