@@ -231,6 +231,7 @@ class ClothFamily:
         if stats is None:
             return {"substeps": 0, "dt_s": 0.0, "mean_strain": 0.0, "max_strain": 0.0, "kinetic_energy_j": 0.0}
         out = asdict(stats)
+        out.pop("limiting_term")  # a name, not a number (telemetry is recorded as numbers); see `limiting_term`
         out["momentum_kg_m_s"] = list(out["momentum_kg_m_s"])
         return out
 
