@@ -32,16 +32,16 @@ def time_scene(scene: str, quality: str, frames: int) -> dict:
     sim, render, substeps = [], [], []
     for _ in range(frames):
         t0 = time.perf_counter()
-        stats = world.advance(zero)
+        stats = world.advance(zero)  # {family: frame statistics}
         t1 = time.perf_counter()
         env.unwrapped._observe(world.snapshot())
         t2 = time.perf_counter()
         sim.append(t1 - t0)
         render.append(t2 - t1)
-        substeps.append(stats.substeps)
+        substeps.append(max(family_stats.substeps for family_stats in stats.values()))
     result = {
         "particles": world.n_particles,
-        "grid": "x".join(map(str, world.family("mpm").solver.grid_shape)),
+        "grid": "x".join(map(str, world.family("mpm").solver.grid_shape)) if "mpm" in env.unwrapped.scene.solvers else "-",
         "substeps": float(np.mean(substeps)),
         "sim_s": float(np.mean(sim)),
         "render_s": float(np.mean(render)),

@@ -175,7 +175,7 @@ class World:
         if seconds > SLOW_FRAME_WARNING_S and not self._warned_slow:
             self._warned_slow = True
             warnings.warn(
-                f"{where} needs {substeps} {family.name} substeps for {family.work_per_substep} points: about "
+                f"{where} needs {substeps} substeps for {family.work_per_substep} {family.points_name}: about "
                 f"{seconds:.0f} s to simulate, and later frames likely as long. "
                 f"{self._limit_advice(family, family.limiting_term)}",
                 SlowFrameWarning,

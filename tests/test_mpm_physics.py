@@ -22,7 +22,7 @@ NO_ACTION = np.zeros(3)
 
 
 def total_momentum(world: World) -> np.ndarray:
-    stats = world.last_stats
+    stats = world.last_stats["mpm"]
     return np.array(stats.momentum_kg_m_s)
 
 
@@ -31,14 +31,14 @@ def test_free_flight_conserves_mass_and_momentum_without_gravity():
     world = World(scene, DRAFT)
     world.reset(scene, seed=1)
     world.advance(NO_ACTION)
-    mass0, p0 = world.last_stats.mass_kg, total_momentum(world)
+    mass0, p0 = world.last_stats["mpm"].mass_kg, total_momentum(world)
     expected_mass = scene.materials["block"].density_kg_m3 * world.family("mpm").layout.spacing_m**3 * world.n_particles
     assert mass0 == pytest.approx(expected_mass, rel=1e-6)
     # the spin adds omega x (x - centroid), which sums to ~0 (jitter moves the centroid slightly)
     np.testing.assert_allclose(p0, mass0 * np.array([0.3, 0.1, -0.2]), rtol=1e-3)
     for _ in range(10):
         world.advance(NO_ACTION)
-    assert world.last_stats.mass_kg == pytest.approx(mass0, rel=1e-12)
+    assert world.last_stats["mpm"].mass_kg == pytest.approx(mass0, rel=1e-12)
     # APIC transfers conserve linear momentum exactly up to float32 round-off.
     np.testing.assert_allclose(total_momentum(world), p0, rtol=2e-4, atol=1e-6 * mass0)
 
@@ -53,13 +53,13 @@ def test_free_fall_follows_the_parabola_and_leaves_the_open_boundary():
     frames = 12  # 0.5 s: the block crosses the domain's +x face after ~0.1 s
     dt_max = 0.0
     for _ in range(frames):
-        dt_max = max(dt_max, world.advance(NO_ACTION).dt_s)
+        dt_max = max(dt_max, world.advance(NO_ACTION)["mpm"].dt_s)
     t = frames * scene.frame_dt_s
     com = world.snapshot().positions_m.astype(np.float64).mean(axis=0)
     expected = x0 + v0 * t + 0.5 * g * t * t
     # symplectic Euler lags the exact parabola by at most g t dt / 2
     assert np.abs(com - expected).max() <= 9.81 * t * dt_max + 1e-4
-    assert world.last_stats.particles_outside_grid == world.n_particles
+    assert world.last_stats["mpm"].particles_outside_grid == world.n_particles
 
 
 @pytest.mark.parametrize("friction", [0.0, 0.5])
@@ -77,7 +77,7 @@ def test_the_ground_holds_particles_outside_the_grid(friction):
     for _ in range(24):  # 1 s: out of the +x face at once, landed after ~0.1 s
         world.advance(NO_ACTION)
     snap = world.snapshot()
-    assert world.last_stats.particles_outside_grid == world.n_particles
+    assert world.last_stats["mpm"].particles_outside_grid == world.n_particles
     assert snap.positions_m[:, 1].min() >= 0.0  # on the ground, not below it
     assert np.abs(snap.velocities_m_s[:, 1]).max() < 1e-6
     vx = snap.velocities_m_s[:, 0]
@@ -97,7 +97,7 @@ def test_gravity_changes_momentum_by_m_g_t():
     p1 = total_momentum(world)
     world.advance(NO_ACTION)
     p2 = total_momentum(world)
-    mass = world.last_stats.mass_kg
+    mass = world.last_stats["mpm"].mass_kg
     np.testing.assert_allclose(p2 - p1, mass * np.array(scene.gravity_m_s2) * scene.frame_dt_s, rtol=1e-3, atol=1e-7)
 
 
@@ -116,7 +116,7 @@ def settled_height(world: World, scene, seconds: float) -> tuple[float, float]:
         if frame >= frames * 3 // 4:
             y = world.snapshot().positions_m[:, 1].astype(np.float64)
             heights.append(y[top].mean() - y[bottom].mean())
-    return float(np.mean(heights)), world.last_stats.kinetic_energy_j
+    return float(np.mean(heights)), world.last_stats["mpm"].kinetic_energy_j
 
 
 @pytest.mark.slow
@@ -134,7 +134,7 @@ def test_elastic_block_settles_to_the_analytic_static_compression():
         world = World(scene, DRAFT)
         world.reset(scene, seed=0)
         heights[e], ke = settled_height(world, scene, 2.0)
-        potential_scale = world.last_stats.mass_kg * g * 0.2
+        potential_scale = world.last_stats["mpm"].mass_kg * g * 0.2
         assert ke < 1e-3 * potential_scale, f"E={e}: block did not come to rest (KE {ke:.3g} J)"
     rest_y = world.family("mpm").layout.lattice_m[:, 1]
     h = rest_y.max() - rest_y.min()
@@ -150,7 +150,7 @@ def test_substeps_follow_the_cfl_rule():
     for name, scene in (("soft", soft), ("stiff", stiff)):
         world = World(scene, DRAFT)
         world.reset(scene, seed=0)
-        stats = world.advance(NO_ACTION)
+        stats = world.advance(NO_ACTION)["mpm"]
         assert stats.max_cfl <= DRAFT.cfl * 1.05
         counts[name] = stats.substeps
     # wave speed ~ sqrt(E): 100x stiffer -> about 10x the substeps
@@ -168,7 +168,7 @@ def test_an_override_that_adds_viscosity_rebuilds_the_kernels_and_damps():
         energies = []
         for _ in range(12):
             world.advance(NO_ACTION)
-            energies.append(world.last_stats.kinetic_energy_j)
+            energies.append(world.last_stats["mpm"].kinetic_energy_j)
         return float(np.mean(energies[6:]))
 
     world.reset(scene, seed=0)
@@ -243,8 +243,8 @@ def test_jelly_party_falls_into_a_pile_and_comes_to_rest():
     size = default_config("JellyParty").jelly_size_m
     heights = np.array([snap.positions_m[snap.body_id == b, 1].mean() for b in range(len(scene.bodies))])
     assert (heights > 1.2 * size).sum() >= 2, f"jelly centroid heights {np.round(heights, 3)}: no pile"
-    assert world.last_stats.particles_outside_grid == 0
-    assert world.last_stats.kinetic_energy_j < 1e-3 * world.last_stats.mass_kg * 9.81 * size
+    assert world.last_stats["mpm"].particles_outside_grid == 0
+    assert world.last_stats["mpm"].kinetic_energy_j < 1e-3 * world.last_stats["mpm"].mass_kg * 9.81 * size
 
 
 # ---------------------------------------------------------------- rotational motion

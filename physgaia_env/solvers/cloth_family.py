@@ -46,6 +46,7 @@ STATE_KEYS = {"x": "cloth_x", "v": "cloth_v", "t": "cloth_t", "pin_from": "cloth
 class ClothFamily:
     """Every `Cloth` of a scene, simulated together by one `XPBDClothSolver`."""
 
+    points_name = "cloth vertices"  # what `work_per_substep` counts, in messages
     name = "xpbd"
 
     def __init__(self, scene: Scene, preset: QualityPreset):

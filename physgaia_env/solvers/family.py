@@ -15,7 +15,8 @@ order). A family:
 - ``snapshot()``: its rows of the ground truth; ``get_state()`` / ``set_state()`` with
   ``state_shapes()`` (keys disjoint between families, arrays' shapes for validation);
   ``telemetry(stats)``: plain numbers for ``info["telemetry"]``;
-- ``work_per_substep``: points (particles, vertices) a substep touches, for the cost estimate;
+- ``work_per_substep``: points a substep touches, for the cost estimate (``points_name`` says what
+  they are);
   ``advice(cause)``: what to change when `cause` limits the step; ``describe_parameters()`` for
   divergence messages.
 

@@ -36,6 +36,7 @@ STATE_SHAPES = {"x": (3,), "v": (3,), "C": (3, 3), "F": (3, 3), "q": (4,)}
 class MPMFamily:
     """All `Body`s of a scene in one `MPMSolver` (one grid over the scene's domain)."""
 
+    points_name = "particles"  # what `work_per_substep` counts, in messages
     name = "mpm"
 
     def __init__(self, scene: Scene, preset: QualityPreset):
