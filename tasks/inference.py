@@ -116,6 +116,22 @@ SCENE_PRIORS: dict[str, tuple[ParameterPrior, ...]] = {
 }
 
 
+def _bend(material: str) -> ParameterPrior:
+    """Bend stiffness log-uniform over [2.5e-5, 4e-4] N m / rad^2 around the paper's 1e-4 (OOD: a factor 2
+    beyond each end). The stretch stiffness is not inferred: at the paper's 1e10-1e13 N it is a hard
+    constraint, and any value above about 1e4 N moves the cloth alike (the strain left is the solver's)."""
+    return ParameterPrior(material, "bend_stiffness_nm", 2.5e-5, 4e-4, LOG, 1.25e-5, 8e-4)
+
+
+SCENE_PRIORS.update({
+    "Flags": (_bend("flag_small"), _bend("flag_big")),
+    "SingleFlag": (_bend("flag"),),
+    "Tube": (_bend("tube_flag"),),
+    "Lucy": (_bend("cloth"),),
+    "Basin": (_bend("cloth"), ParameterPrior("box", "density_kg_m3", 150.0, 600.0, LOG, 75.0, 1200.0)),
+})
+
+
 def scene_prior(scene: str) -> tuple[ParameterPrior, ...]:
     if scene not in SCENE_PRIORS:
         raise ValueError(f"no parameter prior is declared for scene {scene!r}; scenes with one: {sorted(SCENE_PRIORS)}")

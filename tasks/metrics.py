@@ -64,16 +64,21 @@ PARAMETER_KINDS: Mapping[str, str] = MappingProxyType(
         "shear_viscosity_pa_s": LOG10_RELATIVE,
         "bulk_viscosity_pa_s": LOG10_RELATIVE,
         "density_kg_m3": LOG10_RELATIVE,
-        "stretch_stiffness": LOG10_RELATIVE,
-        "bend_stiffness": LOG10_RELATIVE,
+        "stretch_stiffness_n": LOG10_RELATIVE,
+        "bend_stiffness_nm": LOG10_RELATIVE,
+        "areal_density_kg_m2": LOG10_RELATIVE,
+        "thickness_m": LOG10_RELATIVE,
         "poissons_ratio": ABSOLUTE,
         "critical_compression": ABSOLUTE,
         "critical_stretch": ABSOLUTE,
+        "stretch_damping_ratio": ABSOLUTE,
+        "bend_damping_ratio": ABSOLUTE,
+        "friction": ABSOLUTE,
     }
 )
 """Error kind of each known physical parameter: positive scale quantities are scored by the
 log10 relative error ``|log10(pred / true)|`` (orders of magnitude), bounded ones (Poisson's ratio,
-the snow plasticity strains) by the absolute error ``|pred - true|``."""
+the plasticity strains, damping ratios, friction) by the absolute error ``|pred - true|``."""
 
 _FRAME_CHUNK = 16  # frames per block when scanning trajectories for non-finite values
 _TIE_RTOL = 1e-9  # relative distance gap below which two neighbours are checked as a possible tie

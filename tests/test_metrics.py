@@ -258,11 +258,11 @@ def test_parameter_error_known_values():
 def test_parameter_error_aggregates_per_material_and_overall():
     true = {
         "a": {"youngs_modulus_pa": 1e5},
-        "b": {"shear_viscosity_pa_s": 1.0, "bend_stiffness": 1.0},
+        "b": {"shear_viscosity_pa_s": 1.0, "bend_stiffness_nm": 1.0},
     }
     pred = {
         "a": {"youngs_modulus_pa": 1e6},
-        "b": {"shear_viscosity_pa_s": 1000.0, "bend_stiffness": 1.0},
+        "b": {"shear_viscosity_pa_s": 1000.0, "bend_stiffness_nm": 1.0},
     }
     r = parameter_error(pred, true)
     assert r["per_material"]["b"] == {"log10_relative": pytest.approx(1.5), "absolute": None}
