@@ -6,8 +6,9 @@ figure in its spirit from analytic parts: a stepped plinth; a long robe
 flaring onto it, with a few folds; torso, shoulders, neck and head with a hair
 bun; the right arm raised holding a torch (handle, cup and a teardrop flame);
 the left arm along the body; two swept-back wings, each a curved plate of
-three facets with primary feathers fanning from its tip. All parts are joined
-by one smooth minimum, so the cloth meets fillets, not creases.
+three flat facets whose lower edge is scalloped by feathers, rising to a tip
+above the head. All parts are joined by one smooth minimum (fillets of
+``BLEND_M``), so the cloth meets rounded joins, not creases.
 
 Distance. Every part is an exact signed distance: round cones (tapered
 capsules, Quilez's closed form), rounded boxes and rounded convex polygons
@@ -17,12 +18,13 @@ the two nearest parts with the quadratic smooth minimum of ``shapes.Union``:
 1-Lipschitz, exact away from the fillets (outside the solid), conservative
 inside, and has unit gradient almost everywhere away from the fillets.
 
-Speed. A collider grid samples the sdf about 7 times per node (the value and
-a central-difference gradient), so the evaluation culls: part i can be one of
-the two nearest parts at p only if the distance to its bounding sphere is
-below the second smallest upper bound ``|p - a_j| - rho_j`` (a_j, rho_j a
-ball inside part j). Only those parts are evaluated, which gives the same
-numbers as evaluating all of them (``part_sdfs`` does, for checking).
+Speed. A collider grid samples the sdf and its gradient at every node
+(``geometry.grid_sdf``), so evaluation culls: a table of nested grids
+(``_CullTable``) lists, per cell, the parts that can be among the two nearest
+anywhere in the cell, and only those are evaluated (about 4 of the 42 parts
+near the statue). The result is the same number as evaluating every part
+(``part_sdfs`` does, for checking). ``sdf_gradient`` is analytic: the smooth
+minimum's weights applied to the two nearest parts' exact gradients.
 
 Frame. The figure faces +z in its own frame, the plinth centred on the
 origin and standing on y = 0; ``yaw_deg`` turns it about the vertical and
@@ -34,6 +36,7 @@ grid resolves them; a much smaller statue thins them in proportion.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -47,19 +50,45 @@ from physgaia_env.geometry.shapes import Shape, _as_points, _check_resolution, _
 DESIGN_HEIGHT_M = 0.8  # the parts below are drawn for a statue this tall (tip of the flame)
 BLEND_M = 0.02  # fillet radius of the smooth minimum, at the design height
 WING_RADIUS_M = 0.0125  # half the wing plates' thickness, at the design height
-CHUNK_POINTS = 1 << 15  # points culled at once: bounds the (points x parts) work arrays to a few MB
+CHUNK_POINTS = 1 << 17  # points evaluated at once: bounds the work arrays to a few tens of MB
+CULL_CELL_M = 0.02  # side of the finest culling cells (design metres)
+CULL_LEVELS = 6  # culling grids, each with cells twice as wide as the previous one
+CULL_PAD_CELLS = 6  # each culling grid covers the statue's box padded by this many of its cells
 CULL_PAD_M = 1e-9  # slack on the culling test so rounding never drops a needed part
-MIN_MESH_CELLS = 80  # cells along the height below which the 2.5 cm wings may break into holes
-DEFAULT_MESH_CELLS = 96
+MIN_MESH_CELLS = 48  # cells along the height below which the 2.5 cm wings break up (under 1.5 cells thick)
+DEFAULT_MESH_CELLS = 64  # about 17k triangles
 MARBLE = (0.86, 0.84, 0.80)  # a colour for rendering the statue
 
 
 # --------------------------------------------------------------------------- exact parts
+#
+# Each part answers ``evaluate(p, gradient)``: its exact signed distance at the
+# (N,3) design-frame points, and with ``gradient`` also the unit gradient (N,3),
+# the direction away from the nearest surface point.
+
+
+def _times(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``points @ matrix`` for (N,3) x (3,3), by einsum: BLAS is erratic for such skinny products
+    (a transposed operand or waking its threads can cost 100x)."""
+    return np.einsum("ij,jk->ik", points, matrix)
+
+
+def _unit_rows(vectors: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of ``vectors`` normalised; ``fallback`` rows where a row is zero (a point on a medial set)."""
+    norm = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return np.where(norm > 0.0, vectors / np.where(norm > 0.0, norm, 1.0), fallback)
 
 
 @dataclass(frozen=True)
 class _RoundCone:
-    """Convex hull of the balls (a, r_a) and (b, r_b): a tapered capsule. Exact sdf."""
+    """Convex hull of the balls (a, r_a) and (b, r_b): a tapered capsule. Exact sdf.
+
+    In the half-plane (t along the axis from a, rho from the axis) the
+    lateral surface is the line with unit normal ``(s, c)``, ``s = (r_a -
+    r_b) / |b - a|``: its distance is ``t s + rho c - r_a``. Points behind the
+    tangent point on ball a (``t c - rho s < 0``) are nearest to ball a,
+    points beyond the one on ball b nearest to ball b.
+    """
 
     a: tuple[float, float, float]
     b: tuple[float, float, float]
@@ -67,33 +96,37 @@ class _RoundCone:
     r_b: float
 
     def __post_init__(self):
-        length = math.dist(self.a, self.b)
-        if length <= abs(self.r_a - self.r_b):
+        if math.dist(self.a, self.b) <= abs(self.r_a - self.r_b):
             raise ValueError(f"round cone {self}: one end ball contains the other; make |b - a| > |r_a - r_b|")
 
-    def sdf(self, p: np.ndarray) -> np.ndarray:
+    def evaluate(self, p: np.ndarray, gradient: bool):
         a, b = np.asarray(self.a), np.asarray(self.b)
-        ba = b - a
-        l2 = float(ba @ ba)
-        rr = self.r_a - self.r_b
-        a2 = l2 - rr * rr
+        length = math.dist(self.a, self.b)
+        axis = (b - a) / length
+        s = (self.r_a - self.r_b) / length
+        c = math.sqrt(1.0 - s * s)
         pa = p - a
-        y = pa @ ba
-        z = y - l2
-        x2 = np.maximum(l2 * (l2 * np.einsum("ij,ij->i", pa, pa) - y * y), 0.0)
-        y2, z2 = y * y * l2, z * z * l2
-        k = math.copysign(rr * rr, rr) * x2
-        to_b = np.sqrt(x2 + z2) / l2 - self.r_b
-        to_a = np.sqrt(x2 + y2) / l2 - self.r_a
-        to_side = (np.sqrt(x2 * a2 / l2) + y * rr) / l2 - self.r_a
-        return np.where(np.sign(z) * a2 * z2 > k, to_b, np.where(np.sign(y) * a2 * y2 < k, to_a, to_side))
+        squared = np.einsum("ij,ij->i", pa, pa)
+        t = np.einsum("ij,j->i", pa, axis)
+        rho = np.sqrt(np.maximum(squared - t * t, 0.0))
+        near_a = t * c < rho * s
+        near_b = (t - length) * c > rho * s
+        dist = t * s + rho * c - self.r_a
+        dist[near_a] = np.sqrt(squared[near_a]) - self.r_a
+        beyond = t[near_b] - length
+        dist[near_b] = np.sqrt(beyond * beyond + rho[near_b] ** 2) - self.r_b
+        if not gradient:
+            return dist
+        perpendicular = np.cross(axis, np.eye(3)[int(np.argmin(np.abs(axis)))])
+        radial = pa - t[:, None] * axis
+        grad = c * _unit_rows(radial, perpendicular / np.linalg.norm(perpendicular)) + s * axis
+        grad[near_a] = _unit_rows(pa[near_a], axis)
+        grad[near_b] = _unit_rows(p[near_b] - b, axis)
+        return dist, grad
 
     def hull(self):
         """Ball centres and radii whose union contains the part (for bounds)."""
         return np.array([self.a, self.b]), np.array([self.r_a, self.r_b])
-
-    def inner_ball(self):
-        return (self.a, self.r_a) if self.r_a >= self.r_b else (self.b, self.r_b)
 
 
 def _capsule(a, b, radius: float) -> _RoundCone:
@@ -108,17 +141,22 @@ class _RoundedBox:
     half: tuple[float, float, float]
     rounding: float
 
-    def sdf(self, p: np.ndarray) -> np.ndarray:
-        q = np.abs(p - np.asarray(self.centre)) - (np.asarray(self.half) - self.rounding)
-        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0) - self.rounding
+    def evaluate(self, p: np.ndarray, gradient: bool):
+        rel = p - np.asarray(self.centre)
+        q = np.abs(rel) - (np.asarray(self.half) - self.rounding)
+        out = np.maximum(q, 0.0)
+        out_norm = np.linalg.norm(out, axis=1)
+        dist = out_norm + np.minimum(q.max(axis=1), 0.0) - self.rounding
+        if not gradient:
+            return dist
+        deepest = np.eye(3)[np.argmax(q, axis=1)]
+        grad = np.where(rel >= 0.0, 1.0, -1.0) * _unit_rows(out, deepest)
+        return dist, grad
 
     def hull(self):
         core = np.asarray(self.half) - self.rounding
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
         return np.asarray(self.centre) + signs * core, np.full(8, self.rounding)
-
-    def inner_ball(self):
-        return self.centre, min(self.half)
 
 
 @dataclass(frozen=True)
@@ -147,30 +185,37 @@ class _RoundedPolygon:
         edges = np.roll(flat, -1, axis=0) - flat
         turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
         if off_plane > 1e-9 or np.any(turns <= 0.0):
-            raise ValueError(f"polygon {self.corners}: corners must be planar, convex and counter-clockwise")
-        object.__setattr__(self, "_frame", (origin, np.stack([u, v, normal]), flat))
+            raise ValueError(f"polygon {self.corners}: corners must be planar and convex, in order")
+        axes = np.stack([u, v, normal])
+        object.__setattr__(self, "_frame", (origin, axes, axes.T, flat))
 
-    def sdf(self, p: np.ndarray) -> np.ndarray:
-        origin, axes, flat = self._frame
-        local = (p - origin) @ axes.T
-        q, height = local[:, :2], local[:, 2]
+    def evaluate(self, p: np.ndarray, gradient: bool):
+        origin, axes, to_local, flat = self._frame
+        local = _times(p - origin, to_local)
+        u, v, height = local[:, 0], local[:, 1], local[:, 2]
         outside = np.zeros(len(p), dtype=bool)
         nearest = np.full(len(p), np.inf)
-        for start, stop in zip(flat, np.roll(flat, -1, axis=0)):
-            edge = stop - start
-            rel = q - start
-            t = np.clip(rel @ edge / (edge @ edge), 0.0, 1.0)
-            nearest = np.minimum(nearest, np.hypot(rel[:, 0] - t * edge[0], rel[:, 1] - t * edge[1]))
-            outside |= edge[0] * rel[:, 1] - edge[1] * rel[:, 0] < 0.0
-        in_plane = np.where(outside, nearest, 0.0)
-        return np.hypot(in_plane, height) - self.radius
+        offset_u, offset_v = np.zeros(len(p)), np.zeros(len(p))  # from the nearest polygon point, in the plane
+        for (u0, v0), (u1, v1) in zip(flat, np.roll(flat, -1, axis=0)):
+            eu, ev = u1 - u0, v1 - v0
+            ru, rv = u - u0, v - v0
+            along = np.minimum(np.maximum((ru * eu + rv * ev) / (eu * eu + ev * ev), 0.0), 1.0)
+            du, dv = ru - along * eu, rv - along * ev
+            squared = du * du + dv * dv
+            if gradient:
+                closer = squared < nearest
+                offset_u[closer], offset_v[closer] = du[closer], dv[closer]
+            nearest = np.minimum(nearest, squared)
+            outside |= eu * rv < ev * ru
+        dist = np.sqrt(np.where(outside, nearest, 0.0) + height * height) - self.radius
+        if not gradient:
+            return dist
+        away = np.stack([offset_u * outside, offset_v * outside, height], axis=1)
+        return dist, _times(_unit_rows(away, np.array([0.0, 0.0, 1.0])), axes)
 
     def hull(self):
         corners = np.asarray(self.corners, dtype=np.float64)
         return corners, np.full(len(corners), self.radius)
-
-    def inner_ball(self):
-        return tuple(self._frame[0]), self.radius
 
 
 # --------------------------------------------------------------------------- the figure
@@ -246,6 +291,104 @@ def _statue_parts() -> dict[str, object]:
     return parts
 
 
+# --------------------------------------------------------------------------- culling
+
+
+@dataclass(frozen=True, eq=False)
+class _CullTable:
+    """Which parts can be among the two nearest to a point: a bit mask per cell of nested grids.
+
+    Level k has cells of side ``CULL_CELL_M * 2**k`` over the statue's box
+    (design frame) padded by ``CULL_PAD_CELLS`` of its cells, so the levels
+    nest and reach further out as they coarsen. A point uses the finest
+    level whose box holds it; beyond the coarsest, every part is evaluated.
+    Part i is in the mask of a cell (centre c, half-diagonal rho) unless its
+    gap ``d_i(c) - d_(2)(c)`` above the second smallest part distance
+    exceeds ``2 rho``: every part is 1-Lipschitz, so then ``d_i(p) >
+    d_(2)(p)`` everywhere in the cell and part i cannot change the two
+    smallest distances there. Each level is built from the next coarser one:
+    a part that the coarser cell rules out everywhere within a finer cell
+    has a gap above what the finer cell allows, so its distance is not needed.
+    """
+
+    cells: tuple[float, ...]  # per level, finest first: cell side
+    starts: tuple[np.ndarray, ...]  # per level: corner of the box
+    counts: tuple[np.ndarray, ...]  # per level: cells along x, y, z
+    offsets: tuple[int, ...]  # per level: index of its first cell in ``masks``
+    masks: np.ndarray  # (cells of every level,) uint64: bit i set if part i may be needed
+
+    @classmethod
+    def build(cls, parts, lo: np.ndarray, hi: np.ndarray) -> "_CullTable":
+        if len(parts) > 64:
+            raise ValueError(f"the culling masks hold 64 parts, the statue has {len(parts)}")
+        bits = np.left_shift(np.uint64(1), np.arange(len(parts), dtype=np.uint64))
+        levels, coarser = [], None
+        for level in reversed(range(CULL_LEVELS)):
+            cell = CULL_CELL_M * 2**level
+            counts = np.ceil((hi - lo) / cell).astype(np.int64) + 2 * CULL_PAD_CELLS
+            start = 0.5 * (lo + hi) - 0.5 * counts * cell
+            axes = [start[i] + cell * (np.arange(counts[i]) + 0.5) for i in range(3)]
+            centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+            distances = np.full((len(parts), len(centres)), np.inf)
+            if coarser is None:
+                candidates = np.ones_like(distances, dtype=bool)
+            else:  # parts the coarser cell admits anywhere within this cell's half-diagonal
+                c_cell, c_start, c_counts, c_gaps = coarser
+                index = _cell_index(centres, c_start, c_counts, c_cell)
+                candidates = c_gaps[:, index] <= math.sqrt(3.0) * (c_cell + cell) + 2.0 * CULL_PAD_M
+            for i, part in enumerate(parts):
+                rows = np.flatnonzero(candidates[i])
+                distances[i, rows] = part.evaluate(centres[rows], False)
+            gaps = distances - np.partition(distances, 1, axis=0)[1]
+            needed = gaps <= math.sqrt(3.0) * cell + CULL_PAD_M
+            levels.append((cell, start, counts, np.bitwise_or.reduce(np.where(needed, bits[:, None], 0), axis=0)))
+            coarser = (cell, start, counts, gaps)
+        levels.reverse()
+        offsets = np.cumsum([0] + [len(mask) for *_, mask in levels[:-1]])
+        cells, starts, counts, masks = zip(*levels)
+        return cls(cells, starts, counts, tuple(int(o) for o in offsets), np.concatenate(masks).astype(np.uint64))
+
+    def masks_at(self, points: np.ndarray) -> np.ndarray:
+        """(N,) uint64 part mask of each design-frame point (all bits beyond the coarsest grid)."""
+        out = np.full(len(points), np.uint64(2**64 - 1), dtype=np.uint64)
+        todo = np.arange(len(points))
+        for cell, start, counts, offset in zip(self.cells, self.starts, self.counts, self.offsets):
+            sub = points[todo]
+            inside = np.all((sub >= start) & (sub < start + cell * counts), axis=1)
+            rows = todo[inside]
+            out[rows] = self.masks[offset + _cell_index(sub[inside], start, counts, cell)]
+            todo = todo[~inside]
+            if len(todo) == 0:
+                break
+        return out
+
+
+def _cell_index(points: np.ndarray, start: np.ndarray, counts: np.ndarray, cell: float) -> np.ndarray:
+    """Flat C-order index of the cell holding each point (points outside are clamped onto the grid)."""
+    ijk = np.clip(((points - start) / cell).astype(np.int64), 0, counts - 1)
+    return (ijk[:, 0] * counts[1] + ijk[:, 1]) * counts[2] + ijk[:, 2]
+
+
+def _hull_bounds(parts, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Box around the rotated parts (their ball hulls), padded by the most the smooth minimum adds."""
+    lows, highs = [], []
+    for part in parts:
+        points, radii = part.hull()
+        rotated = points @ rotation.T
+        lows.append((rotated - radii[:, None]).min(axis=0))
+        highs.append((rotated + radii[:, None]).max(axis=0))
+    pad = BLEND_M / 4.0
+    return np.min(lows, axis=0) - pad, np.max(highs, axis=0) + pad
+
+
+@functools.lru_cache(maxsize=1)
+def _design() -> tuple[tuple[str, ...], tuple, _CullTable]:
+    """Part names, parts and their culling table at the design height (built once per process)."""
+    parts = _statue_parts()
+    values = tuple(parts.values())
+    return tuple(parts), values, _CullTable.build(values, *_hull_bounds(values, np.eye(3)))
+
+
 # --------------------------------------------------------------------------- the shape
 
 
@@ -256,15 +399,12 @@ class Statue(Shape):
     ``height`` (metres, > 0): top of the flame above the ground; everything
     scales with it (default 0.8 m). ``position`` (x, z) metres: centre of the
     plinth on the ground y = 0. ``yaw_deg``: turn about +y; at 0 the figure
-    faces +z. ``part_names`` lists the parts in ``part_sdfs`` order.
+    faces +z.
     """
 
     height: float = DESIGN_HEIGHT_M
     position: tuple[float, float] = (0.0, 0.0)
     yaw_deg: float = 0.0
-    _parts: tuple = field(init=False, repr=False)
-    _names: tuple = field(init=False, repr=False)
-    _cull: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "height", _number("Statue", "height", self.height, positive=True))
@@ -273,26 +413,13 @@ class Statue(Shape):
             raise ValueError(f"Statue.position must be 2 finite numbers (x, z) in metres, got {self.position!r}")
         object.__setattr__(self, "position", (float(xz[0]), float(xz[1])))
         object.__setattr__(self, "yaw_deg", _number("Statue", "yaw_deg", self.yaw_deg))
-        parts = _statue_parts()
-        object.__setattr__(self, "_names", tuple(parts))
-        object.__setattr__(self, "_parts", tuple(parts.values()))
-        anchors, inner = zip(*(part.inner_ball() for part in self._parts))
-        centres, outer = [], []
-        for part in self._parts:
-            points, radii = part.hull()
-            lo, hi = (points - radii[:, None]).min(axis=0), (points + radii[:, None]).max(axis=0)
-            centre = 0.5 * (lo + hi)
-            centres.append(centre)
-            outer.append(float(np.max(np.linalg.norm(points - centre, axis=1) + radii)))
-        object.__setattr__(
-            self, "_cull", (np.asarray(anchors), np.asarray(inner), np.asarray(centres), np.asarray(outer))
-        )
 
     # ------------------------------------------------------------------ frames
 
     @property
     def part_names(self) -> tuple[str, ...]:
-        return self._names
+        """Names of the parts, in ``part_sdfs`` order."""
+        return _design()[0]
 
     @property
     def scale(self) -> float:
@@ -306,90 +433,89 @@ class Statue(Shape):
     def _to_design(self, points) -> np.ndarray:
         """World points (N,3) to the design frame (facing +z, plinth at the origin, 0.8 m tall)."""
         offset = _as_points(points) - np.array([self.position[0], 0.0, self.position[1]])
-        return offset @ self._rotation / self.scale
+        return _times(offset, self._rotation) / self.scale
 
     # ------------------------------------------------------------------ distance
 
     def part_sdfs(self, points) -> np.ndarray:
-        """Signed distance (P, N) in metres of every part (``part_names`` order) to the (N,3) ``points``."""
+        """Signed distance (P, N) in metres of every part (``part_names`` order) at the (N,3) ``points``.
+
+        Evaluates every part at every point (no culling): for labelling points
+        by part, and as the reference the culled ``sdf`` must equal.
+        """
         design = self._to_design(points)
-        return self.scale * np.stack([part.sdf(design) for part in self._parts])
+        return self.scale * np.stack([part.evaluate(design, False) for part in _design()[1]])
 
-    def _needed(self, design: np.ndarray, pad: float) -> np.ndarray:
-        """(N, P) mask of the parts that can be among the two nearest of any point within ``pad`` of each point."""
-        anchors, inner, centres, outer = self._cull
-        squared = np.einsum("ij,ij->i", design, design)[:, None]
-        to_anchor = np.sqrt(np.maximum(squared - 2.0 * design @ anchors.T + np.sum(anchors**2, axis=1), 0.0))
-        to_centre = np.sqrt(np.maximum(squared - 2.0 * design @ centres.T + np.sum(centres**2, axis=1), 0.0))
-        second_upper = np.partition(to_anchor - inner, 1, axis=1)[:, 1]
-        slack = 2.0 * pad + CULL_PAD_M + 1e-7 * np.sqrt(squared[:, 0] + 1.0)
-        return to_centre - outer <= (second_upper + slack)[:, None]
-
-    def _two_nearest(self, needed: np.ndarray, design: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smallest and second smallest part distance (design metres) over the ``needed`` parts."""
-        d1 = np.full(len(design), np.inf)
-        d2 = np.full(len(design), np.inf)
-        for index, part in enumerate(self._parts):
-            rows = np.flatnonzero(needed[:, index])
+    def _blend(self, design: np.ndarray, gradient: bool):
+        """Smooth minimum of the two nearest parts (design metres), with its gradient if asked."""
+        _, parts, table = _design()
+        n = len(design)
+        d1, d2 = np.full(n, np.inf), np.full(n, np.inf)
+        g1, g2 = np.zeros((n, 3)), np.zeros((n, 3))
+        masks = table.masks_at(design)
+        for bit, part in enumerate(parts):
+            rows = np.flatnonzero(masks & np.uint64(1 << bit))
             if len(rows) == 0:
                 continue
-            d = part.sdf(design[rows])
-            d2[rows] = np.minimum(d2[rows], np.maximum(d1[rows], d))
-            d1[rows] = np.minimum(d1[rows], d)
-        return d1, d2
-
-    @staticmethod
-    def _smooth_min(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+            if not gradient:
+                d = part.evaluate(design[rows], False)
+                old = d1[rows]
+                d2[rows] = np.minimum(d2[rows], np.maximum(old, d))
+                d1[rows] = np.minimum(old, d)
+                continue
+            d, g = part.evaluate(design[rows], True)
+            first = d < d1[rows]
+            second = ~first & (d < d2[rows])
+            new_first, new_second = rows[first], rows[second]
+            d2[new_first], g2[new_first] = d1[new_first], g1[new_first]
+            d1[new_first], g1[new_first] = d[first], g[first]
+            d2[new_second], g2[new_second] = d[second], g[second]
         h = np.maximum(BLEND_M - (d2 - d1), 0.0) / BLEND_M
-        return d1 - BLEND_M * h * h / 4.0
-
-    def _design_sdf(self, design: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Blended sdf (design metres) at ``design + offset`` for every offset row: (len(offsets), N)."""
-        out = np.empty((len(offsets), len(design)))
-        pad = float(np.max(np.linalg.norm(offsets, axis=1)))
-        for first in range(0, len(design), CHUNK_POINTS):
-            chunk = design[first : first + CHUNK_POINTS]
-            needed = self._needed(chunk, pad)
-            for row, offset in enumerate(offsets):
-                out[row, first : first + len(chunk)] = self._smooth_min(*self._two_nearest(needed, chunk + offset))
-        return out
+        value = d1 - BLEND_M * h * h / 4.0
+        if not gradient:
+            return value
+        return value, (1.0 - h / 2.0)[:, None] * g1 + (h / 2.0)[:, None] * g2
 
     def sdf(self, points) -> np.ndarray:
-        return self.scale * self._design_sdf(self._to_design(points), np.zeros((1, 3)))[0]
+        design = self._to_design(points)
+        out = np.empty(len(design))
+        for first in range(0, len(design), CHUNK_POINTS):
+            out[first : first + CHUNK_POINTS] = self._blend(design[first : first + CHUNK_POINTS], False)
+        return self.scale * out
 
     def sdf_gradient(self, points, step: float = 1e-5) -> np.ndarray:
-        """Unit outward normals (N,3), as ``Shape.sdf_gradient``; the parts are culled once for all six samples."""
-        step = _number("Statue.sdf_gradient", "step", step, positive=True)
-        design_step = step / self.scale
-        offsets = np.concatenate([np.eye(3), -np.eye(3)]) * design_step
-        values = self._design_sdf(self._to_design(points), offsets)
-        grad_design = (values[:3] - values[3:]).T
-        grad = grad_design @ self._rotation.T
+        """Unit outward normals (N,3): the sdf's analytic gradient (``step`` is unused).
+
+        The smooth minimum's gradient ``(1 - h/2) g1 + (h/2) g2`` of the two
+        nearest parts' exact gradients, which central differences (the
+        ``Shape`` default) approach as their step shrinks, at a seventh of the
+        cost. Zero where it vanishes (never in practice).
+        """
+        design = self._to_design(points)
+        grad = np.empty_like(design)
+        for first in range(0, len(design), CHUNK_POINTS):
+            grad[first : first + CHUNK_POINTS] = self._blend(design[first : first + CHUNK_POINTS], True)[1]
+        grad = _times(grad, self._rotation.T)
         norm = np.linalg.norm(grad, axis=1, keepdims=True)
-        return np.divide(grad, norm, out=np.zeros_like(grad), where=norm > 1e-12 * design_step)
+        return np.divide(grad, norm, out=np.zeros_like(grad), where=norm > 1e-12)
 
     # ------------------------------------------------------------------ extent and surface
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Box containing the statue: the parts' ball hulls in world, padded by the fillets' growth."""
-        rotation = self._rotation
-        lows, highs = [], []
-        for part in self._parts:
-            points, radii = part.hull()
-            world = points @ rotation.T
-            lows.append((world - radii[:, None]).min(axis=0))
-            highs.append((world + radii[:, None]).max(axis=0))
-        pad = BLEND_M / 4.0
+        """Box containing the statue: the parts' ball hulls, turned and placed, padded by the fillets' growth."""
+        lo, hi = _hull_bounds(_design()[1], self._rotation)
         shift = np.array([self.position[0], 0.0, self.position[1]])
-        lo = np.min(lows, axis=0) - pad
-        hi = np.max(highs, axis=0) + pad
         return self.scale * lo + shift, self.scale * hi + shift
 
     def mesh(self, resolution: int = DEFAULT_MESH_CELLS) -> tuple[np.ndarray, np.ndarray]:
         """Closed outward surface by marching cubes of the sdf: ``resolution`` cells along the height.
 
-        Fewer than ``MIN_MESH_CELLS`` (80) would not resolve the wings, so a
-        smaller ``resolution`` is raised to it. About 21k triangles at the default 96.
+        Marching cubes (scikit-image) on a grid of cubes ``height /
+        resolution`` wide places vertices by linear interpolation; one Newton
+        step along the sdf's gradient then moves each onto the zero level.
+        Fewer than ``MIN_MESH_CELLS`` (48) would not
+        resolve the wings, so a smaller ``resolution`` is raised to it. The
+        default 64 gives about 17k triangles, 48 about 10k.
         """
         cells = max(_check_resolution(resolution), MIN_MESH_CELLS)
         dx = self.height / cells
@@ -401,4 +527,7 @@ class Statue(Shape):
         volume = self.sdf(grid).reshape(tuple(counts))
         volume[volume == 0.0] = 1e-12 * dx  # a node exactly on the surface would make degenerate triangles
         vertices, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(dx, dx, dx), gradient_direction="descent")
-        return meshing.finish(vertices + lo, faces)
+        vertices = vertices + lo
+        # one Newton step along the normal takes the interpolated vertices onto the zero level
+        vertices -= self.sdf(vertices)[:, None] * self.sdf_gradient(vertices)
+        return meshing.finish(vertices, faces)
