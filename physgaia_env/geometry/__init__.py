@@ -1,4 +1,4 @@
-"""Geometry for PhysGaia-Env scenes: signed-distance shapes, the procedural cow, and sampling.
+"""Geometry for PhysGaia-Env scenes: signed-distance shapes, the procedural cow and statue, and sampling.
 
 Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
 at y = 0.
@@ -10,6 +10,8 @@ at y = 0.
 * ``rotation``: rotation matrices from Euler angles, quaternions, directions.
 * ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
   per-point part labels (for per-part muscle actuation) and Holstein colours.
+* ``statue``: ``Statue``, a procedural winged statue raising a torch on a
+  plinth (the Lucy scene's static collider), with a fast culled sdf.
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -17,6 +19,7 @@ at y = 0.
 from physgaia_env.geometry.cow import Cow, make_cow
 from physgaia_env.geometry.rotation import rotation_between, rotation_from_euler_deg, rotation_from_quaternion
 from physgaia_env.geometry.sampling import grid_sdf, sample_volume
+from physgaia_env.geometry.statue import Statue
 from physgaia_env.geometry.shapes import (
     BowlShell,
     Box,
@@ -40,6 +43,7 @@ __all__ = [
     "HalfSpace",
     "Shape",
     "Sphere",
+    "Statue",
     "Transformed",
     "Union",
     "grid_sdf",

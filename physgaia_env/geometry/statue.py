@@ -233,7 +233,7 @@ def _wing(side: float) -> dict[str, object]:
     rise /= np.linalg.norm(rise)
     hinge_xz = ((0.025, -0.045), (0.095, -0.085), (0.160, -0.140), (0.205, -0.210))
     low = (0.0, -0.03, 0.0, 0.07)  # along `rise` from the hinge's foot (y = 0.42), per hinge
-    high = (0.15, 0.22, 0.30, 0.36)
+    high = (0.15, 0.22, 0.30, 0.34)
     feet = [np.array([side * x, 0.42, z]) for x, z in hinge_xz]
     bottom = [foot + lo * rise for foot, lo in zip(feet, low)]
     top = [foot + hi * rise for foot, hi in zip(feet, high)]
