@@ -447,34 +447,45 @@ class Statue(Shape):
         return self.scale * np.stack([part.evaluate(design, False) for part in _design()[1]])
 
     def _blend(self, design: np.ndarray, gradient: bool):
-        """Smooth minimum of the two nearest parts (design metres), with its gradient if asked."""
+        """Smooth minimum of the two nearest parts (design metres), with its gradient if asked.
+
+        With ``gradient`` the pass also records which parts are the two
+        nearest, and only those two are then evaluated with gradients.
+        """
         _, parts, table = _design()
         n = len(design)
         d1, d2 = np.full(n, np.inf), np.full(n, np.inf)
-        g1, g2 = np.zeros((n, 3)), np.zeros((n, 3))
+        i1, i2 = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
         masks = table.masks_at(design)
-        for bit, part in enumerate(parts):
-            rows = np.flatnonzero(masks & np.uint64(1 << bit))
+        for index, part in enumerate(parts):
+            rows = np.flatnonzero(masks & np.uint64(1 << index))
             if len(rows) == 0:
                 continue
+            d = part.evaluate(design[rows], False)
+            old = d1[rows]
             if not gradient:
-                d = part.evaluate(design[rows], False)
-                old = d1[rows]
                 d2[rows] = np.minimum(d2[rows], np.maximum(old, d))
                 d1[rows] = np.minimum(old, d)
                 continue
-            d, g = part.evaluate(design[rows], True)
-            first = d < d1[rows]
+            first = d < old
             second = ~first & (d < d2[rows])
             new_first, new_second = rows[first], rows[second]
-            d2[new_first], g2[new_first] = d1[new_first], g1[new_first]
-            d1[new_first], g1[new_first] = d[first], g[first]
-            d2[new_second], g2[new_second] = d[second], g[second]
+            d2[new_first], i2[new_first] = old[first], i1[new_first]
+            d1[new_first], i1[new_first] = d[first], index
+            d2[new_second], i2[new_second] = d[second], index
         h = np.maximum(BLEND_M - (d2 - d1), 0.0) / BLEND_M
         value = d1 - BLEND_M * h * h / 4.0
         if not gradient:
             return value
-        return value, (1.0 - h / 2.0)[:, None] * g1 + (h / 2.0)[:, None] * g2
+        grad = np.zeros((n, 3))
+        for nearest, weight in ((i1, 1.0 - h / 2.0), (i2, h / 2.0)):
+            order = np.argsort(nearest, kind="stable")
+            bounds = np.searchsorted(nearest[order], np.arange(len(parts) + 1))
+            for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:])):
+                if stop > start:
+                    rows = order[start:stop]
+                    grad[rows] += weight[rows, None] * parts[index].evaluate(design[rows], True)[1]
+        return value, grad
 
     def sdf(self, points) -> np.ndarray:
         design = self._to_design(points)
