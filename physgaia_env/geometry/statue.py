@@ -498,9 +498,10 @@ class Statue(Shape):
         """Unit outward normals (N,3): the sdf's analytic gradient (``step`` is unused).
 
         The smooth minimum's gradient ``(1 - h/2) g1 + (h/2) g2`` of the two
-        nearest parts' exact gradients, which central differences (the
-        ``Shape`` default) approach as their step shrinks, at a seventh of the
-        cost. Zero where it vanishes (never in practice).
+        nearest parts' exact gradients: what central differences (the
+        ``Shape`` default, six more sdf evaluations) approach as their step
+        shrinks, for about two and a half. Zero where it vanishes (a set of
+        measure zero, e.g. midway between two parts inside a fillet).
         """
         design = self._to_design(points)
         grad = np.empty_like(design)
@@ -524,9 +525,9 @@ class Statue(Shape):
         Marching cubes (scikit-image) on a grid of cubes ``height /
         resolution`` wide places vertices by linear interpolation; one Newton
         step along the sdf's gradient then moves each onto the zero level.
-        Fewer than ``MIN_MESH_CELLS`` (48) would not
-        resolve the wings, so a smaller ``resolution`` is raised to it. The
-        default 64 gives about 17k triangles, 48 about 10k.
+        Fewer than ``MIN_MESH_CELLS`` (48) cells would not resolve the wings,
+        so a smaller ``resolution`` is raised to it. The default 64 gives
+        about 17k triangles, 48 about 10k. Deterministic.
         """
         cells = max(_check_resolution(resolution), MIN_MESH_CELLS)
         dx = self.height / cells
