@@ -19,7 +19,6 @@ at y = 0.
 from physgaia_env.geometry.cow import Cow, make_cow
 from physgaia_env.geometry.rotation import rotation_between, rotation_from_euler_deg, rotation_from_quaternion
 from physgaia_env.geometry.sampling import grid_sdf, sample_volume
-from physgaia_env.geometry.statue import Statue
 from physgaia_env.geometry.shapes import (
     BowlShell,
     Box,
@@ -32,6 +31,7 @@ from physgaia_env.geometry.shapes import (
     Transformed,
     Union,
 )
+from physgaia_env.geometry.statue import Statue
 
 __all__ = [
     "BowlShell",
