@@ -12,7 +12,7 @@ pass through each other. Action: a push on the cloth (`BodyForce`, up to `push_m
 from __future__ import annotations
 
 from ..config import SceneConfig
-from ..geometry.statue import Statue
+from ..geometry import Statue
 from ..materials import ClothMaterial
 from ..render.camera import CameraRig
 from ..scene import BodyForce, Cloth, Collider, Scene, SheetMesh
