@@ -377,3 +377,63 @@ def test_meshes_and_tube_rest_angles():
     m = make_cloth_model(v, t, areal_density_kg_m2=0.2)
     assert m.mass_kg == pytest.approx(0.2 * 0.6, rel=1e-5)
     assert len(m.edges) == 4 * 4 + 5 * 3 + 4 * 3  # (n_u - 1) n_v + n_u (n_v - 1) + one diagonal per cell
+
+
+def test_per_group_stiffness_two_strips_stretch_in_the_ratio_of_their_stiffness():
+    """Two disjoint hanging strips in one model (vertex groups 0 and 1), the same weight, stretch
+    1e2 and 1e3 N: in the compliant range (alpha~ >> sum w: the strain is resolved) each stretches
+    as load / stiffness, so their extensions are in the ratio 10; set_physics swaps the two
+    without a new solver, and the ratio follows."""
+    rows, length, width = 6, 0.5, 0.1
+    parts = [grid_cloth(rows, 2, length, width, origin=(x0, 2.0, 0.0), axis_u=(0.0, -1.0, 0.0),
+                        axis_v=(1.0, 0.0, 0.0)) for x0 in (0.0, 0.5)]
+    n = len(parts[0][0])
+    vertices = np.concatenate([parts[0][0], parts[1][0]])
+    tris = np.concatenate([parts[0][1], parts[1][1] + n])
+    groups = np.repeat([0, 1], n)
+    model = make_cloth_model(vertices, tris, vertex_group=groups, areal_density_kg_m2=3.0,
+                             stretch_stiffness_n=[1e2, 1e3], bend_stiffness_nm=[1e-6, 1e-5], pin_ids=[0, 1, n, n + 1],
+                             stretch_damping_ratio=0.5, bend_damping_ratio=0.0, **NO_AIR)
+    assert model.n_groups == 2 and model.stretch_stiffness_n == (1e2, 1e3)
+    solver = XPBDClothSolver(model, min_substeps=800)
+    bottom = np.array([n - 2, n - 1])
+
+    def extensions():
+        solver.reset()
+        for _ in range(int(1.5 * FPS)):
+            stats = solver.advance(1.0 / FPS)
+        assert stats.kinetic_energy_j < 1e-6  # at rest (0.15 kg per strip: under 3 mm/s)
+        drop = vertices[:, 1] - solver.positions()[:, 1]
+        return drop[bottom].mean(), drop[bottom + n].mean()
+
+    soft, stiff = extensions()
+    assert soft / stiff == pytest.approx(10.0, rel=0.03), soft / stiff
+    assert soft > 0.002  # resolved: millimetres, far above float32 rounding
+    solver.set_physics(stretch_stiffness_n=(1e3, 1e2))
+    stiff_now, soft_now = extensions()
+    assert soft_now / stiff_now == pytest.approx(10.0, rel=0.03)
+    assert soft_now == pytest.approx(soft, rel=0.01)  # the groups see only their own stiffness
+    with pytest.raises(ValueError, match="one per vertex group"):
+        solver.set_physics(stretch_stiffness_n=(1e3, 1e2, 1e4))
+    with pytest.raises(ValueError, match="joins groups"):
+        make_cloth_model(vertices, tris, vertex_group=np.arange(len(vertices)) % 2)
+
+
+def test_frame_api_matches_advance_bitwise():
+    """begin_frame / substep / end_frame (the coupling API) are the same bits as advance()."""
+    model = _busy_model()
+    a, b = XPBDClothSolver(model), XPBDClothSolver(model)
+    for _ in range(3):
+        n, term = a.substeps_for_frame(1.0 / FPS)
+        stats_a = a.advance(1.0 / FPS)
+        b.begin_frame(1.0 / FPS, n, term)
+        for s in range(n):
+            b.substep(s)
+        stats_b = b.end_frame()
+        assert stats_a == stats_b
+    assert np.array_equal(a.positions(), b.positions()) and np.array_equal(a.velocities(), b.velocities())
+    b.begin_frame(1.0 / FPS, 4)
+    with pytest.raises(RuntimeError, match="out of order"):
+        b.substep(1)
+    with pytest.raises(RuntimeError, match="last substep"):
+        b.end_frame()

@@ -124,6 +124,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from ..geometry import HalfSpace, Shape, grid_sdf
 from . import cloth_mesh
@@ -264,8 +265,9 @@ class ClothModel:
     flat_coeff: np.ndarray  # (F, 4) float32 isometric weights K (cloth_mesh.isometric_bending_coefficients)
     pin_ids: np.ndarray  # (P,) int32
     pin_targets_m: np.ndarray  # (P, 3) float32, initial targets (move them with set_pin_targets)
-    stretch_stiffness_n: float  # axial stiffness of each edge [N] (tension per unit strain); compliance L / k [m/N]
-    bend_stiffness_nm: float  # [N m / rad^2]; compliance 1 / k
+    stretch_stiffness_n: float | tuple  # axial stiffness of each edge [N] (tension per unit strain); compliance L / k
+    # [m/N]; a float, or a tuple with one value per vertex group
+    bend_stiffness_nm: float | tuple  # [N m / rad^2]; compliance 1 / k; a float or one per vertex group
     stretch_damping_ratio: float
     bend_damping_ratio: float
     thickness_m: float
@@ -290,6 +292,21 @@ class ClothModel:
     bend_color_offsets: tuple
     flat_color_offsets: tuple
     diameter_edges: int  # longest shortest path in edges (hops) from the pins, or across the mesh
+    vertex_group: np.ndarray  # (V,) int32 group of each vertex (disjoint meshes, e.g. two flags), 0..n_groups-1
+    n_groups: int
+    edge_group: np.ndarray  # (E,) int32, in `edges` order
+    bend_group: np.ndarray  # (B,) int32, in `bend_stencils` order
+    flat_group: np.ndarray  # (F,) int32, in `flat_stencils` order
+    # moving rigid bodies (a `rigid.RigidModel`'s body-frame sdf grids, packed; R = 0 without)
+    rigid_names: tuple  # (R,) body names
+    rigid_friction: np.ndarray  # (R,) float32 Coulomb coefficient cloth-body
+    rigid_sdf_m: np.ndarray  # (N,) float32 all bodies' grids, flattened C-order, body after body
+    rigid_normal: np.ndarray  # (N, 3) float32 body-frame outward normals
+    rigid_sdf_offset: np.ndarray  # (R,) int32 start of each body's grid in rigid_sdf_m
+    rigid_sdf_shape: np.ndarray  # (R, 3) int32 node counts
+    rigid_sdf_origin_m: np.ndarray  # (R, 3) float32 body-frame node (0, 0, 0)
+    rigid_sdf_dx_m: np.ndarray  # (R,) float32
+    rigid_bound_radius_m: np.ndarray  # (R,) float32 largest |x_b| of each body (surface speed bound)
 
     @property
     def n_vertices(self) -> int:
@@ -298,6 +315,53 @@ class ClothModel:
     @property
     def mass_kg(self) -> float:
         return float(self.vertex_mass_kg.astype(np.float64).sum())
+
+    @property
+    def n_rigid(self) -> int:
+        return len(self.rigid_names)
+
+    def group_stiffness(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stretch [N], bend [N m]) per vertex group, float64 (n_groups,)."""
+        return (np.broadcast_to(np.asarray(self.stretch_stiffness_n, np.float64), (self.n_groups,)),
+                np.broadcast_to(np.asarray(self.bend_stiffness_nm, np.float64), (self.n_groups,)))
+
+
+def _per_group(owner: str, name: str, value, n_groups: int):
+    """A validated stiffness: a float (every group), or a tuple of one value per vertex group."""
+    array = np.asarray(value, np.float64)
+    if array.ndim > 1 or (array.ndim == 1 and len(array) != n_groups):
+        raise ValueError(f"{owner}.{name} must be one number or one per vertex group ({n_groups}), got {value!r}")
+    for v in np.atleast_1d(array):
+        _positive(owner, name, v)
+        if v > 1e30:
+            raise ValueError(f"{owner}: {name} above 1e30 overflows float32 compliance; use 1e13 for a hard constraint")
+    return float(array) if array.ndim == 0 else tuple(float(v) for v in array)
+
+
+def _pack_rigid(rigid, thickness_m: float) -> dict:
+    """The ClothModel fields of a `rigid.RigidModel`'s body-frame sdf grids (all empty for None)."""
+    if rigid is None:
+        return dict(rigid_names=(), rigid_friction=np.zeros(0, np.float32), rigid_sdf_m=np.zeros(1, np.float32),
+                    rigid_normal=np.zeros((1, 3), np.float32), rigid_sdf_offset=np.zeros(0, np.int32),
+                    rigid_sdf_shape=np.zeros((0, 3), np.int32), rigid_sdf_origin_m=np.zeros((0, 3), np.float32),
+                    rigid_sdf_dx_m=np.zeros(0, np.float32), rigid_bound_radius_m=np.zeros(0, np.float32))
+    for name, sdf, dx in zip(rigid.names, rigid.sdf_m, rigid.sdf_dx_m):
+        faces = (sdf[0], sdf[-1], sdf[:, 0], sdf[:, -1], sdf[:, :, 0], sdf[:, :, -1])
+        reach = float(min(f.min() for f in faces))  # the body's distance to the grid's boundary
+        if reach < thickness_m + float(dx):
+            raise ValueError(f"rigid body {name!r}: its sdf grid reaches only {reach:.4g} m beyond the body, less "
+                             f"than the cloth's thickness {thickness_m:g} m + one cell: raise sdf_margin_m in "
+                             "make_rigid_model")
+    shapes = np.array([s.shape for s in rigid.sdf_m], np.int32)
+    offsets = np.concatenate([[0], np.cumsum(np.prod(shapes, axis=1))[:-1]]).astype(np.int32)
+    return dict(
+        rigid_names=tuple(rigid.names), rigid_friction=np.asarray(rigid.friction, np.float32),
+        rigid_sdf_m=np.concatenate([s.ravel() for s in rigid.sdf_m]).astype(np.float32),
+        rigid_normal=np.concatenate([n.reshape(-1, 3) for n in rigid.sdf_normal]).astype(np.float32),
+        rigid_sdf_offset=offsets, rigid_sdf_shape=shapes,
+        rigid_sdf_origin_m=np.asarray(rigid.sdf_origin_m, np.float32),
+        rigid_sdf_dx_m=np.asarray(rigid.sdf_dx_m, np.float32),
+        rigid_bound_radius_m=np.asarray(rigid.bound_radius_m, np.float32))
 
 
 def _sorted_by_color(items: np.ndarray, n_vertices: int, *extra: np.ndarray):
@@ -336,8 +400,8 @@ def make_cloth_model(
     triangles,
     *,
     areal_density_kg_m2: float = 0.1,
-    stretch_stiffness_n: float = 1e10,
-    bend_stiffness_nm: float = 1e-4,
+    stretch_stiffness_n=1e10,
+    bend_stiffness_nm=1e-4,
     stretch_damping_ratio: float = 1e-3,
     bend_damping_ratio: float = 1e-2,
     pin_ids=(),
@@ -356,6 +420,8 @@ def make_cloth_model(
     attachments: bool = False,
     attachment_slack: float = 0.01,
     bending: str = "auto",
+    vertex_group=None,
+    rigid_colliders=None,
 ) -> ClothModel:
     """A validated `ClothModel` from a triangle mesh and physical parameters (SI units).
 
@@ -366,20 +432,32 @@ def make_cloth_model(
     `colliders` are `StaticCollider`s (or any objects with `shape` and `friction`, e.g.
     `scene.Collider`). `bending`: "auto" (isometric for edges flat at rest, dihedral for the
     others) or "dihedral" (every edge, about 4x the cost).
+
+    Several cloths in one model: `vertex_group` (V,) labels each vertex with its cloth 0..G-1
+    (disjoint meshes: an edge joining two groups is refused); `stretch_stiffness_n` and
+    `bend_stiffness_nm` are then one number for all or a sequence of G, one per group (damping
+    ratios stay shared). `rigid_colliders`: a `rigid.RigidModel` whose bodies the cloth collides
+    with as moving boundaries (poses from `XPBDClothSolver.set_rigid_state`; friction the bodies'
+    own); its sdf grids must reach at least thickness + one cell beyond each body.
     """
     x, tris = cloth_mesh.check_mesh(vertices, triangles)
     owner = "ClothModel"
-    for name, value in (("stretch_stiffness_n", stretch_stiffness_n), ("bend_stiffness_nm", bend_stiffness_nm),
-                        ("areal_density_kg_m2", areal_density_kg_m2), ("thickness_m", thickness_m),
+    for name, value in (("areal_density_kg_m2", areal_density_kg_m2), ("thickness_m", thickness_m),
                         ("collider_dx_m", collider_dx_m)):
         _positive(owner, name, value)
+    groups = np.zeros(len(x), np.int32) if vertex_group is None else np.asarray(vertex_group)
+    if (groups.shape != (len(x),) or not np.issubdtype(groups.dtype, np.integer) or groups.min() < 0):
+        raise ValueError(f"{owner}.vertex_group must be ({len(x)},) integers >= 0 (one group per vertex), "
+                         f"got shape {groups.shape}")
+    groups = groups.astype(np.int32)
+    n_groups = int(groups.max()) + 1
+    stretch_stiffness_n = _per_group(owner, "stretch_stiffness_n", stretch_stiffness_n, n_groups)
+    bend_stiffness_nm = _per_group(owner, "bend_stiffness_nm", bend_stiffness_nm, n_groups)
     for name, value in (("stretch_damping_ratio", stretch_damping_ratio), ("bend_damping_ratio", bend_damping_ratio),
                         ("friction", friction), ("air_density_kg_m3", air_density_kg_m3),
                         ("drag_normal", drag_normal), ("drag_tangent", drag_tangent), ("lift", lift),
                         ("attachment_slack", attachment_slack)):
         _positive(owner, name, value, allow_zero=True)
-    if stretch_stiffness_n > 1e30 or bend_stiffness_nm > 1e30:
-        raise ValueError(f"{owner}: stiffness above 1e30 overflows float32 compliance; use 1e13 for a hard constraint")
     gravity = np.asarray(gravity_m_s2, np.float32)
     if gravity.shape != (3,) or not np.isfinite(gravity).all():
         raise ValueError(f"{owner}.gravity_m_s2 must be 3 finite numbers, got {gravity_m_s2!r}")
@@ -390,6 +468,11 @@ def make_cloth_model(
     if targets.shape != (len(pins), 3) or not np.isfinite(targets).all():
         raise ValueError(f"{owner}.pin_targets_m must be finite with shape ({len(pins)}, 3), got {targets.shape}")
     edges = cloth_mesh.mesh_edges(tris)
+    crossing = groups[edges[:, 0]] != groups[edges[:, 1]]
+    if crossing.any():
+        i, j = edges[np.argmax(crossing)]
+        raise ValueError(f"{owner}.vertex_group: edge ({i}, {j}) joins groups {groups[i]} and {groups[j]}; groups must "
+                         "be disjoint meshes (give every vertex of one connected cloth the same group)")
     rest = np.linalg.norm(x[edges[:, 0]].astype(np.float64) - x[edges[:, 1]], axis=1)
     min_edge = float(rest.min())
     if thickness_m >= 0.5 * min_edge and self_collision:
@@ -400,9 +483,12 @@ def make_cloth_model(
         raise ValueError(f"{owner}: bending must be 'auto' or 'dihedral', got {bending!r}")
     flat = (np.abs(bend_rest) < FLAT_REST_RAD) & (bending == "auto")
     coeff = cloth_mesh.isometric_bending_coefficients(x, stencils[flat])
-    edges, edge_offsets, rest = _sorted_by_color(edges, len(x), rest.astype(np.float32))
-    flat_st, flat_offsets, coeff = _sorted_by_color(stencils[flat], len(x), coeff)
-    stencils, bend_offsets, bend_rest = _sorted_by_color(stencils[~flat], len(x), bend_rest[~flat])
+    edges, edge_offsets, rest, edge_group = _sorted_by_color(edges, len(x), rest.astype(np.float32),
+                                                             groups[edges[:, 0]])
+    flat_st, flat_offsets, coeff, flat_group = _sorted_by_color(stencils[flat], len(x), coeff,
+                                                                groups[stencils[flat][:, 2]])
+    stencils, bend_offsets, bend_rest, bend_group = _sorted_by_color(stencils[~flat], len(x), bend_rest[~flat],
+                                                                     groups[stencils[~flat][:, 2]])
     mass = cloth_mesh.vertex_masses(x, tris, areal_density_kg_m2)
 
     anchor = np.full(len(x), -1, np.int32)
@@ -436,8 +522,8 @@ def make_cloth_model(
         areal_density_kg_m2=float(areal_density_kg_m2), edges=edges, edge_rest_m=rest,
         bend_stencils=stencils, bend_rest_rad=bend_rest, flat_stencils=flat_st, flat_coeff=coeff,
         pin_ids=pins.astype(np.int32),
-        pin_targets_m=targets.astype(np.float32), stretch_stiffness_n=float(stretch_stiffness_n),
-        bend_stiffness_nm=float(bend_stiffness_nm), stretch_damping_ratio=float(stretch_damping_ratio),
+        pin_targets_m=targets.astype(np.float32), stretch_stiffness_n=stretch_stiffness_n,
+        bend_stiffness_nm=bend_stiffness_nm, stretch_damping_ratio=float(stretch_damping_ratio),
         bend_damping_ratio=float(bend_damping_ratio), thickness_m=float(thickness_m), friction=float(friction),
         gravity_m_s2=gravity, wind=wind, air_density_kg_m3=float(air_density_kg_m3),
         drag_normal=float(drag_normal), drag_tangent=float(drag_tangent), lift=float(lift),
@@ -446,7 +532,8 @@ def make_cloth_model(
         collider_dx_m=float(collider_dx_m), collider_sdf_m=sdf, collider_normal=normal,
         collider_friction=col_mu, edge_color_offsets=edge_offsets, bend_color_offsets=bend_offsets,
         flat_color_offsets=flat_offsets,
-        diameter_edges=max(diameter, 1),
+        diameter_edges=max(diameter, 1), vertex_group=groups, n_groups=n_groups, edge_group=edge_group,
+        bend_group=bend_group, flat_group=flat_group, **_pack_rigid(rigid_colliders, float(thickness_m)),
     )
 
 
@@ -465,6 +552,7 @@ class ClothFrameStats:
     mass_kg: float
     self_contact_pairs: int  # candidate vertex-triangle pairs of the last search
     collider_contacts: int  # vertices within thickness of a collider at the frame's end
+    rigid_contacts: int = 0  # vertices a rigid body pushed in the frame's last substep
 
 
 def _has_air(m: ClothModel) -> bool:
@@ -531,6 +619,8 @@ class XPBDClothSolver:
         self.has_lra = m.attachments
         self.has_pins = len(m.pin_ids) > 0
         self.self_collision = m.self_collision
+        self.n_rigid = m.n_rigid
+        self.has_rigid = self.n_rigid > 0
 
         self.x = ti.Vector.field(3, ti.f32, n)
         self.v = ti.Vector.field(3, ti.f32, n)
@@ -542,6 +632,13 @@ class XPBDClothSolver:
         self.b_rest = ti.field(ti.f32, max(n_b, 1))
         self.f_ids = ti.Vector.field(4, ti.i32, max(n_f, 1))
         self.f_coeff = ti.Vector.field(4, ti.f32, max(n_f, 1))
+        # per-group compliance: constraint k uses s_alpha[e_grp[k]] (set per frame, no recompilation)
+        self.e_grp = ti.field(ti.i32, max(n_e, 1))
+        self.b_grp = ti.field(ti.i32, max(n_b, 1))
+        self.f_grp = ti.field(ti.i32, max(n_f, 1))
+        self.s_alpha = ti.field(ti.f32, m.n_groups)  # 1 / (k_s dt^2) per group (times L per edge)
+        self.b_alpha = ti.field(ti.f32, m.n_groups)  # 1 / (k_b dt^2) per group
+        self._alpha_key = None
         if self.iterations > 1:
             self.e_lambda = ti.field(ti.f32, max(n_e, 1))
             self.b_lambda = ti.field(ti.f32, max(n_b, 1))
@@ -571,6 +668,7 @@ class XPBDClothSolver:
         self.gravity = ti.Vector.field(3, ti.f32, ())
         self.params = ti.Vector.field(8, ti.f32, ())  # runtime constants, see `_upload_physics`
         self.contact_count = ti.field(ti.i32, ())
+        self.rigid_contact_count = ti.field(ti.i32, ())
         # self-contact pairs (vertex, triangle, side) and their per-vertex CSR, rebuilt every frame
         cap = MAX_CONTACTS_PER_VERTEX * n if self.self_collision else 1
         self.sc_capacity = cap
@@ -586,6 +684,27 @@ class XPBDClothSolver:
         self.n_pairs = ti.field(ti.i32, ())
         if self.self_collision:
             self._adjacency_keys = self._vertex_adjacency_keys()
+        # moving rigid bodies: packed body-frame sdf grids, this substep's poses, the contact record
+        n_r = max(self.n_rigid, 1)
+        self.rigid_sdf = ti.field(ti.f32, len(m.rigid_sdf_m))
+        self.rigid_nrm = ti.Vector.field(3, ti.f32, len(m.rigid_sdf_m))
+        self.rigid_off = ti.field(ti.i32, n_r)
+        self.rigid_shape = ti.Vector.field(3, ti.i32, n_r)
+        self.rigid_origin = ti.Vector.field(3, ti.f32, n_r)
+        self.rigid_dx = ti.field(ti.f32, n_r)
+        self.rigid_mu = ti.field(ti.f32, n_r)
+        self.rigid_p = ti.Vector.field(3, ti.f32, n_r)  # COM position
+        self.rigid_rot = ti.Matrix.field(3, 3, ti.f32, n_r)  # body -> world
+        self.rigid_v = ti.Vector.field(3, ti.f32, n_r)
+        self.rigid_w = ti.Vector.field(3, ti.f32, n_r)
+        n_rc = n if self.has_rigid else 1
+        self.rc_dx = ti.Vector.field(3, ti.f32, (n_rc, n_r))  # displacement of vertex i by body b's contact
+        self.rc_hit = ti.field(ti.i32, (n_rc, n_r))
+        self.mass = ti.field(ti.f32, n)
+        self.rigid_wrench = ti.Vector.field(6, ti.f64, n_r)  # force + torque on each body, last substep
+        self._rigid_state = np.zeros((self.n_rigid, 13), np.float64)  # poses (7) + velocities (6)
+        self._rigid_surface_speed = 0.0
+        self._frame = None
         self._upload_static()
         self.time_s = 0.0
         self.n_pairs_host = 0
@@ -603,15 +722,30 @@ class XPBDClothSolver:
         w = np.where(m.vertex_mass_kg > 0, 1.0 / np.maximum(m.vertex_mass_kg, 1e-30), 0.0).astype(np.float32)
         w[m.pin_ids] = 0.0
         self.w.from_numpy(w)
+        self.mass.from_numpy(m.vertex_mass_kg)
         if len(m.edges):
             self.e_ij.from_numpy(m.edges)
             self.e_rest.from_numpy(m.edge_rest_m)
+            self.e_grp.from_numpy(m.edge_group)
         if len(m.bend_stencils):
             self.b_ids.from_numpy(m.bend_stencils)
             self.b_rest.from_numpy(m.bend_rest_rad)
+            self.b_grp.from_numpy(m.bend_group)
         if len(m.flat_stencils):
             self.f_ids.from_numpy(m.flat_stencils)
             self.f_coeff.from_numpy(m.flat_coeff)
+            self.f_grp.from_numpy(m.flat_group)
+        if self.has_rigid:
+            self.rigid_sdf.from_numpy(m.rigid_sdf_m)
+            self.rigid_nrm.from_numpy(m.rigid_normal)
+            self.rigid_off.from_numpy(m.rigid_sdf_offset)
+            self.rigid_shape.from_numpy(m.rigid_sdf_shape)
+            self.rigid_origin.from_numpy(m.rigid_sdf_origin_m)
+            self.rigid_dx.from_numpy(m.rigid_sdf_dx_m)
+            self.rigid_mu.from_numpy(m.rigid_friction)
+            rest = np.zeros((self.n_rigid, 13))
+            rest[:, 3] = 1.0  # until set_rigid_state: every body at the origin (its grid frame), at rest
+            self._upload_rigid(rest)
         if self.has_pins:
             self.pin_id.from_numpy(m.pin_ids)
         self.lra_anchor.from_numpy(m.lra_anchor)
@@ -638,7 +772,7 @@ class XPBDClothSolver:
 
     def set_physics(self, **changes) -> None:
         """Change runtime constants without recompiling: any of `RUNTIME_PARAMETERS` (as in
-        `make_cloth_model`). Turning damping or air forces on in a model built without them
+        `make_cloth_model`; stiffness one number or one per vertex group). Turning damping or air forces on in a model built without them
         needs a new solver (they are compiled out); the error says so."""
         unknown = set(changes) - set(RUNTIME_PARAMETERS)
         if unknown:
@@ -646,10 +780,7 @@ class XPBDClothSolver:
                              "Build a new model with make_cloth_model for other changes")
         for name in ("stretch_stiffness_n", "bend_stiffness_nm"):
             if name in changes:
-                _positive("set_physics", name, changes[name])
-                if changes[name] > 1e30:
-                    raise ValueError(f"set_physics: {name} above 1e30 overflows float32; "
-                                     "use 1e13 for a hard constraint")
+                changes[name] = _per_group("set_physics", name, changes[name], self.model.n_groups)
         for name in ("stretch_damping_ratio", "bend_damping_ratio", "air_density_kg_m3", "drag_normal",
                      "drag_tangent", "lift"):
             if name in changes:
@@ -682,6 +813,7 @@ class XPBDClothSolver:
                                  f"got {a.shape}")
         self.x.from_numpy(x)
         self.v.from_numpy(v)
+        self._frame = None
         if self.has_pins:
             self.pin_from.from_numpy(m.pin_targets_m)
             self.pin_to.from_numpy(m.pin_targets_m)
@@ -704,11 +836,13 @@ class XPBDClothSolver:
         return self.v.to_numpy()
 
     def get_state(self) -> dict[str, np.ndarray]:
-        """A copy of the dynamic state (positions, velocities, pin targets, time)."""
+        """A copy of the dynamic state (positions, velocities, pin targets, rigid poses, time)."""
         state = {"x": self.x.to_numpy(), "v": self.v.to_numpy(), "t": np.array(self.time_s)}
         if self.has_pins:
             state["pin_from"] = self.pin_from.to_numpy()
             state["pin_to"] = self.pin_to.to_numpy()
+        if self.has_rigid:
+            state["rigid"] = self._rigid_state.copy()
         return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
@@ -717,7 +851,40 @@ class XPBDClothSolver:
         if self.has_pins:
             self.pin_from.from_numpy(np.asarray(state["pin_from"], np.float32))
             self.pin_to.from_numpy(np.asarray(state["pin_to"], np.float32))
+        if self.has_rigid:
+            rigid = np.asarray(state["rigid"], np.float64)
+            self.set_rigid_state(rigid[:, :7], rigid[:, 7:])
         self.time_s = float(state["t"])
+
+    def set_rigid_state(self, poses, velocities) -> None:
+        """The rigid bodies' poses (R, 7: COM xyz, quaternion w x y z) and world velocities (R, 6:
+        COM linear, angular) for the next substep(s): the cloth collides with them there."""
+        r = self.n_rigid
+        pose = np.asarray(poses, np.float64)
+        vel = np.asarray(velocities, np.float64)
+        if pose.shape != (r, 7) or vel.shape != (r, 6) or not (np.isfinite(pose).all() and np.isfinite(vel).all()):
+            raise ValueError(f"set_rigid_state: poses must be finite ({r}, 7) and velocities finite ({r}, 6) for the "
+                             f"model's {r} rigid bodies, got {pose.shape} and {vel.shape}")
+        if r == 0:
+            return
+        state = np.concatenate([pose, vel], axis=1)
+        self._rigid_state = state
+        self._upload_rigid(state)
+        speed = np.linalg.norm(vel[:, :3], axis=1) + np.linalg.norm(vel[:, 3:], axis=1) * self.model.rigid_bound_radius_m
+        self._rigid_surface_speed = float(speed.max())
+
+    def _upload_rigid(self, state: np.ndarray) -> None:
+        rot = Rotation.from_quat(state[:, 3:7], scalar_first=True).as_matrix()
+        packed = np.concatenate([state[:, :3], rot.reshape(-1, 9), state[:, 7:]], axis=1).astype(np.float32)
+        self._upload_rigid_kernel(packed)
+
+    def rigid_contact_wrench(self) -> np.ndarray:
+        """(R, 6) float64 force (N) and torque (N m, about each body's COM) the cloth exerted on each
+        rigid body during the last substep: minus the contact impulse on the cloth over dt,
+        summed over vertices in a fixed order (deterministic)."""
+        if not self.has_rigid:
+            return np.zeros((0, 6))
+        return self.rigid_wrench.to_numpy()
 
     def substeps_for_frame(self, frame_dt: float) -> tuple[int, str]:
         """(substeps, limiting term) of the time-step rule (module docstring) for the next frame."""
@@ -727,9 +894,9 @@ class XPBDClothSolver:
         m = self.model
         vmax = float(np.sqrt((v.astype(np.float64) ** 2).sum(1).max()))
         wind = m.wind.peak_speed_m_s
-        motion = vmax + float(np.linalg.norm(m.gravity_m_s2)) * frame_dt + wind
+        motion = vmax + float(np.linalg.norm(m.gravity_m_s2)) * frame_dt + wind + self._rigid_surface_speed
         candidates = {"min_substeps": self.min_substeps}
-        if self.has_grid or m.ground_planes or self.self_collision:  # only contacts can be tunnelled through
+        if self.has_grid or m.ground_planes or self.self_collision or self.has_rigid:  # only contacts tunnel
             candidates["motion"] = math.ceil(frame_dt * motion / (self.cfl * m.thickness_m) - 1e-9)
         if self.has_air:
             coeff = 0.5 * m.air_density_kg_m3 * (m.drag_normal + m.drag_tangent + m.lift) * self._tri_area_max
@@ -755,33 +922,71 @@ class XPBDClothSolver:
             n_sub, term = self.substeps_for_frame(frame_dt)
         else:
             n_sub, term = int(substeps), "given"
-        dt = frame_dt / n_sub
-        m = self.model
-        alpha_s = np.float32(1.0 / (m.stretch_stiffness_n * dt * dt))
-        alpha_b = np.float32(1.0 / (m.bend_stiffness_nm * dt * dt))
-        interval, margin = self._contact_interval(frame_dt, n_sub) if self.self_collision else (n_sub, 0.0)
-        t0 = self.time_s
+        self.begin_frame(frame_dt, n_sub, term)
         for s in range(n_sub):
-            if self.self_collision and s % interval == 0:
-                self._find_self_contacts(margin)
-            self._substep(dt, alpha_s, alpha_b, (s + 1) / n_sub, t0 + s * dt)
+            self.substep(s)
+        return self.end_frame()
+
+    def begin_frame(self, frame_dt: float, n_substeps: int, term: str = "given") -> None:
+        """Start a frame of `frame_dt` s in `n_substeps` equal substeps (`term`: the time-step rule's
+        limiting term, for the stats); then call `substep(0)` .. `substep(n - 1)` and `end_frame()`.
+        A coupled solver steps in between (e.g. `set_rigid_state` before each substep)."""
+        if not (math.isfinite(frame_dt) and frame_dt > 0):
+            raise ValueError(f"frame_dt must be a finite number > 0 seconds, got {frame_dt!r}")
+        if int(n_substeps) != n_substeps or n_substeps < 1:
+            raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps!r}")
+        if self._frame is not None:
+            raise RuntimeError("begin_frame called inside a frame: finish it with end_frame() first")
+        n_sub = int(n_substeps)
+        dt = frame_dt / n_sub
+        self._set_compliance(dt)
+        interval, margin = self._contact_interval(frame_dt, n_sub) if self.self_collision else (n_sub, 0.0)
+        self._frame = dict(frame_dt=frame_dt, n=n_sub, dt=dt, term=term, interval=interval, margin=margin,
+                           t0=self.time_s, next=0)
+
+    def substep(self, index: int) -> None:
+        """Substep `index` (0, 1, ... in order) of the frame begun by `begin_frame`."""
+        f = self._frame
+        if f is None or index != f["next"]:
+            expected = "begin_frame first" if f is None else f"substep {f['next']} next"
+            raise RuntimeError(f"substep({index}) out of order: call {expected}")
+        if self.self_collision and index % f["interval"] == 0:
+            self._find_self_contacts(f["margin"])
+        self._substep(f["dt"], (index + 1) / f["n"], f["t0"] + index * f["dt"])
+        f["next"] = index + 1
+
+    def end_frame(self) -> ClothFrameStats:
+        """Finish the frame after its last substep: pins reach their targets; the frame's stats."""
+        f = self._frame
+        if f is None or f["next"] != f["n"]:
+            raise RuntimeError("end_frame before the frame's last substep (or without begin_frame)")
+        self._frame = None
         if self.has_pins:
             self.pin_from.copy_from(self.pin_to)
-        self.time_s = t0 + frame_dt
-        return self._stats(n_sub, dt, term)
+        self.time_s = f["t0"] + f["frame_dt"]
+        return self._stats(f["n"], f["dt"], f["term"])
 
-    def _substep(self, dt: float, alpha_s, alpha_b, pin_frac: float, t: float) -> None:
+    def _set_compliance(self, dt: float) -> None:
+        """Upload alpha~ = 1 / (k dt^2) per group (float32, as the kernels read it) if dt or k changed."""
+        stretch, bend = self.model.group_stiffness()
+        key = (dt, tuple(stretch), tuple(bend))
+        if key != self._alpha_key:
+            self.s_alpha.from_numpy((1.0 / (stretch * dt * dt)).astype(np.float32))
+            self.b_alpha.from_numpy((1.0 / (bend * dt * dt)).astype(np.float32))
+            self._alpha_key = key
+
+    def _substep(self, dt: float, pin_frac: float, t: float) -> None:
         if not self.parallel:
-            self._substep_serial(dt, alpha_s, alpha_b, pin_frac, t)
+            self._substep_serial(dt, pin_frac, t)
             return
         self._predict(dt, pin_frac, t)
         for _ in range(self.iterations):
             for lo, hi in self._edge_ranges:  # one launch per colour: its constraints share no vertex
-                self._project(alpha_s, alpha_b, lo, hi, 0, 0, 0, 0)
+                self._project(lo, hi, 0, 0, 0, 0)
             for lo, hi in self._flat_ranges:
-                self._project(alpha_s, alpha_b, 0, 0, lo, hi, 0, 0)
+                self._project(0, 0, lo, hi, 0, 0)
             for lo, hi in self._bend_ranges:
-                self._project(alpha_s, alpha_b, 0, 0, 0, 0, lo, hi)
+                self._project(0, 0, 0, 0, lo, hi)
             if self.has_lra:
                 self._attach()
         self._finish(dt)
@@ -852,20 +1057,22 @@ class XPBDClothSolver:
         e = self.model.edges
         strain = np.abs(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1) / self.model.edge_rest_m - 1.0)
         m = self._mass64
+        contacts, rigid_contacts = self._count_collider_contacts()
         return ClothFrameStats(
             substeps=n_sub, dt_s=dt, limiting_term=term,
             mean_strain=float(strain.mean()), max_strain=float(strain.max()), max_speed_m_s=float(speed.max()),
             kinetic_energy_j=float(0.5 * (m * speed * speed).sum()),
             momentum_kg_m_s=tuple(float(c) for c in (m[:, None] * v).sum(0)),
             mass_kg=float(m.sum()), self_contact_pairs=int(self.n_pairs_host),
-            collider_contacts=self._count_collider_contacts(),
+            collider_contacts=contacts, rigid_contacts=rigid_contacts,
         )
 
-    def _count_collider_contacts(self) -> int:
-        if not (self.has_grid or self.model.ground_planes):
-            return 0
+    def _count_collider_contacts(self) -> tuple[int, int]:
+        """(static collider contacts at the frame's end, vertices in rigid contact in its last substep)."""
+        if not (self.has_grid or self.model.ground_planes or self.has_rigid):
+            return 0, 0
         self._contacts()
-        return int(self.contact_count[None])
+        return int(self.contact_count[None]), int(self.rigid_contact_count[None])
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
@@ -929,8 +1136,10 @@ class XPBDClothSolver:
         return f
 
     @ti.func
-    def _project_edge(self, k, alpha, lam_on: ti.template()):
-        """Stretch: C = l - L with the edge's spring compliance alpha~ L (alpha~ = 1 / (k_s dt^2))."""
+    def _project_edge(self, k, lam_on: ti.template()):
+        """Stretch: C = l - L with the edge's spring compliance alpha~ L (alpha~ = 1 / (k_s dt^2),
+        k_s its group's)."""
+        alpha = self.s_alpha[self.e_grp[k]]
         ij = self.e_ij[k]
         i, j = ij[0], ij[1]
         wi, wj = self.w[i], self.w[j]
@@ -961,8 +1170,9 @@ class XPBDClothSolver:
                 self.x[j] -= wj * corr
 
     @ti.func
-    def _project_flat(self, k, alpha, lam_on: ti.template()):
+    def _project_flat(self, k, lam_on: ti.template()):
         """Isometric bending of a flat-rest stencil: vector C = sum_i K_i x_i, constant gradients K_i I."""
+        alpha = self.b_alpha[self.f_grp[k]]
         ids = self.f_ids[k]
         c4 = self.f_coeff[k]
         w1, w2, w3, w4 = self.w[ids[0]], self.w[ids[1]], self.w[ids[2]], self.w[ids[3]]
@@ -990,7 +1200,8 @@ class XPBDClothSolver:
             self.x[ids[3]] = x4 + (w4 * c4[3]) * dl
 
     @ti.func
-    def _project_bend(self, k, alpha, lam_on: ti.template()):
+    def _project_bend(self, k, lam_on: ti.template()):
+        alpha = self.b_alpha[self.b_grp[k]]
         ids = self.b_ids[k]
         w1, w2, w3, w4 = self.w[ids[0]], self.w[ids[1]], self.w[ids[2]], self.w[ids[3]]
         if w1 + w2 + w3 + w4 > 0.0:
@@ -1067,7 +1278,35 @@ class XPBDClothSolver:
         return sdf, nrm, mu
 
     @ti.func
-    def _collide_vertex(self, i):
+    def _sample_rigid(self, b, xb):
+        """(signed distance, unit normal) of body b's body-frame grid at xb; far outside the grid."""
+        sdf = 1e6
+        nrm = ti.Vector([0.0, 0.0, 0.0])
+        g = (xb - self.rigid_origin[b]) / self.rigid_dx[b]
+        base = ti.floor(g, ti.i32)
+        shp = self.rigid_shape[b]
+        inside = True
+        for d in ti.static(range(3)):
+            inside = inside and base[d] >= 0 and base[d] < shp[d] - 1
+        if inside:
+            f = g - base
+            sdf = 0.0
+            off = self.rigid_off[b]
+            for ox, oy, oz in ti.static(ti.ndrange(2, 2, 2)):
+                wgt = ((ox * f[0] + (1 - ox) * (1.0 - f[0])) * (oy * f[1] + (1 - oy) * (1.0 - f[1]))
+                       * (oz * f[2] + (1 - oz) * (1.0 - f[2])))
+                node = off + ((base[0] + ox) * shp[1] + base[1] + oy) * shp[2] + base[2] + oz
+                sdf += wgt * self.rigid_sdf[node]
+                nrm += wgt * self.rigid_nrm[node]
+            ln = nrm.norm()
+            if ln > 1e-9:
+                nrm /= ln
+            else:
+                sdf = 1e6
+        return sdf, nrm
+
+    @ti.func
+    def _collide_vertex(self, i, dt):
         h = ti.static(self.model.thickness_m)
         x = self.x[i]
         xp = self.xp[i]
@@ -1083,6 +1322,22 @@ class XPBDClothSolver:
             if depth > 0.0:
                 x += depth * nrm
                 x = _friction(x, xp, nrm, depth, mu)
+        if ti.static(self.has_rigid):
+            for b in range(self.n_rigid):
+                self.rc_hit[i, b] = 0
+                p = self.rigid_p[b]
+                rot = self.rigid_rot[b]
+                sdf, nb = self._sample_rigid(b, rot.transpose() @ (x - p))
+                depth = h - sdf
+                if depth > 0.0:
+                    nrm = rot @ nb
+                    before = x
+                    x += depth * nrm
+                    # friction on the motion relative to the body's surface (v_b + w x r) over the substep
+                    surface = (self.rigid_v[b] + self.rigid_w[b].cross(x - p)) * dt
+                    x = _friction(x, xp + surface, nrm, depth, self.rigid_mu[b])
+                    self.rc_dx[i, b] = x - before
+                    self.rc_hit[i, b] = 1
         self.x[i] = x
 
     @ti.func
@@ -1179,7 +1434,7 @@ class XPBDClothSolver:
                 self.f_lambda[k] = ti.Vector([0.0, 0.0, 0.0])
 
     @ti.func
-    def _project_loops(self, alpha_s, alpha_b, e_lo, e_hi, f_lo, f_hi, b_lo, b_hi):
+    def _project_loops(self, e_lo, e_hi, f_lo, f_hi, b_lo, b_hi):
         """Stretch [e_lo, e_hi), flat-rest bending [f_lo, f_hi), curved bending [b_lo, b_hi), each
         in colour-sorted order.
 
@@ -1190,13 +1445,13 @@ class XPBDClothSolver:
         lam_on = ti.static(self.iterations > 1)
         ti.loop_config(serialize=serial)
         for k in range(e_lo, e_hi):
-            self._project_edge(k, alpha_s, lam_on)
+            self._project_edge(k, lam_on)
         ti.loop_config(serialize=serial)
         for k in range(f_lo, f_hi):
-            self._project_flat(k, alpha_b, lam_on)
+            self._project_flat(k, lam_on)
         ti.loop_config(serialize=serial)
         for k in range(b_lo, b_hi):
-            self._project_bend(k, alpha_b, lam_on)
+            self._project_bend(k, lam_on)
 
     @ti.func
     def _attach_loops(self):
@@ -1237,9 +1492,9 @@ class XPBDClothSolver:
                 self.v_sc[i] = dmove
         ti.loop_config(serialize=serial)
         for i in range(self.n):
-            if ti.static(self.has_grid or len(self.model.ground_planes) > 0):
+            if ti.static(self.has_grid or len(self.model.ground_planes) > 0 or self.has_rigid):
                 if self.w[i] > 0.0:
-                    self._collide_vertex(i)
+                    self._collide_vertex(i, dt)
             if self.w[i] > 0.0:
                 predicted = self.xp[i] + dt * self.v[i]  # bit-identical to _predict's x
                 if ti.static(self.self_collision):  # a contact push moves x; v loses only the approach
@@ -1248,15 +1503,42 @@ class XPBDClothSolver:
                     self.v[i] += (self.x[i] - predicted) / dt
             else:
                 self.v[i] = (self.x[i] - self.xp[i]) / dt
+        if ti.static(self.has_rigid):
+            self._rigid_wrench_loops(dt)
+
+    @ti.func
+    def _rigid_wrench_loops(self, dt):
+        """Force and torque on each body: minus the momentum its contact gave the cloth, over dt
+        (-m_i dx_i / dt^2 at the vertex), summed in vertex order on one thread (no float atomics)."""
+        ti.loop_config(serialize=True)
+        for b in range(self.n_rigid):
+            self.rigid_wrench[b] = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], ti.f64)
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            for b in range(self.n_rigid):
+                if self.rc_hit[i, b]:
+                    dt64 = ti.cast(dt, ti.f64)
+                    f = -(ti.cast(self.mass[i], ti.f64) / (dt64 * dt64)) * ti.cast(self.rc_dx[i, b], ti.f64)
+                    arm = ti.cast(self.x[i] - self.rigid_p[b], ti.f64)
+                    tq = arm.cross(f)
+                    self.rigid_wrench[b] += ti.Vector([f[0], f[1], f[2], tq[0], tq[1], tq[2]], ti.f64)
+
+    @ti.kernel
+    def _upload_rigid_kernel(self, s: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        for b in range(self.n_rigid):
+            self.rigid_p[b] = ti.Vector([s[b, 0], s[b, 1], s[b, 2]])
+            self.rigid_rot[b] = ti.Matrix([[s[b, 3], s[b, 4], s[b, 5]], [s[b, 6], s[b, 7], s[b, 8]],
+                                           [s[b, 9], s[b, 10], s[b, 11]]])
+            self.rigid_v[b] = ti.Vector([s[b, 12], s[b, 13], s[b, 14]])
+            self.rigid_w[b] = ti.Vector([s[b, 15], s[b, 16], s[b, 17]])
 
     @ti.kernel
     def _predict(self, dt: ti.f32, pin_frac: ti.f32, t: ti.f32):
         self._predict_loops(dt, pin_frac, t)
 
     @ti.kernel
-    def _project(self, alpha_s: ti.f32, alpha_b: ti.f32, e_lo: ti.i32, e_hi: ti.i32, f_lo: ti.i32, f_hi: ti.i32,
-                 b_lo: ti.i32, b_hi: ti.i32):
-        self._project_loops(alpha_s, alpha_b, e_lo, e_hi, f_lo, f_hi, b_lo, b_hi)
+    def _project(self, e_lo: ti.i32, e_hi: ti.i32, f_lo: ti.i32, f_hi: ti.i32, b_lo: ti.i32, b_hi: ti.i32):
+        self._project_loops(e_lo, e_hi, f_lo, f_hi, b_lo, b_hi)
 
     @ti.kernel
     def _attach(self):
@@ -1267,19 +1549,21 @@ class XPBDClothSolver:
         self._finish_loops(dt)
 
     @ti.kernel
-    def _substep_serial(self, dt: ti.f32, alpha_s: ti.f32, alpha_b: ti.f32, pin_frac: ti.f32, t: ti.f32):
+    def _substep_serial(self, dt: ti.f32, pin_frac: ti.f32, t: ti.f32):
         """A whole substep in one launch (serial mode): the per-launch cost is paid once."""
         self._predict_loops(dt, pin_frac, t)
         for _ in ti.static(range(self.iterations)):
-            self._project_loops(alpha_s, alpha_b, 0, self.n_edges, 0, self.n_flat, 0, self.n_bend)
+            self._project_loops(0, self.n_edges, 0, self.n_flat, 0, self.n_bend)
             if ti.static(self.has_lra):
                 self._attach_loops()
         self._finish_loops(dt)
 
     @ti.kernel
     def _contacts(self):
-        """Vertices within 1.01 thickness of a collider (no float sums: an integer count)."""
+        """Vertices within 1.01 thickness of a collider, and vertices a rigid body pushed in the
+        last substep (no float sums: integer counts)."""
         self.contact_count[None] = 0
+        self.rigid_contact_count[None] = 0
         h = ti.static(self.model.thickness_m)
         for i in range(self.n):
             x = self.x[i]
@@ -1293,3 +1577,8 @@ class XPBDClothSolver:
                     touching = True
             if touching:
                 ti.atomic_add(self.contact_count[None], 1)
+            if ti.static(self.has_rigid):
+                pushed = 0
+                for b in range(self.n_rigid):
+                    pushed = ti.max(pushed, self.rc_hit[i, b])
+                ti.atomic_add(self.rigid_contact_count[None], pushed)

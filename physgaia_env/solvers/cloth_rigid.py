@@ -1,0 +1,130 @@
+"""Two-way coupling of XPBD cloth and MuJoCo rigid bodies, exchanged every substep.
+
+Scheme
+------
+A frame of `frame_dt` is split into n equal substeps of dt (n the larger of the two solvers'
+time-step rules, `substeps_for_frame`). Substep k:
+
+1. MuJoCo steps the bodies by dt under gravity, the scene's applied wrench (`set_applied_wrench`)
+   and W_{k-1}, the wrench the cloth exerted on them during substep k - 1 (zero at the start);
+2. the cloth receives the bodies' new poses and velocities (`set_rigid_state`) and takes its
+   substep against them: a vertex within thickness of a body is pushed out along the body's
+   normal, with Coulomb friction on its motion relative to the body's surface velocity v + w x r;
+3. W_k = -sum_i m_i dx_i / dt^2 (force) and sum_i (x_i - p) x F_i (torque about the COM), dx_i
+   the displacement the contact gave vertex i, i.e. minus the momentum the contact gave the
+   cloth over dt (`XPBDClothSolver.rigid_contact_wrench`). It acts on the bodies in substep k + 1.
+
+The impulse is equal and opposite: what the cloth gains in substep k the bodies receive in
+substep k + 1, so the pair's momentum changes only by gravity, the applied wrench and the pins'
+reaction, up to the one substep's impulse in flight (tested).
+
+Why this order
+--------------
+The body is the heavy partner and takes the force (a Neumann condition, explicit and lagged by one
+substep); the light cloth takes the body as a moving boundary (a Dirichlet condition, enforced
+at once by the position projection). The lag is an explicit step of the contact's stiffness k_c
+acting on the body's mass M, stable while dt sqrt(k_c / M) stays below about 2: a heavy body
+resting on a light cloth (k_c bounded by the cloth's tension over the small sag, M large) is far
+inside it. It fails the other way round, when a body is much lighter than the cloth it touches
+(a ping-pong ball on a heavy tarpaulin): the light body then receives, one substep late, the
+large push that a heavy cloth's inertia produces, overshoots, and the exchange oscillates or
+grows; that case wants the roles swapped (the light body as the cloth's moving boundary
+replaced by the cloth as the body's) or an implicit, iterated exchange; neither is written.
+
+Determinism: both solvers are bitwise reproducible and the exchange is a fixed sequence, so a
+run, and a run continued from `get_state`, is bitwise identical.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .rigid import RigidFrameStats, RigidSolver
+from .xpbd import ClothFrameStats, XPBDClothSolver
+
+__all__ = ["ClothRigidCoupling"]
+
+
+class ClothRigidCoupling:
+    """Advances an `XPBDClothSolver` whose model was built with `rigid_colliders=` the
+    `RigidSolver`'s model, and that `RigidSolver`, in lockstep (see the module docstring)."""
+
+    def __init__(self, cloth: XPBDClothSolver, rigid: RigidSolver):
+        if tuple(cloth.model.rigid_names) != tuple(rigid.model.names):
+            raise ValueError(f"the cloth model collides with rigid bodies {list(cloth.model.rigid_names)}, the rigid "
+                             f"solver has {list(rigid.model.names)}: build the cloth model with "
+                             "make_cloth_model(..., rigid_colliders=<the rigid solver's model>)")
+        self.cloth = cloth
+        self.rigid = rigid
+        r = rigid.n_bodies
+        self._applied = np.zeros((r, 6))
+        self._contact = np.zeros((r, 6))
+        self.frame_mean_contact_wrench = np.zeros((r, 6))  # mean over the last frame's substeps
+        self._sync()
+
+    def _sync(self) -> None:
+        self.cloth.set_rigid_state(self.rigid.poses(), self.rigid.velocities())
+
+    def reset(self, cloth_positions=None, cloth_velocities=None, rigid_velocities=None) -> None:
+        """Both solvers back to rest (or the given states), no contact wrench in flight."""
+        self.rigid.reset(rigid_velocities)
+        self.cloth.reset(cloth_positions, cloth_velocities)
+        self._contact[:] = 0.0
+        self.frame_mean_contact_wrench[:] = 0.0
+        self._sync()
+
+    def set_applied_wrench(self, wrench_world) -> None:
+        """(R, 6) force (N) + torque (N m, about the COM), world frame, on each body from now on
+        (the scene's pushes; gravity is the model's), held until set again."""
+        wrench = np.asarray(wrench_world, np.float64)
+        if wrench.shape != self._applied.shape or not np.isfinite(wrench).all():
+            raise ValueError(f"set_applied_wrench: the wrench must be finite with shape {self._applied.shape} "
+                             f"(force N, torque N m per body), got {wrench.shape}")
+        self._applied = wrench.copy()
+
+    def contact_wrench(self) -> np.ndarray:
+        """(R, 6) the wrench the cloth exerted on each body in the last substep (in flight)."""
+        return self._contact.copy()
+
+    def substeps_for_frame(self, frame_dt: float) -> tuple[int, str]:
+        """(substeps, limiting term): the larger of the cloth's and the rigid bodies' rules; the
+        cloth's motion term includes the bodies' fastest surface point (no tunnelling)."""
+        self._sync()
+        n_cloth, term_cloth = self.cloth.substeps_for_frame(frame_dt)
+        n_rigid, term_rigid = self.rigid.substeps_for_frame(frame_dt)
+        return (n_cloth, term_cloth) if n_cloth >= n_rigid else (n_rigid, f"rigid_{term_rigid}")
+
+    def advance(self, frame_dt: float, n_substeps: int | None = None) -> tuple[ClothFrameStats, RigidFrameStats]:
+        """One frame in `n_substeps` (default: `substeps_for_frame`) coupled substeps."""
+        if not (math.isfinite(frame_dt) and frame_dt > 0):
+            raise ValueError(f"frame_dt must be a finite number > 0 seconds, got {frame_dt!r}")
+        n, term = self.substeps_for_frame(frame_dt) if n_substeps is None else (int(n_substeps), "given")
+        self.cloth.begin_frame(frame_dt, n, term)
+        dt = frame_dt / n
+        total = np.zeros_like(self._contact)
+        for s in range(n):
+            self.rigid.step(dt, self._applied + self._contact)
+            self._sync()
+            self.cloth.substep(s)
+            self._contact = self.cloth.rigid_contact_wrench()
+            total += self._contact
+        self.frame_mean_contact_wrench = total / n
+        return self.cloth.end_frame(), self.rigid.stats()
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Both solvers' states and the wrenches (in flight, applied): continuing is bitwise identical."""
+        state = {f"cloth/{k}": v for k, v in self.cloth.get_state().items()}
+        state.update({f"rigid/{k}": v for k, v in self.rigid.get_state().items()})
+        state["contact_wrench"] = self._contact.copy()
+        state["applied_wrench"] = self._applied.copy()
+        return state
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a `get_state` copy."""
+        self.rigid.set_state({k[len("rigid/"):]: v for k, v in state.items() if k.startswith("rigid/")})
+        self.cloth.set_state({k[len("cloth/"):]: v for k, v in state.items() if k.startswith("cloth/")})
+        self._contact = np.asarray(state["contact_wrench"], np.float64).copy()
+        self.set_applied_wrench(state["applied_wrench"])
+        self._sync()
