@@ -31,6 +31,14 @@ large push that a heavy cloth's inertia produces, overshoots, and the exchange o
 grows; that case wants the roles swapped (the light body as the cloth's moving boundary
 replaced by the cloth as the body's) or an implicit, iterated exchange; neither is written.
 
+Substeps never fall during an episode (`reset` clears the count): XPBD's stiff cloth stretches
+by its Gauss-Seidel residual, which shrinks as dt^2, so its effective stiffness grows with the
+substep count. A count that rose while a body bounced and fell again while it rested would let
+the resting sag spring back each time it rose, pumping energy into the body (a 1.6 kg box on a
+16 x 16 cloth was thrown 1.2 m up within two seconds that way); a count that only rises releases
+that energy at most once per rise. A rise goes to the next power of two, so an episode has only
+a few (16, 32, 64, ...).
+
 Determinism: both solvers are bitwise reproducible and the exchange is a fixed sequence, so a
 run, and a run continued from `get_state`, is bitwise identical.
 """
@@ -62,6 +70,7 @@ class ClothRigidCoupling:
         self._applied = np.zeros((r, 6))
         self._contact = np.zeros((r, 6))
         self.frame_mean_contact_wrench = np.zeros((r, 6))  # mean over the last frame's substeps
+        self._min_substeps = 1  # the most substeps a frame of this episode took (they never fall)
         self._sync()
 
     def _sync(self) -> None:
@@ -73,6 +82,7 @@ class ClothRigidCoupling:
         self.cloth.reset(cloth_positions, cloth_velocities)
         self._contact[:] = 0.0
         self.frame_mean_contact_wrench[:] = 0.0
+        self._min_substeps = 1
         self._sync()
 
     def set_applied_wrench(self, wrench_world) -> None:
@@ -89,12 +99,18 @@ class ClothRigidCoupling:
         return self._contact.copy()
 
     def substeps_for_frame(self, frame_dt: float) -> tuple[int, str]:
-        """(substeps, limiting term): the larger of the cloth's and the rigid bodies' rules; the
-        cloth's motion term includes the bodies' fastest surface point (no tunnelling)."""
+        """(substeps, limiting term): the largest of the cloth's and the rigid bodies' rules and the
+        episode's previous frames ("episode_max": substeps never fall, see the module docstring);
+        the cloth's motion term includes the bodies' fastest surface point (no tunnelling)."""
         self._sync()
-        n_cloth, term_cloth = self.cloth.substeps_for_frame(frame_dt)
+        candidates = [self.cloth.substeps_for_frame(frame_dt)]
         n_rigid, term_rigid = self.rigid.substeps_for_frame(frame_dt)
-        return (n_cloth, term_cloth) if n_cloth >= n_rigid else (n_rigid, f"rigid_{term_rigid}")
+        candidates.append((n_rigid, f"rigid_{term_rigid}"))
+        n, term = max(candidates, key=lambda c: c[0])
+        if n <= self._min_substeps:
+            return self._min_substeps, "episode_max"
+        limit = min(self.cloth.max_substeps_per_frame, self.rigid.max_substeps_per_frame)
+        return max(n, min(1 << (n - 1).bit_length(), limit)), term
 
     def advance(self, frame_dt: float, n_substeps: int | None = None) -> tuple[ClothFrameStats, RigidFrameStats]:
         """One frame in `n_substeps` (default: `substeps_for_frame`) coupled substeps."""
@@ -102,6 +118,7 @@ class ClothRigidCoupling:
             raise ValueError(f"frame_dt must be a finite number > 0 seconds, got {frame_dt!r}")
         n, term = self.substeps_for_frame(frame_dt) if n_substeps is None else (int(n_substeps), "given")
         self.cloth.begin_frame(frame_dt, n, term)
+        self._min_substeps = max(self._min_substeps, n)
         dt = frame_dt / n
         total = np.zeros_like(self._contact)
         for s in range(n):
@@ -119,6 +136,7 @@ class ClothRigidCoupling:
         state.update({f"rigid/{k}": v for k, v in self.rigid.get_state().items()})
         state["contact_wrench"] = self._contact.copy()
         state["applied_wrench"] = self._applied.copy()
+        state["min_substeps"] = np.array(self._min_substeps)
         return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
@@ -127,4 +145,5 @@ class ClothRigidCoupling:
         self.cloth.set_state({k[len("cloth/"):]: v for k, v in state.items() if k.startswith("cloth/")})
         self._contact = np.asarray(state["contact_wrench"], np.float64).copy()
         self.set_applied_wrench(state["applied_wrench"])
+        self._min_substeps = int(state["min_substeps"])
         self._sync()
