@@ -25,7 +25,7 @@ NO_AIR = dict(drag_normal=0.0, drag_tangent=0.0, lift=0.0)
 
 
 def _pair(*, density=25.0, box_at=(0.0, HEIGHT + HALF + 0.006, 0.0), box_velocity=(0.0, 0.0, 0.0), held=True,
-          gravity=(0.0, -G, 0.0), **cloth_kw):
+          gravity=(0.0, -G, 0.0), parallel=False, **cloth_kw):
     """The cloth (held along its 4 edges) at y = HEIGHT and a box of side 2 HALF above it."""
     vertices, tris = grid_cloth(N, N, SIZE, SIZE, origin=(-SIZE / 2, HEIGHT, -SIZE / 2))
     ij = np.arange(N * N).reshape(N, N)
@@ -38,7 +38,7 @@ def _pair(*, density=25.0, box_at=(0.0, HEIGHT + HALF + 0.006, 0.0), box_velocit
                   stretch_damping_ratio=20.0, bend_damping_ratio=0.1, **NO_AIR)
     params.update(cloth_kw)
     cloth = make_cloth_model(vertices, tris, rigid_colliders=rigid, **params)
-    return ClothRigidCoupling(XPBDClothSolver(cloth), RigidSolver(rigid))
+    return ClothRigidCoupling(XPBDClothSolver(cloth, parallel=parallel), RigidSolver(rigid))
 
 
 def _box_sdf(pair, points):
@@ -169,7 +169,8 @@ def test_coupled_runs_and_continued_runs_are_bitwise_identical():
     pair.set_state(saved)
     again = run(4)
     assert all(np.array_equal(a, b) for a, b in zip(tail, again))
-    other = _pair(box_at=(0.05, HEIGHT + HALF + 0.05, 0.0), box_velocity=(0.5, -1.0, 0.0))
+    # a fresh pair, its cloth projected colour by colour in parallel: the same bits
+    other = _pair(box_at=(0.05, HEIGHT + HALF + 0.05, 0.0), box_velocity=(0.5, -1.0, 0.0), parallel=True)
     other.set_applied_wrench([[0.0, 0.0, 0.2, 0.0, 0.01, 0.0]])
     for _ in range(10):
         other.advance(1.0 / FPS)

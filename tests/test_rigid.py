@@ -103,7 +103,8 @@ def test_rest_mesh_and_surface_points_move_with_the_pose():
     local = (points - data.geom_xpos[geom]) @ data.geom_xmat[geom].reshape(3, 3)
     box = Box((0.1, 0.05, 0.15))
     assert np.abs(box.sdf(local)).max() < 1e-5
-    mesh_local = (solver.mesh_vertices(0).astype(np.float64) - data.geom_xpos[geom]) @ data.geom_xmat[geom].reshape(3, 3)
+    frame = data.geom_xmat[geom].reshape(3, 3)
+    mesh_local = (solver.mesh_vertices(0).astype(np.float64) - data.geom_xpos[geom]) @ frame
     assert np.abs(box.sdf(mesh_local)).max() < 1e-5
     assert not np.allclose(points, body.shape.mesh(4)[0].mean(0))  # it did move
     # the points are spread over the whole surface (area-weighted sample), and fixed

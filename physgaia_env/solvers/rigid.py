@@ -68,6 +68,7 @@ from typing import Mapping, Sequence
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Transformed, Union, grid_sdf
 from .mpm import DivergenceError, SubstepLimitError
@@ -96,15 +97,8 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
 
 
 def quaternion_matrices(quats) -> np.ndarray:
-    """(N, 3, 3) rotation matrices of (N, 4) unit quaternions w x y z (normalised first)."""
-    q = np.asarray(quats, np.float64).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
+    """(N, 3, 3) rotation matrices of (N, 4) quaternions w x y z (normalised first)."""
+    return Rotation.from_quat(np.asarray(quats, np.float64).reshape(-1, 4), scalar_first=True).as_matrix()
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,9 @@ length dt (small steps, Macklin et al. 2019: many substeps, `iterations` (defaul
      (|theta_0| < FLAT_REST_RAD): isometric bending (Bergou et al. 2006), the vector constraint
      C = sum_i K_i x_i with constant weights K (`cloth_mesh.isometric_bending_coefficients`),
      |C| = |theta| to first order, a quarter of the dihedral's cost.
+   - Several cloths in one model (`vertex_group`: disjoint meshes, e.g. the small and the big
+     flag) each have their own k_s and k_b: a constraint takes its vertices' group's compliance
+     from a per-group table set every frame (no recompilation when it changes).
    - The paper's Vellum values (stretch 1e10-1e13, bend 1e-4) are read in these units. At k_s >=
      1e10 alpha~ is negligible next to sum w |grad C|^2 = w_i + w_j at any substep here:
      stretch is then a hard constraint (inextensible up to the solver's convergence).
@@ -53,6 +56,12 @@ length dt (small steps, Macklin et al. 2019: many substeps, `iterations` (defaul
    distance sampled on a grid by `geometry.grid_sdf`, or an exact ground plane) is pushed out
    along the normal; friction (Macklin et al. 2014): its tangential motion over the substep is
    removed if shorter than mu times the push (static), else shortened by mu times the push.
+   Moving rigid bodies (`rigid_colliders`, poses (p, R) and velocities (v, w) from
+   `set_rigid_state` before the substep): the same, with the body-frame grid sampled at
+   R^T (x - p), the normal R n, and friction on the motion relative to the body's surface,
+   (x - x*) - (v + w x (x - p)) dt. The contact's displacement dx_i of vertex i is momentum
+   m_i dx_i / dt given to the cloth, so the body receives F = -sum_i m_i dx_i / dt^2 and the
+   torque sum_i (x_i - p) x F_i about its COM (`rigid_contact_wrench`), summed in vertex order.
 5. v_i += (x_i - x~_i) / dt, x~_i = x*_i + dt v_i the predicted position: equal to (x_i - x*_i) / dt
    in exact arithmetic, but it keeps float32 rounding of positions out of the velocity (with
    (x - x*) / dt, free fall 3 m from the origin drifted 0.2 % from g t in 0.5 s). Pinned
@@ -74,7 +83,8 @@ substeps = max(`min_substeps`, ceil(frame_dt / dt_max)), with
 dt_max = min(cfl h / (|v|_max + |g| frame_dt + |U|_peak)  ("motion": a vertex moves less than cfl
 thickness per substep, so it cannot tunnel through a collider or a cloth layer),
 cfl m_min / (1/2 rho C A_max (|v|_max + |U|_peak))  ("wind": explicit aerodynamic drag stays
-stable)); the motion term only where there is contact (colliders or self-contact). `min_substeps`
+stable)); the motion term only where there is contact (colliders, rigid bodies or self-contact),
+and with rigid bodies |v|_max includes their fastest surface point |v_b| + |w_b| r_b. `min_substeps`
 defaults to twice the mesh diameter D in edges (from the pins, or across) divided by `iterations`:
 Gauss-Seidel's residual strain shrinks about as (D / substeps)^2: a 10 x 10 flag (D = 8) hanging
 from its pole at 1e10 N kept a mean strain of 2.1 % at 8 substeps per frame, 0.09 % at 40 and
@@ -87,11 +97,18 @@ Limits
   stiffness above ~1e10 N is indistinguishable from hard (tested up to 1e13 with no NaN).
 - Convergence is Gauss-Seidel's: stiff cloth stretches by its residual (time-step rule), not by
   its stiffness, unless substeps x iterations per frame are several times its diameter in edges.
+  At rest under a load, one iteration leaves each edge the compliance L / k_s + (w_i + w_j) dt^2:
+  beyond k_s ~ L / ((w_i + w_j) dt^2) the cloth is as stiff as its substep makes it, not
+  stiffer (a 16 x 16, 0.8 m cloth of 0.1 kg/m^2 at 60 substeps per 1/24 s frame carries a
+  heavy box like a ~15 N membrane at any k_s above that), and its stiffness then grows as
+  1 / dt^2 with the substep count (see `cloth_rigid` for what that means for resting bodies).
 - Bending stiffer than about 1 / (sum w |grad C|^2 dt^2) is hard, like stretch: a clamped
   13 x 3 strip (0.1 kg/m^2, 2.5 cm edges, 30 substeps per frame) sagged alike at 0.5 and 50 N m,
   by an amount set by the substeps. The paper's 1e-4 N m is well inside the compliant range.
-- Colliders are static and sampled on a grid (resolution `collider_dx_m`): features thinner than
-  two cells or than a vertex's motion per substep are not resolved. Ground planes are exact.
+- Static colliders are sampled on a grid (resolution `collider_dx_m`), rigid bodies on their
+  body-frame grids (`rigid.make_rigid_model`): features thinner than two cells or than a
+  vertex's motion per substep are not resolved. Ground planes are exact. A vertex touching two
+  rigid bodies at once is pushed by each in turn (the last one wins where they disagree).
 - Self-contact is vertex-triangle only (no edge-edge) and frictionless. Its host-side pair search
   costs ~0.1 s per search on a 128 x 128 cloth (one core, loaded), and fast cloth needs a
   search every few substeps: seconds per frame there. It suits cloth of a few thousand vertices;
@@ -106,7 +123,11 @@ Performance
 Constraints are stored sorted by colour (greedy colouring: a colour's constraints share no
 vertex; ~8 colours of edges and ~6 of flat bending stencils on a triangle grid). Serial mode (the
 default) runs a whole substep in one kernel launch on one thread: predict, the colour-sorted
-lists, contact and the velocity update. `parallel=True` launches one parallel loop per colour
+lists, contact and the velocity update (and, with rigid bodies, the contact wrench, always one
+thread: a fixed summation order; in parallel mode the collider / velocity loop then runs on one
+thread too, because a parallel loop compiled the rigid contact's arithmetic differently, last
+bits apart from serial mode). `begin_frame` / `substep` / `end_frame` expose the substeps
+to a coupled solver (`cloth_rigid`); `advance` is built on them. `parallel=True` launches one parallel loop per colour
 instead, for many cores or a GPU; it gives the same bits, but on a loaded 2-core CPU its ~20
 launches and thread-pool wake-ups per substep made it 2.5x slower than serial. Flat-rest
 bending is isometric (a quarter of the dihedral's cost, the difference between 1x and 3x the
@@ -772,8 +793,9 @@ class XPBDClothSolver:
 
     def set_physics(self, **changes) -> None:
         """Change runtime constants without recompiling: any of `RUNTIME_PARAMETERS` (as in
-        `make_cloth_model`; stiffness one number or one per vertex group). Turning damping or air forces on in a model built without them
-        needs a new solver (they are compiled out); the error says so."""
+        `make_cloth_model`; stiffness one number or one per vertex group). Turning damping or air
+        forces on in a model built without them needs a new solver (they are compiled out); the
+        error says so."""
         unknown = set(changes) - set(RUNTIME_PARAMETERS)
         if unknown:
             raise ValueError(f"set_physics cannot change {sorted(unknown)}; it changes {list(RUNTIME_PARAMETERS)}. "
@@ -870,7 +892,8 @@ class XPBDClothSolver:
         state = np.concatenate([pose, vel], axis=1)
         self._rigid_state = state
         self._upload_rigid(state)
-        speed = np.linalg.norm(vel[:, :3], axis=1) + np.linalg.norm(vel[:, 3:], axis=1) * self.model.rigid_bound_radius_m
+        radius = self.model.rigid_bound_radius_m
+        speed = np.linalg.norm(vel[:, :3], axis=1) + np.linalg.norm(vel[:, 3:], axis=1) * radius
         self._rigid_surface_speed = float(speed.max())
 
     def _upload_rigid(self, state: np.ndarray) -> None:
@@ -1490,7 +1513,9 @@ class XPBDClothSolver:
                 self.x[i] += corr
                 self.x_sc[i] = corr
                 self.v_sc[i] = dmove
-        ti.loop_config(serialize=serial)
+        # with rigid bodies on one thread in parallel mode too: a parallel loop compiled the rigid
+        # contact's arithmetic differently (last-bit differences from serial mode)
+        ti.loop_config(serialize=ti.static(serial or self.has_rigid))
         for i in range(self.n):
             if ti.static(self.has_grid or len(self.model.ground_planes) > 0 or self.has_rigid):
                 if self.w[i] > 0.0:
