@@ -156,7 +156,8 @@ def test_sliding_box_decelerates_with_mu_g():
     assert abs(solver.velocities()[0, 0]) < 1e-3
 
 
-def test_substep_rule_and_errors():
+def test_substep_rule_and_errors(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
     model = _model([_box()])
     solver = RigidSolver(model)
     assert solver.substeps_for_frame(1 / 24) == (math.ceil(1 / 24 / DT), "timestep")

@@ -57,7 +57,8 @@ Limits
   full integration state (qpos, qvel, act, warm start, applied forces, time), so a continued run
   is bitwise identical.
 - Divergence (non-finite state, MuJoCo's bad-acceleration warning, a body faster than
-  `max_speed_m_s`) raises `DivergenceError` naming the body and the fix.
+  `max_speed_m_s`) raises `DivergenceError` naming the body and the fix (MuJoCo itself also
+  prints its warning and appends it to MUJOCO_LOG.TXT in the working directory).
 """
 
 from __future__ import annotations
