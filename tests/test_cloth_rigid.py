@@ -178,3 +178,7 @@ def test_coupled_runs_and_continued_runs_are_bitwise_identical():
     assert not np.array_equal(first[0], tail[-1])
     with pytest.raises(ValueError, match="rigid_colliders"):
         ClothRigidCoupling(XPBDClothSolver(make_cloth_model(*grid_cloth(4, 4, 0.3, 0.3), **NO_AIR)), pair.rigid)
+    box = RigidBody("box", Box((HALF, HALF, HALF)), "wood")
+    tight = make_rigid_model([box], {"wood": RigidMaterial()}, (), (0.0, -G, 0.0), timestep_s=0.002, sdf_margin_m=0.0)
+    with pytest.raises(ValueError, match="raise sdf_margin_m"):  # the grid must cover the cloth's thickness
+        make_cloth_model(*grid_cloth(4, 4, 0.3, 0.3), rigid_colliders=tight, thickness_m=0.01, **NO_AIR)

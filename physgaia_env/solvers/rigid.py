@@ -69,10 +69,10 @@ from typing import Mapping, Sequence
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Transformed, Union, grid_sdf
 from .mpm import DivergenceError, SubstepLimitError
+from .xpbd import quaternion_matrices
 
 __all__ = ["RigidFrameStats", "RigidModel", "RigidSolver", "make_rigid_model", "quaternion_matrices"]
 
@@ -95,11 +95,6 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(rotation, dtype=np.float64).ravel())
     return q
-
-
-def quaternion_matrices(quats) -> np.ndarray:
-    """(N, 3, 3) rotation matrices of (N, 4) quaternions w x y z (normalised first)."""
-    return Rotation.from_quat(np.asarray(quats, np.float64).reshape(-1, 4), scalar_first=True).as_matrix()
 
 
 @dataclass(frozen=True)
