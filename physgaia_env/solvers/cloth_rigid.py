@@ -39,6 +39,16 @@ the resting sag spring back each time it rose, pumping energy into the body (a 1
 that energy at most once per rise. A rise goes to the next power of two, so an episode has only
 a few (16, 32, 64, ...).
 
+Limits
+------
+Contact is inelastic at the vertex (a pushed vertex takes the body's normal velocity), but the
+cloth gives back what it stored: a hard cloth (1e10 N) held taut at its edges stretches by its
+residual (see `xpbd`), elastically, and the damping ratios do not act on hard constraints. With
+the paper's damping a 0.16 m box dropped 1 m onto a taut 24 x 24 cloth rebounded to 60 % of its
+drop (256 substeps per frame; stretch damping ratio 1 and 4 iterations changed little): a
+scene wanting boxes to stay in the cloth needs the dissipation from elsewhere (a slack cloth,
+air drag, a lower-restitution contact).
+
 Determinism: both solvers are bitwise reproducible and the exchange is a fixed sequence, so a
 run, and a run continued from `get_state`, is bitwise identical.
 """
