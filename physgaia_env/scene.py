@@ -94,15 +94,22 @@ class Body:
 
 @dataclass(frozen=True)
 class SheetMesh:
-    """A flat rectangular cloth: corner `origin_m`, sides `size_u_m` along `axis_u` and `size_v_m`
+    """A rectangular cloth: corner `origin_m`, sides `size_u_m` along `axis_u` and `size_v_m`
     along `axis_v` (unit vectors, perpendicular). Meshed by `build` at any edge length, so a
-    quality preset chooses the resolution (ground-truth vertex count depends on the preset)."""
+    quality preset chooses the resolution (ground-truth vertex count depends on the preset).
+
+    `sag_m` > 0 makes the rest shape a basin: each point moves by sag sin(pi s) sin(pi t) along
+    axis_u x axis_v (s, t in [0, 1] across the sides), so the edges stay where they are and the
+    middle hangs `sag_m` lower: slack that a cloth held at its edges needs to give under a load
+    (a hard cloth stretched flat between its edges cannot).
+    """
 
     origin_m: tuple[float, float, float]
     size_u_m: float
     size_v_m: float
     axis_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
     axis_v: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    sag_m: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "origin_m", _vec3("SheetMesh", "origin_m", self.origin_m))
@@ -114,6 +121,8 @@ class SheetMesh:
         for name in ("size_u_m", "size_v_m"):
             if not (math.isfinite(getattr(self, name)) and 0.0 < getattr(self, name) <= 100.0):
                 raise SceneError(f"SheetMesh.{name} = {getattr(self, name)!r} must be in (0, 100] m")
+        if not (math.isfinite(self.sag_m) and 0.0 <= self.sag_m <= 0.5 * min(self.size_u_m, self.size_v_m)):
+            raise SceneError(f"SheetMesh.sag_m = {self.sag_m!r} must be in [0, half the shorter side]")
 
     @property
     def longest_side_m(self) -> float:
@@ -122,7 +131,13 @@ class SheetMesh:
     def build(self, edge_m: float) -> tuple[np.ndarray, np.ndarray]:
         n_u = max(2, int(round(self.size_u_m / edge_m)) + 1)
         n_v = max(2, int(round(self.size_v_m / edge_m)) + 1)
-        return cloth_mesh.grid_cloth(n_u, n_v, self.size_u_m, self.size_v_m, self.origin_m, self.axis_u, self.axis_v)
+        vertices, triangles = cloth_mesh.grid_cloth(n_u, n_v, self.size_u_m, self.size_v_m, self.origin_m, self.axis_u, self.axis_v)
+        if self.sag_m > 0.0:
+            s, t = np.meshgrid(np.linspace(0.0, 1.0, n_u), np.linspace(0.0, 1.0, n_v), indexing="ij")
+            depth = self.sag_m * np.sin(np.pi * s) * np.sin(np.pi * t)
+            normal = np.cross(self.axis_u, self.axis_v)
+            vertices = (vertices + depth.reshape(-1, 1) * normal).astype(np.float32)
+        return vertices, triangles
 
 
 @dataclass(frozen=True)

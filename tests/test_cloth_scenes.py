@@ -138,3 +138,86 @@ def test_a_wind_the_preset_cannot_resolve_is_refused_with_the_fix():
         for _ in range(4):
             env.step(np.zeros(2))
     env.close()
+
+
+# ---------------------------------------------------------------------------------- Basin: cloth + MuJoCo
+
+
+@pytest.fixture(scope="module")
+def basin_env():
+    env = gym.make("PhysGaia/Basin-v0", quality="draft", width=16, height=18, cameras=("train_0",))
+    yield env
+    env.close()
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def test_rigid_ground_truth_moves_with_the_pose(basin_env):
+    """Each box's surface points and drawn mesh are its rest (body-frame) geometry moved by its pose."""
+    from physgaia_env.snapshot import POINT_RIGID_SURFACE
+
+    _, info = run(basin_env, 10)
+    rigid = basin_env.unwrapped.world.family("xpbd").coupling.rigid
+    surface_rows = np.flatnonzero(info["point_kind"] == POINT_RIGID_SURFACE)
+    assert len(surface_rows) == len(rigid.model.surface_body_index) > 0
+    for index, body in enumerate(info["rigid_body_ids"]):
+        pose = info["rigid_poses"][index].astype(np.float64)
+        assert abs(np.linalg.norm(pose[3:]) - 1.0) < 1e-5
+        rotation = _rotation(pose[3:])
+        rows = surface_rows[info["body_id"][surface_rows] == body]
+        local = rigid.model.surface_points_body_m[rigid.model.surface_body_index == index]
+        np.testing.assert_allclose(info["positions"][rows], local @ rotation.T + pose[:3], atol=2e-5)
+        mesh = info["meshes"][info["body_names"][body]]
+        assert mesh["point_rows"] is None and mesh["vertices_body_m"].shape[1] == 3
+    assert {info["body_names"][b] for b in info["rigid_body_ids"]} == {"box_0", "box_1", "box_2"}
+
+
+def test_the_cloth_carries_the_boxes_weight_at_rest(basin_env):
+    """After the boxes settle (3 s), the cloth's mean contact force on them balances their weight
+    (measured 35.5 N against 35.3 N at draft), and the cloth sags under them."""
+    forces = []
+    env = basin_env
+    env.reset(seed=0)
+    rest_height = env.unwrapped.world.family("xpbd").solver.model.rest_positions_m[:, 1].min()
+    for frame in range(96):
+        *_, info = env.step(np.zeros(3))
+        if frame >= 72:
+            forces.append(np.asarray(info["telemetry"]["rigid_contact_force_n"]).sum(axis=0))
+    weight = env.unwrapped.world.family("xpbd").coupling.rigid.model.mass_kg.sum() * 9.81
+    support = np.mean(forces, axis=0)
+    assert support[1] == pytest.approx(weight, rel=0.03)
+    assert np.abs(support[[0, 2]]).max() < 0.02 * weight
+    assert info["telemetry"]["rigid_max_speed_m_s"] < 0.05  # at rest
+    cloth_rows = info["point_kind"] == POINT_CLOTH_VERTEX
+    assert info["positions"][cloth_rows, 1].min() < rest_height - 0.01
+
+
+def test_basin_checkpoint_restore_continues_bit_for_bit(basin_env):
+    run(basin_env, 8)
+    state = basin_env.unwrapped.get_state()
+    ahead = [basin_env.step(np.zeros(3))[4] for _ in range(3)]
+    basin_env.unwrapped.set_state(state)
+    again = [basin_env.step(np.zeros(3))[4] for _ in range(3)]
+    for x, y in zip(ahead, again):
+        np.testing.assert_array_equal(x["positions"], y["positions"])
+        np.testing.assert_array_equal(x["rigid_poses"], y["rigid_poses"])
+
+
+def test_box_density_and_push_act_on_the_rigid_bodies(basin_env):
+    heavy = run(basin_env, 1, params={"box": {"density_kg_m3": 600.0}})
+    mass = basin_env.unwrapped.world.family("xpbd").coupling.rigid.model.mass_kg
+    light = run(basin_env, 1)
+    mass_default = basin_env.unwrapped.world.family("xpbd").coupling.rigid.model.mass_kg
+    np.testing.assert_allclose(mass, 2.0 * mass_default, rtol=1e-9)
+    del heavy, light
+    still = run(basin_env, 6)[1]["rigid_poses"][0, :3]
+    pushed = run(basin_env, 6, action=(1.0, 0.0, 0.0))[1]["rigid_poses"][0, :3]
+    # 20 m/s^2 along x for 0.25 s while falling: about 0.6 m further along x
+    assert pushed[0] - still[0] > 0.3

@@ -28,6 +28,8 @@ SCENES: dict[str, SceneEntry] = {
     "BouncingBalls": SceneEntry("physgaia_env.scenes.bouncing_balls", "bouncing_balls", ("elastic",), ("mpm",), "360"),
     "Cow": SceneEntry("physgaia_env.scenes.cow", "cow", ("elastic",), ("mpm",), "180"),
     "Pancake": SceneEntry("physgaia_env.scenes.pancake", "pancake", ("viscous", "chunky"), ("mpm",), "360"),
+    "Basin": SceneEntry("physgaia_env.scenes.basin", "box_falling_into_cloth", ("cloth", "rigid"), ("rigid", "xpbd"), "360"),
+    "Flags": SceneEntry("physgaia_env.scenes.flags", "flags", ("cloth",), ("xpbd",), "360"),
     "Lucy": SceneEntry("physgaia_env.scenes.lucy", "cloth_falling_onto_statue", ("cloth",), ("xpbd",), "360"),
     "SingleFlag": SceneEntry("physgaia_env.scenes.pinned_flag", "pinned_flag", ("cloth",), ("xpbd",), "180"),
     "Tube": SceneEntry("physgaia_env.scenes.tube_flag", "tube_flag", ("cloth",), ("xpbd",), "180"),

@@ -2,7 +2,9 @@
 
 PhysGaia's ``box_falling_into_cloth`` (Vellum, 360-degree rig). A square cloth (stretch 1e13 N:
 hard, as in the paper's Vellum table; bend 1e-4 N m) is held along its four edges on a frame of
-posts and bars; boxes dropped one after another land in it, slide into the sag and rest there.
+posts and bars, hanging in a shallow basin (`cloth_sag_m`: an inextensible cloth stretched flat
+between its edges could not give under a load); boxes dropped one after another land in it,
+slide into the sag and rest there.
 The paper's boxes are Vellum shape-matched cloth boxes (stretch 1e10); here they are MuJoCo rigid
 bodies (exact rigid-body mechanics, box-box and box-frame contact) coupled to the cloth every
 substep (`solvers.cloth_rigid`). Action: a push on the first box (`BodyForce`).
@@ -25,10 +27,11 @@ def default_config() -> SceneConfig:
         "Basin",
         cloth_size_m=1.0,
         cloth_height_m=0.6,
+        cloth_sag_m=0.2,
         box_size_m=0.16,
         box_density_kg_m3=300.0,
         n_boxes=3,
-        first_drop_height_m=1.0,
+        first_drop_height_m=0.35,
         drop_spacing_m=0.3,
         push_max_m_s2=20.0,
         duration_s=4.0,
@@ -64,7 +67,7 @@ def build(config: SceneConfig) -> Scene:
     half = size / 2
     cloth = Cloth(
         "cloth",
-        SheetMesh((-half, height, -half), size, size, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+        SheetMesh((-half, height, -half), size, size, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), sag_m=config.cloth_sag_m),
         "cloth",
         color=(0.85, 0.82, 0.72),
         pin_region=_edges(size, height),

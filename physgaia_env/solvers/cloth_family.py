@@ -1,4 +1,5 @@
-"""The cloth family: a scene's `Cloth`s in one XPBD solver (`solvers.xpbd`), behind `solvers.family`.
+"""The cloth family: a scene's `Cloth`s in one XPBD solver (`solvers.xpbd`), with its MuJoCo
+`RigidBody`s (`solvers.rigid`) coupled every substep (`solvers.cloth_rigid`), behind `solvers.family`.
 
 All cloths of a scene share one `XPBDClothSolver` (one compile, one substep loop): their meshes
 are concatenated in scene order, each keeping its vertex group, so each cloth keeps its own
@@ -11,8 +12,13 @@ sampled on a grid of half an edge, clipped to [`MIN_COLLIDER_DX_M`, `MAX_COLLIDE
 Shared by all cloths of a scene (one value in the solver; a scene whose cloths differ in them is
 refused with the reason): areal density, damping ratios, thickness, cloth-cloth friction.
 The action's push on a cloth is an extra acceleration, added to gravity (so every cloth of a
-scene gets the same push), the wind is the scene's `Wind` (its gusts drawn from the episode
-seed) plus the `WindControl` action.
+scene gets the same push); on a rigid body it is a force m a at its centre of mass. The wind is
+the scene's `Wind` (its gusts drawn from the episode seed) plus the `WindControl` action.
+
+Rigid bodies (only with cloth: MuJoCo is imported only then) contribute a fixed sample of surface
+points (`POINT_RIGID_SURFACE`, moved by the pose) to the ground truth, and their posed meshes and
+poses to the snapshot. A change of a rigid material (density, friction) at reset rebuilds the
+MuJoCo model (milliseconds), not the cloth's kernels.
 """
 
 from __future__ import annotations
@@ -24,8 +30,8 @@ from dataclasses import asdict
 import numpy as np
 
 from ..quality import QualityPreset
-from ..scene import Cloth, Scene
-from ..snapshot import POINT_CLOTH_VERTEX, MeshPart, Snapshot
+from ..scene import Cloth, RigidBody, Scene
+from ..snapshot import POINT_CLOTH_VERTEX, POINT_RIGID_SURFACE, MeshPart, Snapshot, concatenate
 from .family import Forcing
 from .xpbd import ClothFrameStats, WindField, XPBDClothSolver, make_cloth_model
 
@@ -39,8 +45,8 @@ ADVICE = {
     "motion": "the cloth moves fast next to a collider: lower the wind, the push or the drop height",
     "wind": "explicit air drag sets the step: lower the wind or the drag/lift coefficients",
 }
-#: State keys of the cloth part of a checkpoint (disjoint from the other families').
-STATE_KEYS = {"x": "cloth_x", "v": "cloth_v", "t": "cloth_t", "pin_from": "cloth_pin_from", "pin_to": "cloth_pin_to"}
+#: Prefix of this family's checkpoint keys (disjoint from the other families').
+STATE_PREFIX = "xpbd/"
 
 
 class ClothFamily:
@@ -74,6 +80,9 @@ class ClothFamily:
             [np.full(r[1] - r[0], names.index(c.material), np.int32) for c, r in zip(cloths, self.rows)]
         )
         self.colors = np.concatenate([np.tile(np.float32(c.color), (r[1] - r[0], 1)) for c, r in zip(cloths, self.rows)])
+        self.rigid_ids = [i for i, body in enumerate(scene.bodies) if isinstance(body, RigidBody)]
+        self._rigid_key = None
+        rigid_model = self._rigid_model(scene) if self.rigid_ids else None
         model = make_cloth_model(
             np.concatenate(vertices),
             np.concatenate(triangles),
@@ -82,6 +91,7 @@ class ClothFamily:
             collider_dx_m=float(np.clip(self.edge_m / 2, MIN_COLLIDER_DX_M, MAX_COLLIDER_DX_M)),
             self_collision=any(c.self_collision for c in cloths),
             attachments=any(c.attachments for c in cloths),
+            rigid_colliders=rigid_model,
             **self._model_keywords(self._physics(scene)),
         )
         self.solver = XPBDClothSolver(
@@ -90,12 +100,40 @@ class ClothFamily:
             min_substeps=self._min_substeps(scene, model.diameter_edges),
             max_substeps_per_frame=preset.max_substeps_per_frame,
         )
+        self.coupling = self._couple(rigid_model) if self.rigid_ids else None
         self._gravity = np.asarray(scene.gravity_m_s2, np.float64)
         self._wind_seed = 0
         self._stats: ClothFrameStats | None = None
         self._term = "min_substeps"
 
     # ------------------------------------------------------------------ building
+    def _rigid_model(self, scene: Scene):
+        """The MuJoCo model of the scene's rigid bodies (and static colliders) for these materials."""
+        from .rigid import DEFAULT_CONTACT_TIME_CONSTANT_S, make_rigid_model  # imports MuJoCo: only scenes with rigid bodies
+
+        bodies = [scene.bodies[i] for i in self.rigid_ids]
+        self._rigid_key = self._rigid_materials(scene)
+        # the largest step MuJoCo may take is half its contact time constant; the coupling's rule picks the substep
+        return make_rigid_model(bodies, scene.materials, scene.colliders, scene.gravity_m_s2,
+                                timestep_s=0.5 * DEFAULT_CONTACT_TIME_CONSTANT_S)
+
+    def _rigid_materials(self, scene: Scene) -> tuple:
+        return tuple(sorted((b.material, tuple(scene.materials[b.material].parameters().items()))
+                            for b in (scene.bodies[i] for i in self.rigid_ids)))
+
+    def _couple(self, rigid_model):
+        from .cloth_rigid import ClothRigidCoupling
+        from .rigid import RigidSolver
+
+        rigid = RigidSolver(rigid_model, max_substeps_per_frame=self.preset.max_substeps_per_frame)
+        n_surface = len(rigid_model.surface_body_index)
+        self._rigid_rows = (self.n_vertices, self.n_vertices + n_surface)
+        names = sorted(self.scene.materials)
+        self._rigid_body_id = np.asarray(self.rigid_ids, np.int32)[rigid_model.surface_body_index]
+        self._rigid_material_id = np.array([names.index(self.scene.bodies[b].material) for b in self._rigid_body_id], np.int32)
+        self._rigid_colors = np.array([self.scene.bodies[b].color for b in self._rigid_body_id], np.float32).reshape(-1, 3)
+        return ClothRigidCoupling(self.solver, rigid)
+
     def _physics(self, scene: Scene) -> dict:
         """Solver parameters from the cloths' materials and the scene's wind (one value each)."""
         cloths = [scene.bodies[i] for i in self.cloth_ids]
@@ -158,7 +196,7 @@ class ClothFamily:
     # ------------------------------------------------------------------ protocol
     @property
     def n_points(self) -> int:
-        return self.n_vertices
+        return self.n_vertices + (len(self._rigid_body_id) if self.coupling else 0)
 
     @property
     def work_per_substep(self) -> int:
@@ -181,10 +219,19 @@ class ClothFamily:
             [np.tile(np.float32(scene.bodies[i].initial_velocity_m_s), (r[1] - r[0], 1)) for i, r in zip(self.cloth_ids, self.rows)]
         )
         velocities[self.solver.model.pin_ids] = 0.0
-        self.solver.reset(None, velocities)
+        if self.coupling is None:
+            self.solver.reset(None, velocities)
+        else:
+            if self._rigid_materials(scene) != self._rigid_key:  # density or friction changed: new MuJoCo model
+                self.coupling = self._couple(self._rigid_model(scene))
+            self.coupling.reset(None, velocities)
         self._stats = None
 
     def set_forcing(self, forcing: Forcing) -> None:
+        if self.coupling is not None:
+            wrench = np.zeros((len(self.rigid_ids), 6))
+            wrench[:, :3] = self.coupling.rigid.model.mass_kg[:, None] * forcing.body_accel_m_s2[self.rigid_ids]
+            self.coupling.set_applied_wrench(wrench)
         push = forcing.body_accel_m_s2[self.cloth_ids]
         if not np.allclose(push, push[0]):
             raise ValueError("the cloths of one scene can only be pushed together (one acceleration for all of them)")
@@ -194,11 +241,16 @@ class ClothFamily:
         self.solver.set_physics(**changes)
 
     def substeps_for_frame(self, frame_dt: float) -> int:
-        substeps, self._term = self.solver.substeps_for_frame(frame_dt)
+        source = self.solver if self.coupling is None else self.coupling
+        substeps, self._term = source.substeps_for_frame(frame_dt)
         return substeps
 
     def advance(self, frame_dt: float, substeps: int) -> ClothFrameStats:
-        self._stats = dataclasses.replace(self.solver.advance(frame_dt, substeps), limiting_term=self._term)
+        if self.coupling is None:
+            stats = self.solver.advance(frame_dt, substeps)
+        else:
+            stats, self._rigid_stats = self.coupling.advance(frame_dt, substeps)
+        self._stats = dataclasses.replace(stats, limiting_term=self._term)
         return self._stats
 
     def likely_cause(self) -> str:
@@ -209,6 +261,8 @@ class ClothFamily:
         )
 
     def advice(self, cause: str) -> str:
+        if cause.startswith("rigid_"):
+            return "the rigid bodies' speed or contacts set the step: reduce the push or the drop height"
         return ADVICE.get(cause, ADVICE["motion"])
 
     def snapshot(self) -> Snapshot:
@@ -217,7 +271,7 @@ class ClothFamily:
             MeshPart(body, x[r[0] : r[1]], t, self.scene.bodies[body].color, r)
             for body, r, t in zip(self.cloth_ids, self.rows, self._triangles)
         )
-        return Snapshot(
+        cloth = Snapshot(
             positions_m=x,
             velocities_m_s=self.solver.velocities(),
             body_id=self.body_id,
@@ -227,6 +281,37 @@ class ClothFamily:
             point_kind=np.full(self.n_vertices, POINT_CLOTH_VERTEX, np.uint8),
             meshes=meshes,
         )
+        if self.coupling is None:
+            return cloth
+        return concatenate((cloth, self._rigid_snapshot()))
+
+    def _rigid_snapshot(self) -> Snapshot:
+        """Surface points and posed meshes of the rigid bodies (rows after the cloth vertices)."""
+        rigid = self.coupling.rigid
+        model = rigid.model
+        poses = rigid.poses()
+        points = rigid.surface_points().astype(np.float32)
+        velocity = rigid.velocities()
+        r = points.astype(np.float64) - poses[model.surface_body_index, :3]
+        index = model.surface_body_index
+        v = velocity[index, :3] + np.cross(velocity[index, 3:], r)
+        meshes = tuple(
+            MeshPart(body, rigid.mesh_vertices(i).astype(np.float32), model.mesh_triangles[i],
+                     self.scene.bodies[body].color, None, model.mesh_vertices_body_m[i])
+            for i, body in enumerate(self.rigid_ids)
+        )
+        return Snapshot(
+            positions_m=points,
+            velocities_m_s=v.astype(np.float32),
+            body_id=self._rigid_body_id,
+            material_id=self._rigid_material_id,
+            colors=self._rigid_colors,
+            radius_m=0.0,
+            point_kind=np.full(len(points), POINT_RIGID_SURFACE, np.uint8),
+            meshes=meshes,
+            rigid_body_ids=np.asarray(self.rigid_ids, np.int32),
+            rigid_poses=poses.astype(np.float32),
+        )
 
     def telemetry(self, stats: ClothFrameStats | None) -> dict:
         if stats is None:
@@ -234,18 +319,19 @@ class ClothFamily:
         out = asdict(stats)
         out.pop("limiting_term")  # a name, not a number (telemetry is recorded as numbers); see `limiting_term`
         out["momentum_kg_m_s"] = list(out["momentum_kg_m_s"])
+        if self.coupling is not None:
+            rigid = asdict(self._rigid_stats)
+            out.update({f"rigid_{key}": list(value) if isinstance(value, tuple) else value for key, value in rigid.items()})
+            out["rigid_contact_force_n"] = self.coupling.frame_mean_contact_wrench[:, :3].tolist()
         return out
 
     def state_shapes(self) -> dict[str, tuple[int, ...]]:
-        shapes = {"cloth_x": (self.n_vertices, 3), "cloth_v": (self.n_vertices, 3), "cloth_t": ()}
-        pins = len(self.solver.model.pin_ids)
-        if pins:
-            shapes.update(cloth_pin_from=(pins, 3), cloth_pin_to=(pins, 3))
-        return shapes
+        return {key: np.shape(value) for key, value in self.get_state().items()}
 
     def get_state(self) -> dict[str, np.ndarray]:
-        return {STATE_KEYS[key]: value for key, value in self.solver.get_state().items()}
+        source = self.solver if self.coupling is None else self.coupling
+        return {STATE_PREFIX + key: value for key, value in source.get_state().items()}
 
     def set_state(self, arrays: dict[str, np.ndarray]) -> None:
-        inverse = {v: k for k, v in STATE_KEYS.items()}
-        self.solver.set_state({inverse[key]: value for key, value in arrays.items()})
+        source = self.solver if self.coupling is None else self.coupling
+        source.set_state({key[len(STATE_PREFIX):]: value for key, value in arrays.items()})
