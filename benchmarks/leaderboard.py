@@ -1,8 +1,9 @@
-"""The PhysGaia-Env leaderboard: oracle and baselines on the MPM scenes, TD, AUOP and parameter error.
+"""The PhysGaia-Env leaderboard: oracle and baselines on every registered scene, TD, AUOP and parameter error.
 
 Forecasting (protocol ``state-context/1``): for each scene and each test seed, the ground truth
 is simulated at ``--quality`` (render-free, `physgaia_env.tasks.Simulator`); rows are the oracle
-(the same scene with another particle sampling), the static, constant-velocity and
+(the same scene with another seed: another particle sampling for MPM, other wind gusts for the
+flags; the deterministic Lucy and Basin give the oracle zero error), the static, constant-velocity and
 constant-acceleration extrapolations, and the GNS learned simulator trained on
 ``--gns-episodes`` simulated episodes of that scene (seeds 1000, 1001, ...; disjoint from the
 test seeds). Scores are means over the test seeds.
@@ -34,7 +35,7 @@ from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
 from physgaia_env.tasks.results import save_json, save_text
 
-SCENES = ("JellyParty", "BouncingBalls", "Cow", "Pancake")
+SCENES = ("JellyParty", "BouncingBalls", "Cow", "Pancake", "Flags", "SingleFlag", "Tube", "Lucy", "Basin")
 FORECAST_MODELS = ("oracle", "static", "constant-velocity", "constant-acceleration", "gns")
 INFERENCE_MODELS = ("prior-centre", "simulation-search")
 KINEMATIC = {"static": static, "constant-velocity": constant_velocity, "constant-acceleration": constant_acceleration}
