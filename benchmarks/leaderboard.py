@@ -82,18 +82,27 @@ def inference_rows(scene: str, simulator: Simulator, models, episodes: int, poin
         for split in ("test", "ood"):
             results = [InferenceTask.simulate(scene, split, i, simulator=simulator).evaluate(model) for i in range(episodes)]
             overall = [r.errors["overall"] for r in results]
-            per_split[split] = {
-                kind: float(np.mean([o[kind] for o in overall])) for kind in ("log10_relative", "absolute")
-            } | {"results": [r.to_dict() for r in results]}
-            print(f"  {scene} inference {model_name} {split}: log10 err {per_split[split]['log10_relative']:.3f}, "
-                  f"abs err {per_split[split]['absolute']:.3f}", flush=True)
+            per_split[split] = {kind: _mean_or_none([o[kind] for o in overall]) for kind in ("log10_relative", "absolute")}
+            per_split[split]["results"] = [r.to_dict() for r in results]
+            print(f"  {scene} inference {model_name} {split}: log10 err {_cell(per_split[split]['log10_relative'])}, "
+                  f"abs err {_cell(per_split[split]['absolute'])}", flush=True)
         rows[model_name] = {"protocol": "state-observed/1", "quality": simulator.preset.name, "episodes": episodes, "seconds": time.perf_counter() - t0, **per_split}
     return rows
 
 
+def _mean_or_none(values) -> float | None:
+    """Mean of the errors of one kind; None where the scene infers no parameter of that kind."""
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def _cell(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
 def markdown(board: dict) -> str:
     lines = [
-        "| Scene | Model | TD (cm) | AUOP | E / viscosity log10 err, test | nu abs err, test | log10 err, OOD | nu abs err, OOD |",
+        "| Scene | Model | TD (cm) | AUOP | log10 err (E, viscosity, bend, density), test | nu abs err, test | log10 err, OOD | nu abs err, OOD |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for scene in [s for s in SCENES if s in board]:
@@ -104,8 +113,8 @@ def markdown(board: dict) -> str:
         for model in [m for m in INFERENCE_MODELS if m in inference]:
             row = inference[model]
             lines.append(
-                f"| {scene} | {model} | | | {row['test']['log10_relative']:.3f} | {row['test']['absolute']:.3f} | "
-                f"{row['ood']['log10_relative']:.3f} | {row['ood']['absolute']:.3f} |"
+                f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
+                f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
             )
     return "\n".join(lines)
 
