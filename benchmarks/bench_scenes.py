@@ -6,8 +6,12 @@ then time ``--frames`` zero-action frames: ``sim`` is the world's advance (all s
 ``render`` the multi-view rendering of the frame. ``--accuracy`` additionally runs JellyParty
 for one second at each preset and reports the centroid error of every jelly against the
 ``reference`` preset (same seed): what the cheaper presets cost in trajectory accuracy.
+``--cloth-accuracy`` does the same for the textile scenes: each preset's cloth vertices are
+matched to the reference's at rest (nearest rest position: the meshes differ in resolution) and
+scored by Trajectory Distance over one second, next to the mean edge strain each preset leaves.
 
     python benchmarks/bench_scenes.py [--scenes ...] [--presets draft default reference] [--frames 3] [--accuracy]
+    python benchmarks/bench_scenes.py --scenes --cloth-accuracy [--cloth-scenes SingleFlag ...] [--seconds 1]   # accuracy only
 """
 
 from __future__ import annotations
@@ -65,12 +69,58 @@ def centroid_tracks(quality: str, seconds: float) -> np.ndarray:
     return np.asarray(tracks)
 
 
+CLOTH_SCENES = ("Flags", "SingleFlag", "Tube", "Lucy", "Basin")
+
+
+def cloth_run(scene: str, quality: str, seconds: float) -> tuple[np.ndarray, float, float]:
+    """(cloth vertex tracks (T, V, 3) including frame 0, mean edge strain over the run, seconds per frame)."""
+    from physgaia_env.quality import get_preset
+    from physgaia_env.runtime import ensure_taichi
+    from physgaia_env.scenes import load_scene
+    from physgaia_env.snapshot import POINT_CLOTH_VERTEX
+    from physgaia_env.world import World
+
+    ensure_taichi(None)
+    base = load_scene(scene)
+    world = World(base, get_preset(quality))
+    world.reset(base, 0)
+    zero = np.zeros(base.action_size)
+    snap = world.snapshot()
+    rows = snap.kinds == POINT_CLOTH_VERTEX
+    tracks, strains = [snap.positions_m[rows]], []
+    start = time.perf_counter()
+    for _ in range(int(round(seconds * base.fps))):
+        stats = world.advance(zero)["xpbd"]
+        strains.append(stats.mean_strain)
+        tracks.append(world.snapshot().positions_m[rows])
+    per_frame = (time.perf_counter() - start) / len(strains)
+    return np.asarray(tracks), float(np.mean(strains)), per_frame
+
+
+def cloth_accuracy(scenes, seconds: float) -> None:
+    from physgaia_env.tasks.metrics import match_to_ground_truth, trajectory_distance
+
+    print(f"{'scene':<11} {'preset':<9} {'vertices':>8} {'s/frame':>8} {'mean strain':>11} {'TD vs ref (cm)':>14} {'extent (m)':>10}")
+    for scene in scenes:
+        reference, ref_strain, ref_cost = cloth_run(scene, "reference", seconds)
+        extent = float(np.linalg.norm(np.ptp(reference[0], axis=0)))
+        for preset in ("draft", "default"):
+            tracks, strain, cost = cloth_run(scene, preset, seconds)
+            match = match_to_ground_truth(tracks[0], reference[0])  # same material point: nearest at rest
+            td = trajectory_distance(tracks[1:], reference[1:], match=match)
+            print(f"{scene:<11} {preset:<9} {tracks.shape[1]:>8} {cost:>8.3f} {100 * strain:>10.3f}% {100 * td:>14.2f} {extent:>10.2f}", flush=True)
+        print(f"{scene:<11} {'reference':<9} {reference.shape[1]:>8} {ref_cost:>8.3f} {100 * ref_strain:>10.3f}% {0.0:>14.2f} {extent:>10.2f}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", nargs="+", default=list(physgaia_env.SCENES))
+    parser.add_argument("--scenes", nargs="*", default=list(physgaia_env.SCENES))
     parser.add_argument("--presets", nargs="+", default=["draft", "default", "reference"])
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--accuracy", action="store_true")
+    parser.add_argument("--cloth-accuracy", action="store_true")
+    parser.add_argument("--cloth-scenes", nargs="+", default=list(CLOTH_SCENES))
+    parser.add_argument("--seconds", type=float, default=1.0, help="simulated time of the cloth accuracy runs")
     args = parser.parse_args()
     print(f"{'scene':<14} {'preset':<9} {'particles':>9} {'grid':>11} {'substeps':>8} {'sim s/frame':>11} {'render s/frame':>14}")
     for scene in args.scenes:
@@ -81,6 +131,8 @@ def main() -> None:
                 f"{r['sim_s']:>11.3f} {r['render_s']:>10.3f} ({r['views']} views)",
                 flush=True,
             )
+    if args.cloth_accuracy:
+        cloth_accuracy(args.cloth_scenes, args.seconds)
     if args.accuracy:
         reference = centroid_tracks("reference", 1.0)
         for preset in ("draft", "default"):
