@@ -53,7 +53,7 @@ from gymnasium import spaces
 
 from . import env_pool
 from .quality import QualityPreset, get_preset
-from .render.tracks import DEPTH_TOLERANCE_RADII, query_points, track_points
+from .render.tracks import query_points, tolerances, track_points
 from .runtime import check_arch, ensure_taichi
 from .scene import Scene, describe_actions
 from .scenes import load_scene
@@ -334,11 +334,11 @@ class PhysGaiaEnv(gym.Env):
 
     def _tracks(self, snap) -> dict:
         """Each camera's query set projected, with visibility against this frame's depth image."""
-        tolerance = DEPTH_TOLERANCE_RADII * snap.radius_m
+        tolerance = tolerances(snap.kinds, snap.radius_m)
         out = {}
         for name, camera in self._cameras(self.camera_names).items():
             ids = self._track_ids[name]
-            tracks = track_points(snap.positions_m[ids], camera, self._frame_obs["depth"][name], tolerance)
+            tracks = track_points(snap.positions_m[ids], camera, self._frame_obs["depth"][name], tolerance[ids])
             out[name] = {"ids": ids.copy(), "uv_px": tracks.uv_px, "depth_m": tracks.depth_m, "visible": tracks.visible}
         return out
 

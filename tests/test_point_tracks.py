@@ -232,3 +232,32 @@ def test_tracks_are_recorded_validated_read_back_and_exported_for_tapvid(tmp_pat
     entry = videos["occ/test_1"]
     assert entry["video"].shape == (4, 72, 64, 3) and entry["points"].shape == (40, 4, 2)
     np.testing.assert_array_equal(entry["occluded"], ~tracks["visible"].T)
+
+
+def test_cloth_vertices_are_tracked_against_the_drawn_cloth():
+    """Cloth vertices use the mesh tolerance: a visible vertex inside the flag (not on its border,
+    where the pixel may show what is behind the edge) lands on the flag in the mask, and the camera
+    sees a good part of a flag that faces it (not none: a zero tolerance would hide them all)."""
+    import gymnasium as gym
+
+    import physgaia_env
+
+    gym.register_envs(physgaia_env)
+    env = gym.make("PhysGaia/SingleFlag-v0", quality="draft", width=64, height=72, cameras=("train_0",),
+                   observations=("mask",), point_tracks="all")
+    env.reset(seed=0)
+    for _ in range(6):
+        obs, _, _, _, info = env.step(np.zeros(2))
+    track = info["tracks"]["train_0"]
+    flag = info["body_names"].index("flag")
+    visible = track["visible"]
+    assert 0.3 < visible.mean() <= 1.0
+    edges = np.sort(info["meshes"]["flag"]["triangles"][:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    unique, count = np.unique(edges, axis=0, return_counts=True)
+    interior = np.ones(len(visible), bool)
+    interior[unique[count == 1].ravel()] = False
+    chosen = visible & interior
+    uv = track["uv_px"][chosen].astype(int)
+    on_flag = obs["mask"]["train_0"][uv[:, 1], uv[:, 0]] == flag
+    assert chosen.sum() > 20 and on_flag.mean() > 0.95
+    env.close()

@@ -15,8 +15,12 @@ frame, each point (particle) gets
   pixel: the point is visible if nothing was drawn there (d = 0: no surface in front of it) or
   if z - d <= ``tolerance_m``. A particle is drawn as a sphere of the snapshot's splat radius r,
   so its own surface lies at z - r; the default tolerance 2 r lets the outermost particle layer
-  be seen and hides the layers beneath (one lattice spacing, 1.33 r, further in). Translucent
-  colliders (the fish bowl) write no depth: points behind them count as visible.
+  be seen and hides the layers beneath (one lattice spacing, 1.33 r, further in). Points on
+  meshes (cloth vertices, rigid surface points) lie on the surface that is drawn; their tolerance
+  is `MESH_DEPTH_TOLERANCE_M` (the rasterised depth at a pixel centre differs from a vertex's by
+  the surface's slope across the pixel), so a cloth folded closer than that onto itself is not
+  told apart. Translucent colliders (the fish bowl) write no depth: points behind them count as
+  visible.
 
 A seeded query set (`query_points`) subsamples the points per camera for cheap storage, as the
 TAP-Vid datasets do; the full set is a query set of every point.
@@ -33,8 +37,10 @@ import numpy as np
 
 from .camera import Camera
 
-#: Default occlusion tolerance, in splat radii (see the module docstring).
+#: Default occlusion tolerance of particles, in splat radii (see the module docstring).
 DEPTH_TOLERANCE_RADII = 2.0
+#: Occlusion tolerance of points on meshes (cloth vertices, rigid surface points), metres.
+MESH_DEPTH_TOLERANCE_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -46,16 +52,26 @@ class PointTracks:
     visible: np.ndarray  # (N,) bool
 
 
-def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m: float) -> PointTracks:
+def tolerances(point_kind: np.ndarray, splat_radius_m: float) -> np.ndarray:
+    """Per-point occlusion tolerance (m): `DEPTH_TOLERANCE_RADII` splat radii for particles,
+    `MESH_DEPTH_TOLERANCE_M` for points on meshes (see the module docstring)."""
+    from ..snapshot import POINT_PARTICLE
+
+    return np.where(np.asarray(point_kind) == POINT_PARTICLE, DEPTH_TOLERANCE_RADII * splat_radius_m, MESH_DEPTH_TOLERANCE_M)
+
+
+def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m) -> PointTracks:
     """Project world points (N, 3) into `camera` and decide their visibility against
-    `depth_image` (H, W), the rendered camera-z depth of this frame (0 where nothing was drawn)."""
+    `depth_image` (H, W), the rendered camera-z depth of this frame (0 where nothing was drawn).
+    `tolerance_m` is one number or one per point (`tolerances`)."""
     depth_image = np.asarray(depth_image)
     if depth_image.shape != (camera.height, camera.width):
         raise ValueError(
             f"depth image of camera {camera.name!r} has shape {depth_image.shape}, expected {(camera.height, camera.width)}"
         )
-    if not (np.isfinite(tolerance_m) and tolerance_m >= 0):
-        raise ValueError(f"tolerance_m must be a finite non-negative number of metres, got {tolerance_m!r}")
+    tolerance_m = np.asarray(tolerance_m, dtype=np.float64)
+    if tolerance_m.ndim > 1 or tolerance_m.size not in (1, len(points_m)) or not (np.isfinite(tolerance_m).all() and (tolerance_m >= 0).all()):
+        raise ValueError(f"tolerance_m must be finite non-negative metres, one number or one per point, got {tolerance_m!r}")
     uv, depth = camera.project(points_m)
     in_front = depth > 0
     with np.errstate(invalid="ignore"):
