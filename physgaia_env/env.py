@@ -13,14 +13,24 @@ Observation (a `gymnasium.spaces.Dict`), per selected camera name (``train_0``, 
 Action: ``Box(-1, 1, (A,))``, the concatenated actuators of the scene
 (``env.unwrapped.action_labels`` says what each component does). Zero is the canonical scene.
 
-Info (ground truth; arrays are float32 / int32, particles in a fixed canonical order):
+Info (ground truth; arrays are float32 / int32, points in a fixed canonical order; one
+`physgaia_env.snapshot.Snapshot` is what the renderer, info, the recorder and tracks read):
 
-- ``positions`` (N, 3) m, ``velocities`` (N, 3) m/s
+- ``positions`` (N, 3) m, ``velocities`` (N, 3) m/s: MPM particles, cloth vertices (persistent
+  mesh order) and rigid-body surface points (a fixed sample moved by the pose)
+- ``point_kind`` (N,) uint8: 0 particle, 1 cloth vertex, 2 rigid surface point
 - ``body_id``, ``material_id`` (N,): indices into ``body_names`` / ``material_names``
+- ``meshes``: ``{body: {"triangles" (T, 3), "point_rows" (start, stop) of a cloth's vertices,
+  "vertices_body_m" (V, 3) a rigid body's rest mesh in its body frame}}`` (static)
+- ``rigid_poses`` (R, 7): each rigid body's centre of mass and orientation quaternion (w, x, y, z)
+  mapping its body frame (world axes at rest, origin at the rest centre of mass) to the world;
+  ``rigid_body_ids`` (R,) their body ids
 - ``parameters``: ``{material: {parameter_with_unit: value}}``
 - ``cameras``: ``{cam: {"intrinsics" (3, 3), "world_to_camera" (4, 4) OpenCV axes,
   "camera_to_world_opengl" (4, 4), "fov_y_rad", "width", "height", "convention"}}`` for this frame
-- ``telemetry``: substeps, dt_s, max_cfl, kinetic_energy_j, momentum_kg_m_s, mass_kg, ...
+- ``telemetry``: the solver family's frame statistics (MPM: substeps, dt_s, max_cfl,
+  kinetic_energy_j, momentum_kg_m_s, mass_kg, ...; cloth: substeps, mean/max edge strain, and
+  with rigid bodies their energy, momentum and the cloth's contact force on each)
 - ``frame``, ``time_s``
 - ``tracks`` (only with ``point_tracks=``): ``{cam: {"ids" (K,) int64 particle ids, "uv_px" (K, 2)
   float32 pixels (NaN behind the camera), "depth_m" (K,) float32 camera z, "visible" (K,) bool}}``
@@ -30,7 +40,8 @@ Info (ground truth; arrays are float32 / int32, particles in a fixed canonical o
   for this even when ``depth`` is not an observation. Envs without ``point_tracks`` pay nothing.
 
 Reward is always 0: scores live in `physgaia_env.tasks`. The episode truncates after the
-scene's duration (``scene.n_frames`` steps). ``reset(seed=s)`` seeds the particle sampling;
+scene's duration (``scene.n_frames`` steps). ``reset(seed=s)`` seeds the particle sampling
+(MPM) and the wind's gusts (cloth);
 ``reset(options={"params": {...}})`` overrides physical parameters for that episode, so the
 same seed with one parameter changed is a counterfactual run.
 

@@ -212,7 +212,8 @@ class ClothMaterial(Material):
     `stretch_stiffness_n` is each edge's axial stiffness (compliance = rest length / stiffness),
     `bend_stiffness_nm` the bending stiffness per interior edge (compliance = 1 / stiffness); both
     damping ratios are Vellum's (1 = critical). `thickness_m` keeps vertices that far outside
-    colliders; `friction` is the cloth's Coulomb coefficient against colliders and bodies.
+    colliders; `friction` is the cloth-cloth (self-contact) Coulomb coefficient (against a
+    collider or a rigid body the collider's or the body's own friction applies).
     """
 
     stretch_stiffness_n: float = 1e10

@@ -315,9 +315,11 @@ class Sinusoid:
 
 @dataclass(frozen=True)
 class BodyForce:
-    """Action = an extra acceleration on every particle of `body`, 3 components in [-1, 1].
+    """Action = an extra acceleration of `body`, 3 components in [-1, 1].
 
-    The applied acceleration is action * max_accel_m_s2 (m/s^2, world axes). Zero does nothing.
+    The applied acceleration is action * max_accel_m_s2 (m/s^2, world axes): on every particle of
+    an MPM body, every vertex of a cloth, or a rigid body's centre of mass (a force m a). Zero does
+    nothing.
     """
 
     name: str
