@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from ..geometry import Box, Cylinder, HalfSpace, Sphere, Transformed, Union
 from ..render.primitives import PointLight
 from ..scene import Collider
@@ -42,3 +44,9 @@ def flag_pole(name: str, x_m: float, height_m: float, z_m: float = 0.0, radius_m
 def flag_pin_region(x_m: float, low_m: float, high_m: float, z_m: float = 0.0, reach_m: float = 0.01) -> Transformed:
     """Where a flag is held: a thin vertical box along the pole's line at (x, z), from low to high."""
     return Transformed(Box((reach_m, (high_m - low_m) / 2 + reach_m, reach_m + 0.05)), (x_m, (low_m + high_m) / 2, z_m))
+
+
+def horizontal_wind(speed_m_s: float, direction_deg: float) -> tuple[float, float, float]:
+    """A wind velocity parallel to the ground: `speed_m_s` at `direction_deg` from +x towards +z."""
+    angle = math.radians(direction_deg)
+    return (speed_m_s * math.cos(angle), 0.0, speed_m_s * math.sin(angle))

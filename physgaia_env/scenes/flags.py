@@ -9,13 +9,11 @@ Action: a change of the mean wind along x and z.
 
 from __future__ import annotations
 
-import math
-
 from ..config import SceneConfig
 from ..materials import ClothMaterial
 from ..render.camera import CameraRig
 from ..scene import Cloth, Scene, SheetMesh, Wind, WindControl
-from ._common import POLE_CLEARANCE_M, flag_pin_region, flag_pole, ground, three_point_lights
+from ._common import POLE_CLEARANCE_M, flag_pin_region, flag_pole, ground, horizontal_wind, three_point_lights
 
 
 def default_config() -> SceneConfig:
@@ -51,8 +49,6 @@ def build(config: SceneConfig) -> Scene:
     half = config.pole_spacing_m / 2
     small = _flag("flag_small", -0.7, half, config.small_pole_height_m, config.small_flag_m, (0.10, 0.30, 0.75))
     big = _flag("flag_big", -0.7, -half, config.big_pole_height_m, config.big_flag_m, (0.92, 0.82, 0.15))
-    angle = math.radians(config.wind_direction_deg)
-    wind = (config.wind_speed_m_s * math.cos(angle), 0.0, config.wind_speed_m_s * math.sin(angle))
     target = (-0.2, 1.1, 0.0)
     return Scene(
         name="Flags",
@@ -71,7 +67,7 @@ def build(config: SceneConfig) -> Scene:
         lights=three_point_lights(target, 2.5),
         domain_lo_m=(-2.5, 0.0, -2.5),
         domain_hi_m=(2.5, 2.5, 2.5),
-        wind=Wind(wind, gust_fraction=config.gust_fraction),
+        wind=Wind(horizontal_wind(config.wind_speed_m_s, config.wind_direction_deg), gust_fraction=config.gust_fraction),
         duration_s=config.duration_s,
         description=__doc__.splitlines()[0],
     )

@@ -12,7 +12,7 @@ from ..config import SceneConfig
 from ..materials import ClothMaterial
 from ..render.camera import CameraRig
 from ..scene import Cloth, Scene, SheetMesh, Wind, WindControl
-from ._common import POLE_CLEARANCE_M, flag_pin_region, flag_pole, ground, three_point_lights, wall
+from ._common import POLE_CLEARANCE_M, flag_pin_region, flag_pole, ground, horizontal_wind, three_point_lights, wall
 
 
 def default_config() -> SceneConfig:
@@ -52,14 +52,8 @@ def build(config: SceneConfig) -> Scene:
         lights=three_point_lights(target, 2.5),
         domain_lo_m=(pole_x - 1.5, 0.0, -config.wall_distance_m),
         domain_hi_m=(pole_x + 2.5 * config.flag_length_m, config.pole_height_m + 0.5, 2.0),
-        wind=Wind(_wind(config.wind_speed_m_s, config.wind_direction_deg), gust_fraction=config.gust_fraction),
+        wind=Wind(horizontal_wind(config.wind_speed_m_s, config.wind_direction_deg), gust_fraction=config.gust_fraction),
         duration_s=config.duration_s,
         description=__doc__.splitlines()[0],
     )
 
-
-def _wind(speed: float, direction_deg: float) -> tuple[float, float, float]:
-    import math
-
-    angle = math.radians(direction_deg)
-    return (speed * math.cos(angle), 0.0, speed * math.sin(angle))

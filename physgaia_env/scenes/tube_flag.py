@@ -9,14 +9,12 @@ bending of edges curved at rest). Action: a change of the mean wind along x and 
 
 from __future__ import annotations
 
-import math
-
 from ..config import SceneConfig
 from ..geometry import Box, Transformed
 from ..materials import ClothMaterial
 from ..render.camera import CameraRig
 from ..scene import Cloth, Scene, TubeMesh, Wind, WindControl
-from ._common import flag_pole, ground, three_point_lights, wall
+from ._common import flag_pole, ground, horizontal_wind, three_point_lights, wall
 
 
 def default_config() -> SceneConfig:
@@ -47,8 +45,6 @@ def build(config: SceneConfig) -> Scene:
         pin_region=Transformed(Box((0.01, config.tube_radius_m + 0.02, config.tube_radius_m + 0.02)), (front_x, axis_y, 0.0)),
     )
     target = (centre_x, axis_y - 0.4, 0.0)
-    angle = math.radians(config.wind_direction_deg)
-    wind = (config.wind_speed_m_s * math.cos(angle), 0.0, config.wind_speed_m_s * math.sin(angle))
     return Scene(
         name="Tube",
         materials={"tube_flag": ClothMaterial()},
@@ -59,7 +55,7 @@ def build(config: SceneConfig) -> Scene:
         lights=three_point_lights(target, 2.5),
         domain_lo_m=(pole_x - 1.5, 0.0, -config.wall_distance_m),
         domain_hi_m=(front_x + 2.5 * config.tube_length_m, config.pole_height_m + 0.5, 2.0),
-        wind=Wind(wind, gust_fraction=config.gust_fraction),
+        wind=Wind(horizontal_wind(config.wind_speed_m_s, config.wind_direction_deg), gust_fraction=config.gust_fraction),
         duration_s=config.duration_s,
         description=__doc__.splitlines()[0],
     )
