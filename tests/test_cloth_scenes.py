@@ -221,3 +221,22 @@ def test_box_density_and_push_act_on_the_rigid_bodies(basin_env):
     pushed = run(basin_env, 6, action=(1.0, 0.0, 0.0))[1]["rigid_poses"][0, :3]
     # 20 m/s^2 along x for 0.25 s while falling: about 0.6 m further along x
     assert pushed[0] - still[0] > 0.3
+
+
+def test_each_flag_keeps_its_own_stiffness_and_an_override_changes_one():
+    """Flags: the two flags share one solver with a stiffness each; overriding one flag's bend
+    stiffness at reset changes that flag's motion and recompiles nothing (the other flag moves
+    only through the shared substep count)."""
+    env = gym.make("PhysGaia/Flags-v0", cameras=("train_0",), width=16, height=18, quality="draft")
+    _, info = run(env, 4)
+    solver = env.unwrapped.world.family("xpbd").solver
+    assert info["parameters"]["flag_small"]["stretch_stiffness_n"] == 1e10
+    assert info["parameters"]["flag_big"]["stretch_stiffness_n"] == 1e11
+    base = info["positions"]
+    _, info = run(env, 4, params={"flag_big": {"bend_stiffness_nm": 1e2}})
+    assert env.unwrapped.world.family("xpbd").solver is solver
+    small = info["body_id"] == info["body_names"].index("flag_small")
+    change_small = np.abs(info["positions"][small] - base[small]).max()
+    change_big = np.abs(info["positions"][~small] - base[~small]).max()
+    assert change_big > 0.02 and change_big > 5 * change_small
+    env.close()

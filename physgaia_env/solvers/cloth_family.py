@@ -148,9 +148,10 @@ class ClothFamily:
         stretch = [m.stretch_stiffness_n for m in materials]
         bend = [m.bend_stiffness_nm for m in materials]
         first = materials[0]
+        several = len(materials) > 1  # one stiffness per cloth (vertex group)
         physics = {
-            "stretch_stiffness_n": stretch[0] if len(set(stretch)) == 1 else stretch,
-            "bend_stiffness_nm": bend[0] if len(set(bend)) == 1 else bend,
+            "stretch_stiffness_n": stretch if several else stretch[0],
+            "bend_stiffness_nm": bend if several else bend[0],
             "stretch_damping_ratio": first.stretch_damping_ratio,
             "bend_damping_ratio": first.bend_damping_ratio,
         }
@@ -170,7 +171,7 @@ class ClothFamily:
             gravity_m_s2=self.scene.gravity_m_s2,
             wind=self._wind_field(self.scene.wind.velocity_m_s if self.scene.wind else (0.0, 0.0, 0.0), 0),
         )
-        if isinstance(keywords["stretch_stiffness_n"], list) or isinstance(keywords["bend_stiffness_nm"], list):
+        if len(self.cloth_ids) > 1:
             keywords["vertex_group"] = self.vertex_group
         if self.scene.wind is None:
             keywords.update(air_density_kg_m3=0.0)
