@@ -10,7 +10,6 @@ frame, the likely cause and a fix. No NaN leaves the world: every family checks 
 
 from __future__ import annotations
 
-import math
 import numbers
 import os
 import time
