@@ -2,7 +2,8 @@
 and the error each preset makes against ``reference``.
 
 Per scene and preset: build the env at full resolution (640 x 720, every rig camera), reset,
-then time ``--frames`` zero-action frames: ``sim`` is the world's advance (all substeps),
+simulate ``--start`` frames untimed (e.g. 36 for the Lucy and Basin, whose contacts begin after
+a second), then time ``--frames`` zero-action frames: ``sim`` is the world's advance (all substeps),
 ``render`` the multi-view rendering of the frame. ``--accuracy`` additionally runs JellyParty
 for one second at each preset and reports the centroid error of every jelly against the
 ``reference`` preset (same seed): what the cheaper presets cost in trajectory accuracy.
@@ -27,12 +28,14 @@ import physgaia_env
 gym.register_envs(physgaia_env)
 
 
-def time_scene(scene: str, quality: str, frames: int) -> dict:
+def time_scene(scene: str, quality: str, frames: int, start: int = 1) -> dict:
     env = gym.make(f"PhysGaia/{scene}-v0", quality=quality)
     world = env.unwrapped.world
     env.reset(seed=0)
     zero = np.zeros(env.action_space.shape)
     env.step(zero)  # first step loads every kernel
+    for _ in range(start - 1):  # untimed: reach the part of the episode to time (contacts, a settled pile)
+        world.advance(zero)
     sim, render, substeps = [], [], []
     for _ in range(frames):
         t0 = time.perf_counter()
@@ -117,6 +120,7 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="*", default=list(physgaia_env.SCENES))
     parser.add_argument("--presets", nargs="+", default=["draft", "default", "reference"])
     parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--start", type=int, default=1, help="frames simulated (untimed) before the timed ones")
     parser.add_argument("--accuracy", action="store_true")
     parser.add_argument("--cloth-accuracy", action="store_true")
     parser.add_argument("--cloth-scenes", nargs="+", default=list(CLOTH_SCENES))
@@ -125,7 +129,7 @@ def main() -> None:
     print(f"{'scene':<14} {'preset':<9} {'particles':>9} {'grid':>11} {'substeps':>8} {'sim s/frame':>11} {'render s/frame':>14}")
     for scene in args.scenes:
         for preset in args.presets:
-            r = time_scene(scene, preset, args.frames)
+            r = time_scene(scene, preset, args.frames, args.start)
             print(
                 f"{scene:<14} {preset:<9} {r['particles']:>9} {r['grid']:>11} {r['substeps']:>8.0f} "
                 f"{r['sim_s']:>11.3f} {r['render_s']:>10.3f} ({r['views']} views)",
