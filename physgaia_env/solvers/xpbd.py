@@ -147,7 +147,7 @@ import taichi as ti
 from scipy.spatial import cKDTree
 
 from ..geometry import HalfSpace, Shape, grid_sdf
-from . import cloth_mesh
+from . import cloth_mesh, layout_cache
 from .mpm import DivergenceError, SubstepLimitError
 
 __all__ = [
@@ -418,15 +418,29 @@ def _collider_grid(colliders, dx: float, margin: float):
     shape = tuple(int(n) for n in np.ceil((hi - lo) / dx).astype(int) + 1)
     if int(np.prod(shape)) > 64_000_000:
         raise ValueError(f"collider grid {shape} at collider_dx_m={dx} is too large: raise collider_dx_m")
-    best = np.full(shape, np.inf, np.float32)
-    normal = np.zeros(shape + (3,), np.float32)
-    friction = np.zeros(shape, np.float32)
-    for c in bounded:
-        sdf, nrm = grid_sdf(c.shape, lo, dx, shape)
-        closer = sdf < best
-        best[closer] = sdf[closer]
-        normal[closer] = nrm[closer]
-        friction[closer] = c.friction
+
+    def sample() -> dict[str, np.ndarray]:
+        best = np.full(shape, np.inf, np.float32)
+        normal = np.zeros(shape + (3,), np.float32)
+        friction = np.zeros(shape, np.float32)
+        for c in bounded:
+            sdf, nrm = grid_sdf(c.shape, lo, dx, shape)
+            closer = sdf < best
+            best[closer] = sdf[closer]
+            normal[closer] = nrm[closer]
+            friction[closer] = c.friction
+        return {"sdf": best, "normal": normal, "friction": friction}
+
+    expected = {"sdf": shape, "normal": shape + (3,), "friction": shape}
+
+    def accept(arrays):
+        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
+            return None
+        return arrays["sdf"], arrays["normal"], arrays["friction"]
+
+    # sampling a statue or a frame of bars costs seconds: cached on disk like MPM's collider grids
+    inputs = ("cloth_collider_grid", [(c.shape, float(c.friction)) for c in bounded], lo, float(dx), shape)
+    best, normal, friction = layout_cache.cached(inputs, sample, accept)
     return lo.astype(np.float32), best, normal, friction
 
 
