@@ -240,3 +240,18 @@ def test_each_flag_keeps_its_own_stiffness_and_an_override_changes_one():
     change_big = np.abs(info["positions"][~small] - base[~small]).max()
     assert change_big > 0.02 and change_big > 5 * change_small
     env.close()
+
+
+def test_a_push_on_one_of_several_cloths_is_refused_with_the_reason():
+    import dataclasses
+
+    from physgaia_env.quality import PRESETS
+    from physgaia_env.runtime import ensure_taichi
+    from physgaia_env.scene import BodyForce
+    from physgaia_env.scenes import load_scene
+    from physgaia_env.world import World
+
+    ensure_taichi(None)
+    scene = dataclasses.replace(load_scene("Flags"), actuators=(BodyForce("push", "flag_small"),))
+    with pytest.raises(ValueError, match=r"pushes cloth \['flag_small'\].*push a rigid body instead"):
+        World(scene, PRESETS["draft"])

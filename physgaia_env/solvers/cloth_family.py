@@ -11,8 +11,8 @@ sampled on a grid of half an edge, clipped to [`MIN_COLLIDER_DX_M`, `MAX_COLLIDE
 
 Shared by all cloths of a scene (one value in the solver; a scene whose cloths differ in them is
 refused with the reason): areal density, damping ratios, thickness, cloth-cloth friction.
-The action's push on a cloth is an extra acceleration, added to gravity (so every cloth of a
-scene gets the same push); on a rigid body it is a force m a at its centre of mass. The wind is
+The action's push on a cloth is an extra acceleration added to gravity, so only a scene with
+one cloth may push it (refused otherwise); on a rigid body it is a force m a at its centre of mass. The wind is
 the scene's `Wind` (its gusts drawn from the episode seed) plus the `WindControl` action.
 
 Rigid bodies (only with cloth: MuJoCo is imported only then) contribute a fixed sample of surface
@@ -30,7 +30,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..quality import QualityPreset
-from ..scene import Cloth, RigidBody, Scene
+from ..scene import BodyForce, Cloth, RigidBody, Scene
 from ..snapshot import POINT_CLOTH_VERTEX, POINT_RIGID_SURFACE, MeshPart, Snapshot, concatenate
 from .family import Forcing
 from .xpbd import ClothFrameStats, WindField, XPBDClothSolver, make_cloth_model
@@ -60,6 +60,12 @@ class ClothFamily:
         self.scene = scene
         self.cloth_ids = [i for i, body in enumerate(scene.bodies) if isinstance(body, Cloth)]
         cloths = [scene.bodies[i] for i in self.cloth_ids]
+        pushed = sorted({a.body for a in scene.actuators if isinstance(a, BodyForce)} & {c.name for c in cloths})
+        if pushed and len(cloths) > 1:
+            raise ValueError(
+                f"scene {scene.name!r} pushes cloth {pushed}, one of its {len(cloths)} cloths: the XPBD solver adds a "
+                "push to its one gravity, so only a scene with a single cloth can push it; push a rigid body instead"
+            )
         self.edge_m = max(c.mesh.longest_side_m for c in cloths) / preset.cloth_edges
         vertices, triangles, pins, groups, self.rows = [], [], [], [], []
         start = 0
@@ -126,8 +132,6 @@ class ClothFamily:
         from .rigid import RigidSolver
 
         rigid = RigidSolver(rigid_model, max_substeps_per_frame=self.preset.max_substeps_per_frame)
-        n_surface = len(rigid_model.surface_body_index)
-        self._rigid_rows = (self.n_vertices, self.n_vertices + n_surface)
         names = sorted(self.scene.materials)
         self._rigid_body_id = np.asarray(self.rigid_ids, np.int32)[rigid_model.surface_body_index]
         self._rigid_material_id = np.array([names.index(self.scene.bodies[b].material) for b in self._rigid_body_id], np.int32)
@@ -233,10 +237,8 @@ class ClothFamily:
             wrench = np.zeros((len(self.rigid_ids), 6))
             wrench[:, :3] = self.coupling.rigid.model.mass_kg[:, None] * forcing.body_accel_m_s2[self.rigid_ids]
             self.coupling.set_applied_wrench(wrench)
-        push = forcing.body_accel_m_s2[self.cloth_ids]
-        if not np.allclose(push, push[0]):
-            raise ValueError("the cloths of one scene can only be pushed together (one acceleration for all of them)")
-        changes = {"gravity_m_s2": self._gravity + push[0]}
+        push = forcing.body_accel_m_s2[self.cloth_ids[0]]  # a pushed cloth is the scene's only one (__init__)
+        changes = {"gravity_m_s2": self._gravity + push}
         if self.scene.wind is not None:
             changes["wind"] = self._wind_field(forcing.wind_velocity_m_s, self._wind_seed)
         self.solver.set_physics(**changes)
