@@ -203,3 +203,24 @@ def test_resume_verifies_existing_files_in_parallel_processes(tmp_path, capsys):
                  observations=("rgb",), frames=2, policy="zero")
     assert finished(tasks, 2) == {str(paths[0]), str(paths[2])} == finished(tasks, 0)
     assert capsys.readouterr().err.count(f"{paths[1].name} is damaged") == 2
+
+
+def test_a_stop_signal_inside_a_callback_still_stops_the_worker():
+    """A stop signal that lands in a weakref callback (whose exceptions Python only prints) must not be
+    lost: the worker exits at once (the parent discards its partial file) instead of recording on."""
+    import subprocess
+    import sys
+
+    code = (
+        "import signal, weakref\n"
+        "from physgaia_env.data import generation\n"
+        "generation._RECORDING = True\n"
+        "class Thing: pass\n"
+        "thing = Thing()\n"
+        "ref = weakref.ref(thing, lambda r: generation._stop_worker(signal.SIGTERM, None))\n"
+        "del thing\n"
+        "print('recording on')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 130
+    assert "recording on" not in done.stdout and "Traceback" not in done.stderr

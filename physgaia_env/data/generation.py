@@ -158,8 +158,18 @@ def _stop_worker(signum, frame):
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if _RECORDING:
+        sys.unraisablehook = _exit_on_lost_interrupt
         raise KeyboardInterrupt(f"signal {signum}")
     os._exit(130)
+
+
+def _exit_on_lost_interrupt(unraisable) -> None:
+    """The stop signal arrived inside code whose exceptions Python only prints (a weakref or
+    finaliser callback): the KeyboardInterrupt would be lost and the worker record on. Exit at
+    once instead; the parent deletes the partial file a worker leaves (`_discard_leftovers`)."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        os._exit(130)
+    sys.__unraisablehook__(unraisable)
 
 
 def _die_with_parent(parent_pid: int) -> None:
