@@ -16,7 +16,7 @@ def load_example(name):
     return module
 
 
-@pytest.mark.parametrize("name", ["quickstart", "custom_scene"])
+@pytest.mark.parametrize("name", ["quickstart", "custom_scene", "custom_cloth_scene"])
 def test_example_runs_and_saves_png(name, tmp_path, capsys):
     path = load_example(name).main(["--frames", "3", "--out", str(tmp_path)])
     assert path.parent == tmp_path
