@@ -34,7 +34,7 @@ def default_config() -> SceneConfig:
         first_drop_height_m=0.35,
         drop_spacing_m=0.3,
         push_max_m_s2=20.0,
-        duration_s=4.0,
+        duration_s=5.0,
     )
 
 

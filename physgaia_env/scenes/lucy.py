@@ -27,7 +27,7 @@ def default_config() -> SceneConfig:
         drop_clearance_m=0.12,
         cloth_offset_m=(0.05, 0.0),
         push_max_m_s2=10.0,
-        duration_s=4.0,
+        duration_s=5.0,
     )
 
 
