@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import physgaia_env
+from physgaia_env.geometry.rotation import quaternion_matrices
 from physgaia_env.snapshot import POINT_CLOTH_VERTEX
 from physgaia_env.world import SimulationError
 
@@ -150,15 +151,6 @@ def basin_env():
     env.close()
 
 
-def _rotation(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def test_rigid_ground_truth_moves_with_the_pose(basin_env):
     """Each box's surface points and drawn mesh are its rest (body-frame) geometry moved by its pose."""
     from physgaia_env.snapshot import POINT_RIGID_SURFACE
@@ -170,7 +162,7 @@ def test_rigid_ground_truth_moves_with_the_pose(basin_env):
     for index, body in enumerate(info["rigid_body_ids"]):
         pose = info["rigid_poses"][index].astype(np.float64)
         assert abs(np.linalg.norm(pose[3:]) - 1.0) < 1e-5
-        rotation = _rotation(pose[3:])
+        rotation = quaternion_matrices(pose[None, 3:])[0]
         rows = surface_rows[info["body_id"][surface_rows] == body]
         local = rigid.model.surface_points_body_m[rigid.model.surface_body_index == index]
         np.testing.assert_allclose(info["positions"][rows], local @ rotation.T + pose[:3], atol=2e-5)

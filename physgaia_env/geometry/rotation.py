@@ -89,3 +89,18 @@ def as_rotation_matrix(rotation, field: str = "rotation") -> np.ndarray:
     if not np.allclose(r @ r.T, np.eye(3), atol=_ORTHONORMAL_TOL) or np.linalg.det(r) < 0:
         raise ValueError(f"{field} must be a proper rotation (orthonormal, det +1), got {r.tolist()!r}")
     return r
+
+
+def quaternion_matrices(quats) -> np.ndarray:
+    """(N, 3, 3) float64 rotation matrices of (N, 4) quaternions w x y z (normalised first).
+
+    Vectorised numpy (a few microseconds): the coupling converts the bodies' poses every substep,
+    where scipy's Rotation cost 0.1 ms a call.
+    """
+    q = np.asarray(quats, np.float64).reshape(-1, 4)
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)

@@ -71,8 +71,8 @@ import mujoco
 import numpy as np
 
 from ..geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Transformed, Union, grid_sdf
+from ..geometry.rotation import quaternion_matrices
 from .mpm import DivergenceError, SubstepLimitError
-from .xpbd import quaternion_matrices
 
 __all__ = ["RigidFrameStats", "RigidModel", "RigidSolver", "make_rigid_model", "quaternion_matrices"]
 

@@ -147,6 +147,7 @@ import taichi as ti
 from scipy.spatial import cKDTree
 
 from ..geometry import HalfSpace, Shape, grid_sdf
+from ..geometry.rotation import quaternion_matrices
 from . import cloth_mesh, layout_cache
 from .mpm import DivergenceError, SubstepLimitError
 
@@ -344,21 +345,6 @@ class ClothModel:
         """(stretch [N], bend [N m]) per vertex group, float64 (n_groups,)."""
         return (np.broadcast_to(np.asarray(self.stretch_stiffness_n, np.float64), (self.n_groups,)),
                 np.broadcast_to(np.asarray(self.bend_stiffness_nm, np.float64), (self.n_groups,)))
-
-
-def quaternion_matrices(quats) -> np.ndarray:
-    """(N, 3, 3) float64 rotation matrices of (N, 4) quaternions w x y z (normalised first).
-
-    Vectorised numpy (a few microseconds): the coupling converts the bodies' poses every substep,
-    where scipy's Rotation cost 0.1 ms a call.
-    """
-    q = np.asarray(quats, np.float64).reshape(-1, 4)
-    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
 
 
 def _per_group(owner: str, name: str, value, n_groups: int):
