@@ -58,6 +58,21 @@ def _name(owner: str, value: Any) -> str:
     return value
 
 
+def _check_shaped_body(body) -> str:
+    """Validate (and normalise) the fields a `Body` and a `RigidBody` share; returns the owner label."""
+    kind = type(body).__name__
+    owner = f"{kind}({body.name!r})"
+    object.__setattr__(body, "name", _name(kind, body.name))
+    if not isinstance(body.shape, Shape):
+        raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(body.shape).__name__}")
+    object.__setattr__(body, "color", _color(owner, body.color))
+    object.__setattr__(body, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", body.initial_velocity_m_s))
+    object.__setattr__(
+        body, "initial_angular_velocity_rad_s", _vec3(owner, "initial_angular_velocity_rad_s", body.initial_angular_velocity_rad_s)
+    )
+    return owner
+
+
 @dataclass(frozen=True)
 class Body:
     """A deformable object: `shape` (in world coordinates) filled with particles of `material`.
@@ -77,17 +92,7 @@ class Body:
     part_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        owner = f"Body({self.name!r})"
-        object.__setattr__(self, "name", _name("Body", self.name))
-        if not isinstance(self.shape, Shape):
-            raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(self.shape).__name__}")
-        object.__setattr__(self, "color", _color(owner, self.color))
-        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
-        object.__setattr__(
-            self,
-            "initial_angular_velocity_rad_s",
-            _vec3(owner, "initial_angular_velocity_rad_s", self.initial_angular_velocity_rad_s),
-        )
+        owner = _check_shaped_body(self)
         if (self.part_fn is None) != (not self.part_names):
             raise SceneError(f"{owner}: part_fn and part_names must be given together")
 
@@ -225,17 +230,7 @@ class RigidBody:
     initial_angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        owner = f"RigidBody({self.name!r})"
-        object.__setattr__(self, "name", _name("RigidBody", self.name))
-        if not isinstance(self.shape, Shape):
-            raise SceneError(f"{owner}.shape must be a geometry Shape, got {type(self.shape).__name__}")
-        object.__setattr__(self, "color", _color(owner, self.color))
-        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
-        object.__setattr__(
-            self,
-            "initial_angular_velocity_rad_s",
-            _vec3(owner, "initial_angular_velocity_rad_s", self.initial_angular_velocity_rad_s),
-        )
+        _check_shaped_body(self)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.shape.bounds()
