@@ -58,7 +58,7 @@ def test_collider_grid_hit_equals_miss_bit_for_bit(cache, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("sampled although the collider grid is cached")
 
-    monkeypatch.setattr(mpm_scene, "grid_sdf", fail)
+    monkeypatch.setattr(layout_cache, "grid_sdf", fail)
     hit = mpm_scene.collider_fields(load_scene("BouncingBalls"), origin, dx, shape)
     for a, b in zip(hit, miss):
         assert a.dtype == b.dtype == np.float32

@@ -47,6 +47,7 @@ from typing import Callable, Mapping, TypeVar
 import numpy as np
 
 from ..atomic import write_atomic
+from ..geometry import grid_sdf
 
 #: Bump when the entry format changes.
 FORMAT_VERSION = 1
@@ -241,3 +242,35 @@ def cached(parts, compute: Callable[[], dict[str, np.ndarray]], accept: Callable
     result = accept(arrays)
     assert result is not None, "freshly computed arrays must be accepted"
     return result
+
+
+def collider_fields(colliders, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
+    """Nearest-collider signed distance, normal and friction of `colliders` (objects with `shape`
+    and `friction`) on the nodes of a grid (node (0, 0, 0) at `origin`, spacing `dx`); None for
+    each without colliders. Every solver that samples colliders on a grid (MPM's grid, the
+    cloth's collider grid) calls this, so each grid is sampled once per geometry and cached."""
+    colliders = list(colliders)
+    if not colliders:
+        return None, None, None
+    shape = tuple(int(n) for n in shape)
+    expected = {"sdf": shape, "normal": shape + (3,), "friction": shape}
+
+    def sample() -> dict[str, np.ndarray]:
+        best = np.full(shape, np.inf, np.float32)
+        normal = np.zeros(shape + (3,), np.float32)
+        friction = np.zeros(shape, np.float32)
+        for collider in colliders:  # the nearest collider wins a node
+            sdf, nrm = grid_sdf(collider.shape, origin, dx, shape)
+            closer = sdf < best
+            best[closer] = sdf[closer]
+            normal[closer] = nrm[closer]
+            friction[closer] = collider.friction
+        return {"sdf": best, "normal": normal, "friction": friction}
+
+    def accept(arrays):
+        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
+            return None
+        return arrays["sdf"], arrays["normal"], arrays["friction"]
+
+    inputs = ("collider_fields", [(c.shape, c.friction) for c in colliders], origin, dx, shape)
+    return cached(inputs, sample, accept)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import HalfSpace, grid_sdf, sample_volume
+from ..geometry import HalfSpace, sample_volume
 from ..materials import ChunkyMaterial, ElasticMaterial, Material, ViscousMaterial
 from ..quality import QualityPreset
 from ..scene import Muscle, Scene
@@ -205,35 +205,9 @@ def skew(omega: np.ndarray) -> np.ndarray:
 def collider_fields(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
     """Nearest-collider signed distance, normal and friction on the grid nodes (None without colliders).
 
-    Cached on disk like the particle layout (`layout_cache`).
+    Cached on disk like the particle layout (`layout_cache.collider_fields`).
     """
-    if not scene.colliders:
-        return None, None, None
-    expected = {"sdf": tuple(shape), "normal": tuple(shape) + (3,), "friction": tuple(shape)}
-
-    def accept(arrays):
-        if set(arrays) != set(expected) or any(
-            arrays[name].dtype != np.float32 or arrays[name].shape != size for name, size in expected.items()
-        ):
-            return None
-        return arrays["sdf"], arrays["normal"], arrays["friction"]
-
-    inputs = ("collider_fields", [(c.shape, c.friction) for c in scene.colliders], origin, dx, tuple(shape))
-    return layout_cache.cached(inputs, lambda: _sample_colliders(scene, origin, dx, shape), accept)
-
-
-def _sample_colliders(scene: Scene, origin: np.ndarray, dx: float, shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
-    """`collider_fields`' arrays, sampled collider by collider (the nearest one wins a node)."""
-    best_sdf = np.full(shape, np.inf, np.float32)
-    best_normal = np.zeros(shape + (3,), np.float32)
-    friction = np.zeros(shape, np.float32)
-    for collider in scene.colliders:
-        sdf, normal = grid_sdf(collider.shape, origin, dx, shape)
-        closer = sdf < best_sdf
-        best_sdf[closer] = sdf[closer]
-        best_normal[closer] = normal[closer]
-        friction[closer] = collider.friction
-    return {"sdf": best_sdf, "normal": best_normal, "friction": friction}
+    return layout_cache.collider_fields(scene.colliders, origin, dx, shape)
 
 
 def ground_planes(scene: Scene) -> tuple:

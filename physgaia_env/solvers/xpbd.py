@@ -146,7 +146,7 @@ import numpy as np
 import taichi as ti
 from scipy.spatial import cKDTree
 
-from ..geometry import HalfSpace, Shape, grid_sdf
+from ..geometry import HalfSpace, Shape
 from ..geometry.rotation import quaternion_matrices
 from . import cloth_mesh, layout_cache
 from .mpm import DivergenceError, SubstepLimitError
@@ -405,28 +405,8 @@ def _collider_grid(colliders, dx: float, margin: float):
     if int(np.prod(shape)) > 64_000_000:
         raise ValueError(f"collider grid {shape} at collider_dx_m={dx} is too large: raise collider_dx_m")
 
-    def sample() -> dict[str, np.ndarray]:
-        best = np.full(shape, np.inf, np.float32)
-        normal = np.zeros(shape + (3,), np.float32)
-        friction = np.zeros(shape, np.float32)
-        for c in bounded:
-            sdf, nrm = grid_sdf(c.shape, lo, dx, shape)
-            closer = sdf < best
-            best[closer] = sdf[closer]
-            normal[closer] = nrm[closer]
-            friction[closer] = c.friction
-        return {"sdf": best, "normal": normal, "friction": friction}
-
-    expected = {"sdf": shape, "normal": shape + (3,), "friction": shape}
-
-    def accept(arrays):
-        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
-            return None
-        return arrays["sdf"], arrays["normal"], arrays["friction"]
-
     # sampling a statue or a frame of bars costs seconds: cached on disk like MPM's collider grids
-    inputs = ("cloth_collider_grid", [(c.shape, float(c.friction)) for c in bounded], lo, float(dx), shape)
-    best, normal, friction = layout_cache.cached(inputs, sample, accept)
+    best, normal, friction = layout_cache.collider_fields(bounded, lo, float(dx), shape)
     return lo.astype(np.float32), best, normal, friction
 
 
