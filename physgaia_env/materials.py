@@ -21,6 +21,13 @@ Implemented (XPBD cloth, ``physgaia_env.solvers.xpbd``; MuJoCo, ``physgaia_env.s
   damping ratios (the paper's Vellum table, units written down in the XPBD solver), thickness.
 - `RigidMaterial`     rigid bodies (Basin's boxes): density and Coulomb friction.
 
+Implemented (FLIP/APIC liquid, ``physgaia_env.solvers.flip``):
+
+- `LiquidMaterial`    an incompressible Newtonian liquid: density and *kinematic* viscosity
+  (m^2/s). The paper's Hanok "viscosity 10" is Houdini's FLIP viscosity, which is kinematic
+  (Houdini's Gas Viscosity divides by nothing: it diffuses velocity at that rate), so it is
+  10 m^2/s here; the dynamic viscosity is density times it.
+
 The paper's constitutive model is sigma = sigma_elastic + sigma_viscous with
 sigma_viscous = 2 mu (D - tr(D)/3 I) + zeta tr(D) I; `shear_viscosity_pa_s` is its mu and
 `bulk_viscosity_pa_s` its zeta.
@@ -250,4 +257,28 @@ class RigidMaterial(Material):
     kind: ClassVar[str] = "rigid"
 
 
-MATERIAL_TYPES: tuple[type[Material], ...] = (ElasticMaterial, ViscousMaterial, ChunkyMaterial, ClothMaterial, RigidMaterial)
+_LIQUID_RHO = ParameterSpec("kg/m^3", 1.0, 2e4, True, "liquid mass density, 1 to 2e4")
+_NU_KIN = ParameterSpec("m^2/s", 0.0, 1e4, False, "kinematic viscosity (dynamic viscosity / density), >= 0")
+
+
+@dataclass(frozen=True)
+class LiquidMaterial(Material):
+    """An incompressible Newtonian liquid simulated by FLIP/APIC: `density_kg_m3` and the
+    kinematic viscosity `kinematic_viscosity_m2_s` (0 = inviscid water; the paper's Hanok snow is
+    10 m^2/s, Houdini's units). `dynamic_viscosity_pa_s` is their product."""
+
+    density_kg_m3: float = 1000.0
+    kinematic_viscosity_m2_s: float = 0.0
+
+    SPECS: ClassVar[Mapping[str, ParameterSpec]] = {"density_kg_m3": _LIQUID_RHO, "kinematic_viscosity_m2_s": _NU_KIN}
+    solver: ClassVar[str] = "flip"
+    kind: ClassVar[str] = "liquid"
+
+    @property
+    def dynamic_viscosity_pa_s(self) -> float:
+        return self.density_kg_m3 * self.kinematic_viscosity_m2_s
+
+
+MATERIAL_TYPES: tuple[type[Material], ...] = (
+    ElasticMaterial, ViscousMaterial, ChunkyMaterial, ClothMaterial, RigidMaterial, LiquidMaterial,
+)

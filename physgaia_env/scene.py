@@ -1,8 +1,9 @@
 """Solver-agnostic, validated description of a PhysGaia scene.
 
-A `Scene` lists what exists and how it starts: bodies of three kinds, each with a named material
+A `Scene` lists what exists and how it starts: bodies of four kinds, each with a named material
 whose `solver` says what simulates it (`Body`: a shape filled with MPM particles; `Cloth`: a
-triangle mesh for XPBD, with pinned vertices; `RigidBody`: a shape simulated by MuJoCo), static
+triangle mesh for XPBD, with pinned vertices; `RigidBody`: a shape simulated by MuJoCo;
+`Liquid`: an initial volume and `Jet`s of FLIP particles), static
 `Collider`s (ground, bowl, walls, poles) with friction, an optional `Wind`, `Actuator`s (what an
 action drives), the camera rig, 1-3 point lights, frame rate and duration. It knows nothing about grids or kernels: `World` reads it and builds
 only the solvers its materials need (`Scene.solvers`), the renderer reads the same scene to
@@ -237,6 +238,73 @@ class RigidBody:
 
 
 @dataclass(frozen=True)
+class Jet:
+    """A liquid source: a round nozzle of `radius_m` at `centre_m` shooting liquid along
+    `direction` at `speed_m_s` from `start_s` to `stop_s` (volume rate pi r^2 speed). Its particles
+    are born on a seeded lattice disc as the liquid leaves the nozzle, with persistent ids."""
+
+    centre_m: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    radius_m: float
+    speed_m_s: float
+    start_s: float = 0.0
+    stop_s: float = math.inf
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "centre_m", _vec3("Jet", "centre_m", self.centre_m))
+        d = np.asarray(_vec3("Jet", "direction", self.direction))
+        if np.linalg.norm(d) < 1e-9:
+            raise SceneError("Jet.direction must be non-zero")
+        object.__setattr__(self, "direction", tuple(float(c) for c in d / np.linalg.norm(d)))
+        if not (math.isfinite(self.radius_m) and 0.0 < self.radius_m <= 10.0):
+            raise SceneError(f"Jet.radius_m = {self.radius_m!r} must be in (0, 10] m")
+        if not (math.isfinite(self.speed_m_s) and 0.0 < self.speed_m_s <= 100.0):
+            raise SceneError(f"Jet.speed_m_s = {self.speed_m_s!r} must be in (0, 100] m/s")
+        if not (math.isfinite(self.start_s) and 0.0 <= self.start_s < self.stop_s):
+            raise SceneError(f"Jet start_s = {self.start_s!r} must be >= 0 and before stop_s = {self.stop_s!r}")
+
+    @property
+    def volume_rate_m3_s(self) -> float:
+        return math.pi * self.radius_m**2 * self.speed_m_s
+
+
+@dataclass(frozen=True)
+class Liquid:
+    """A liquid of a `LiquidMaterial` (simulated by FLIP): the volume it fills at t = 0 (`shape`,
+    in world coordinates, minus whatever the colliders occupy; None: it starts empty) and the
+    `jets` that add to it. All liquid of a scene is one material (one density in the pressure
+    solve)."""
+
+    name: str
+    material: str
+    shape: Shape | None = None
+    jets: tuple[Jet, ...] = ()
+    color: tuple[float, float, float] = (0.35, 0.55, 0.8)
+    initial_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        owner = f"Liquid({self.name!r})"
+        object.__setattr__(self, "name", _name("Liquid", self.name))
+        if self.shape is not None and not isinstance(self.shape, Shape):
+            raise SceneError(f"{owner}.shape must be a geometry Shape or None, got {type(self.shape).__name__}")
+        object.__setattr__(self, "jets", tuple(self.jets))
+        if not all(isinstance(j, Jet) for j in self.jets):
+            raise SceneError(f"{owner}.jets must be Jet instances")
+        if self.shape is None and not self.jets:
+            raise SceneError(f"{owner} has neither a shape nor jets: give it an initial volume or a Jet")
+        object.__setattr__(self, "color", _color(owner, self.color))
+        object.__setattr__(self, "initial_velocity_m_s", _vec3(owner, "initial_velocity_m_s", self.initial_velocity_m_s))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Box around the initial volume and the nozzles."""
+        points = [np.asarray(j.centre_m) for j in self.jets]
+        boxes = [(p - j.radius_m, p + j.radius_m) for p, j in zip(points, self.jets)]
+        if self.shape is not None:
+            boxes.append(self.shape.bounds())
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+@dataclass(frozen=True)
 class Wind:
     """A horizontal wind (parallel to the ground y = 0) with seeded gusts, and the air it moves.
 
@@ -384,8 +452,26 @@ class WindControl:
             raise SceneError(f"WindControl({self.name!r}).max_change_m_s = {self.max_change_m_s!r} must be in (0, 50]")
 
 
-Actuator = BodyForce | Muscle | WindControl
-AnyBody = Body | Cloth | RigidBody
+@dataclass(frozen=True)
+class JetControl:
+    """Action = a change of the jets' speed of liquid `body`, 1 component in [-1, 1]: this frame's
+    speed is each jet's `speed_m_s` times (1 + action * max_change_fraction), so the emission rate
+    changes with it. Zero keeps the scene's jets."""
+
+    name: str
+    body: str
+    max_change_fraction: float = 0.5
+
+    action_size = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "name", _name("JetControl", self.name))
+        if not (math.isfinite(self.max_change_fraction) and 0.0 < self.max_change_fraction <= 1.0):
+            raise SceneError(f"JetControl({self.name!r}).max_change_fraction = {self.max_change_fraction!r} must be in (0, 1]")
+
+
+Actuator = BodyForce | Muscle | WindControl | JetControl
+AnyBody = Body | Cloth | RigidBody | Liquid
 
 
 @dataclass(frozen=True)
@@ -434,9 +520,9 @@ class Scene:
         if duplicates:
             raise SceneError(f"{owner}: names must be unique across bodies and colliders, repeated: {duplicates}")
         for body in self.bodies:
-            if not isinstance(body, (Body, Cloth, RigidBody)):
-                raise SceneError(f"{owner}: bodies must be Body, Cloth or RigidBody, got {type(body).__name__}")
-            expected = {Body: "mpm", Cloth: "xpbd", RigidBody: "rigid"}[type(body)]
+            if not isinstance(body, (Body, Cloth, RigidBody, Liquid)):
+                raise SceneError(f"{owner}: bodies must be Body, Cloth, RigidBody or Liquid, got {type(body).__name__}")
+            expected = {Body: "mpm", Cloth: "xpbd", RigidBody: "rigid", Liquid: "flip"}[type(body)]
             if body.material in self.materials and self.materials[body.material].solver != expected:
                 raise SceneError(
                     f"{owner}: {type(body).__name__} {body.name!r} needs a material simulated by {expected!r}, "
@@ -458,6 +544,8 @@ class Scene:
                 continue
             if actuator.body not in bodies:
                 raise SceneError(f"{owner}: actuator {actuator.name!r} drives unknown body {actuator.body!r}; bodies: {sorted(bodies)}")
+            if isinstance(actuator, JetControl) and not (isinstance(bodies[actuator.body], Liquid) and bodies[actuator.body].jets):
+                raise SceneError(f"{owner}: jet control {actuator.name!r} needs a Liquid with jets, {actuator.body!r} is not one")
             if isinstance(actuator, Muscle):
                 if not isinstance(bodies[actuator.body], Body):
                     raise SceneError(f"{owner}: muscle {actuator.name!r} needs an MPM Body, {actuator.body!r} is not one")
@@ -540,6 +628,8 @@ def describe_actions(actuators: Sequence[Actuator]) -> list[str]:
             labels += [f"{actuator.name}: {axis} acceleration of {actuator.body} / {actuator.max_accel_m_s2:g} m/s^2" for axis in "xyz"]
         elif isinstance(actuator, WindControl):
             labels += [f"{actuator.name}: change of the mean wind along {axis} / {actuator.max_change_m_s:g} m/s" for axis in "xz"]
+        elif isinstance(actuator, JetControl):
+            labels.append(f"{actuator.name}: relative change of {actuator.body}'s jet speed / {actuator.max_change_fraction:g}")
         else:
             labels.append(f"{actuator.name}: extra activation of {actuator.body} parts {list(actuator.parts)}")
     return labels

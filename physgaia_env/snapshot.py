@@ -9,7 +9,14 @@ fill it. Ground truth is one point cloud in canonical order:
   in `meshes` whose `point_rows` are these rows;
 - rigid surface points (`POINT_RIGID_SURFACE`): a fixed sample of each rigid body's surface
   moved by its pose, so trajectory metrics score rigid bodies like particles; the body is drawn
-  as its mesh in `meshes` (moved by the same pose).
+  as its mesh in `meshes` (moved by the same pose);
+- liquid particles (`POINT_LIQUID`): FLIP particles with persistent ids, drawn as one liquid
+  surface reconstructed from them (not as individual splats).
+
+A scene whose point set grows (a liquid emitter, smoke tracers) keeps one row per point it can
+ever hold, in birth order, and says which rows exist in `alive`: a row that is not alive holds
+the point's birth position (the emitter's sample) until it is born, with zero velocity; every
+reader skips such rows (not drawn, not tracked, not scored). `alive` None means every row is.
 
 `body_id` indexes `Scene.bodies` (then colliders), as in `info["body_names"]`.
 """
@@ -23,7 +30,8 @@ import numpy as np
 POINT_PARTICLE = 0
 POINT_CLOTH_VERTEX = 1
 POINT_RIGID_SURFACE = 2
-POINT_KIND_NAMES = ("particle", "cloth_vertex", "rigid_surface")
+POINT_LIQUID = 3
+POINT_KIND_NAMES = ("particle", "cloth_vertex", "rigid_surface", "liquid")
 
 
 @dataclass(frozen=True)
@@ -52,6 +60,14 @@ class Snapshot:
     meshes: tuple[MeshPart, ...] = ()
     rigid_body_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (R,) body ids
     rigid_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))  # (R, 7) xyz + quat wxyz
+    alive: np.ndarray | None = None  # (N,) bool: rows that exist now (growing point sets); None: all
+
+    @property
+    def alive_rows(self) -> np.ndarray:
+        """`alive` with the all-alive default filled in."""
+        if self.alive is None:
+            return np.ones(len(self.positions_m), bool)
+        return self.alive
 
     @property
     def kinds(self) -> np.ndarray:
@@ -62,10 +78,15 @@ class Snapshot:
 
     @property
     def splat_rows(self) -> np.ndarray | slice:
-        """Rows drawn as sphere splats (the particles): an index array, or all rows as a slice."""
+        """Rows drawn as sphere splats (the MPM particles): an index array, or all rows as a slice."""
         if self.point_kind is None:
             return slice(None)
         return np.flatnonzero(self.point_kind == POINT_PARTICLE)
+
+    @property
+    def liquid_rows(self) -> np.ndarray:
+        """Rows of liquid particles that exist now (drawn as one liquid surface)."""
+        return np.flatnonzero((self.kinds == POINT_LIQUID) & self.alive_rows)
 
 
 def concatenate(parts) -> Snapshot:
@@ -95,4 +116,5 @@ def concatenate(parts) -> Snapshot:
         meshes=tuple(meshes),
         rigid_body_ids=np.concatenate([p.rigid_body_ids for p in parts]).astype(np.int32),
         rigid_poses=np.concatenate([p.rigid_poses for p in parts]).astype(np.float32),
+        alive=None if all(p.alive is None for p in parts) else np.concatenate([p.alive_rows for p in parts]),
     )
