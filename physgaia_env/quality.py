@@ -3,7 +3,8 @@
 A preset fixes the grid resolution (cells along the longest axis of the scene's simulation
 domain), the particle density (particles per cell along each axis, so ppc^3 per cell) and the
 CFL number of the adaptive time step; for cloth, the edges along the longest cloth side
-(`cloth_edges`: the mesh resolution) and the XPBD motion CFL. Costs grow roughly as grid_cells^3 * ppc^3 particles times
+(`cloth_edges`: the mesh resolution) and the XPBD motion CFL; for liquids, the FLIP CFL (cells a
+particle may cross per substep) and the pressure solve's relative residual. Costs grow roughly as grid_cells^3 * ppc^3 particles times
 grid_cells / cfl substeps; ``benchmarks/bench_scenes.py`` measures seconds per frame for every
 scene and preset and the error each preset makes against ``reference`` (README table).
 """
@@ -23,15 +24,18 @@ class QualityPreset:
     render_radius_factor: float = 0.75  # splat radius / particle spacing
     cloth_edges: int = 24  # edges along the longest side of the scene's largest cloth
     cloth_cfl: float = 0.5  # a cloth vertex moves at most this fraction of its thickness per substep
+    liquid_cfl: float = 0.8  # a liquid particle moves at most this many cells per substep (Bridson's rule)
+    pressure_tolerance: float = 1e-4  # relative residual of the liquid's pressure solve
 
 
 PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset("draft", grid_cells=32, particles_per_cell_axis=2, cfl=0.6, max_substeps_per_frame=2000,
-                           cloth_edges=16, cloth_cfl=0.8),
+                           cloth_edges=16, cloth_cfl=0.8, liquid_cfl=1.0, pressure_tolerance=1e-3),
     "default": QualityPreset("default", grid_cells=64, particles_per_cell_axis=2, cfl=0.5, max_substeps_per_frame=4000,
-                             cloth_edges=32, cloth_cfl=0.5),
+                             cloth_edges=32, cloth_cfl=0.5, liquid_cfl=0.8, pressure_tolerance=1e-4),
     "reference": QualityPreset("reference", grid_cells=128, particles_per_cell_axis=2, cfl=0.3,
-                               max_substeps_per_frame=16000, cloth_edges=64, cloth_cfl=0.3),
+                               max_substeps_per_frame=16000, cloth_edges=64, cloth_cfl=0.3, liquid_cfl=0.5,
+                               pressure_tolerance=1e-5),
 }
 
 

@@ -570,6 +570,12 @@ class Scene:
         if not (hi > lo).all():
             raise SceneError(f"{owner}: domain_hi_m {self.domain_hi_m} must exceed domain_lo_m {self.domain_lo_m} on every axis")
         for body in self.bodies:
+            if isinstance(body, Liquid):  # its shape is clipped to the domain (a tank is filled to its walls)
+                for jet in body.jets:
+                    if (np.asarray(jet.centre_m) < lo).any() or (np.asarray(jet.centre_m) > hi).any():
+                        raise SceneError(f"{owner}: a jet of {body.name!r} at {list(jet.centre_m)} lies outside the "
+                                         f"simulation domain {list(self.domain_lo_m)} .. {list(self.domain_hi_m)}; move it inside")
+                continue
             b_lo, b_hi = body.shape.bounds() if isinstance(body, Body) else body.bounds()
             if (b_lo < lo).any() or (b_hi > hi).any():
                 raise SceneError(

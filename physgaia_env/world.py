@@ -19,13 +19,15 @@ from collections.abc import Mapping
 import numpy as np
 
 from .quality import PRESETS, QualityPreset
-from .scene import BodyForce, Muscle, Scene, WindControl
+from .scene import BodyForce, JetControl, Muscle, Scene, WindControl
 from .snapshot import Snapshot, concatenate
 from .solvers.family import Forcing
 from .solvers.mpm import DivergenceError, SubstepLimitError
 
 #: Solver-family combinations World can simulate (a family's solvers, coupled inside it).
-IMPLEMENTED_SOLVER_SETS = (frozenset({"mpm"}), frozenset({"xpbd"}), frozenset({"xpbd", "rigid"}))
+IMPLEMENTED_SOLVER_SETS = (
+    frozenset({"mpm"}), frozenset({"xpbd"}), frozenset({"xpbd", "rigid"}), frozenset({"flip"}), frozenset({"flip", "rigid"}),
+)
 
 #: A frame whose estimated simulation time exceeds this many seconds warns before it runs.
 SLOW_FRAME_WARNING_S = 60.0
@@ -85,10 +87,14 @@ class World:
             from .solvers.cloth_family import ClothFamily
 
             families.append(ClothFamily(scene, preset))
+        if "flip" in scene.solvers:
+            from .solvers.liquid_family import LiquidFamily
+
+            families.append(LiquidFamily(scene, preset))
         return tuple(families)
 
     def family(self, name: str):
-        """The family named `name` ("mpm", "xpbd"); KeyError naming the scene's families."""
+        """The family named `name` ("mpm", "xpbd", "flip"); KeyError naming the scene's families."""
         for family in self.families:
             if family.name == name:
                 return family
@@ -123,16 +129,19 @@ class World:
         accel = np.zeros((len(scene.bodies), 3))
         wind = np.zeros(3) if scene.wind is None else np.asarray(scene.wind.velocity_m_s, dtype=np.float64)
         extra = 0.0
+        jet = 1.0
         for actuator, start in self._action_slots:
             part = action[start : start + actuator.action_size]
             if isinstance(actuator, Muscle):
                 levels[self._muscles.index(actuator)] = np.clip(actuator.canonical_level(time_s) + part[0], -1.0, 1.0)
             elif isinstance(actuator, WindControl):
                 wind = wind + actuator.max_change_m_s * np.array([part[0], 0.0, part[1]])
+            elif isinstance(actuator, JetControl):
+                jet = 1.0 + actuator.max_change_fraction * float(part[0])
             elif isinstance(actuator, BodyForce):
                 accel[self._body_index[actuator.body]] += part * actuator.max_accel_m_s2
                 extra = max(extra, actuator.max_accel_m_s2 * float(np.abs(part).max()) * scene.frame_dt_s)
-        return Forcing(levels, accel, wind, extra)
+        return Forcing(levels, accel, wind, extra, jet)
 
     def advance(self, action: np.ndarray) -> dict:
         """Advance one frame (1 / fps seconds) under `action`; raises SimulationError on failure.

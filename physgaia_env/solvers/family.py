@@ -1,7 +1,8 @@
 """The one interface `World` drives every solver family through.
 
 A *family* simulates the bodies of one kind (``"mpm"``: `Body` particles; ``"xpbd"``: `Cloth`
-meshes together with the MuJoCo `RigidBody`s they touch, coupled every substep). `World` builds
+meshes together with the MuJoCo `RigidBody`s they touch, coupled every substep; ``"flip"``: the
+`Liquid` with the MuJoCo bodies inside its pressure solve). `World` builds
 only the families a scene's materials name, splits the action into a `Forcing`, asks each family
 for its substeps, advances each, and reads one `Snapshot` part from each (concatenated in family
 order). A family:
@@ -40,3 +41,4 @@ class Forcing:
     body_accel_m_s2: np.ndarray  # (n_bodies, 3) extra acceleration per scene body
     wind_velocity_m_s: np.ndarray  # (3,) this frame's mean wind (the scene's plus WindControl), zeros if none
     extra_speed_m_s: float  # speed the forcing can add within a frame (for the time-step rules)
+    jet_scale: float = 1.0  # this frame's factor on the liquid's jet speeds (JetControl)

@@ -375,6 +375,11 @@ class RigidSolver:
     def n_bodies(self) -> int:
         return self.model.n_bodies
 
+    @property
+    def inertia_body_kg_m2(self) -> np.ndarray:
+        """(R, 3, 3) inertia tensors about each COM in the body frame (the pose's rotation turns them)."""
+        return self._inertia_body
+
     def reset(self, velocities=None) -> None:
         """Rest poses, t = 0; velocities (R, 6) world linear (COM) + angular, default the bodies' own."""
         m = self.model

@@ -1,0 +1,901 @@
+"""3D APIC liquid on a MAC grid in Taichi, with a variational pressure solve and rigid bodies
+inside it (struct-of-arrays, compiled once per model).
+
+Transfers: APIC, not a PIC/FLIP blend
+-------------------------------------
+Particles carry position x_p, velocity v_p and the affine matrix C_p (row a = the gradient of
+velocity component a). APIC (Jiang et al. 2015) transfers conserve linear and angular momentum
+and keep rotation (a FLIP blend keeps it too but adds particle noise that needs the PIC share
+to damp, and PIC alone dissipates rotation): with trilinear weights w on the MAC faces,
+
+- P2G (a gather: each face sums the particles of the 2 x 3 x 3 cells its weight covers, in
+  canonical order, so no float atomics): u_f = sum_p w_fp (v_pa + c_pa . (x_f - x_p)) / sum_p w_fp;
+- G2P: v_pa = sum_f w_fp u_f, c_pa = sum_f grad w_fp u_f (exact for an affine field), x_p += dt v_p.
+
+One substep of length dt
+------------------------
+1. Jets add particles (seeded lattice discs, persistent rows); particles are counting-sorted by cell.
+2. P2G; body forces: u* = u + dt (g + a_push) on faces that received particles.
+3. Solids: the colliders' signed distance (cached on the nodes) and each rigid body's body-frame
+   signed distance at its pose give node phi; a face is open by the fraction w_f of its area
+   outside every solid (from its 4 corners, Batty et al. 2007) and a covered face moves with
+   its solid (static: 0; rigid: U + Omega x (x_f - X)).
+4. Liquid cells and ghost fluid: the particle density rho_c = sum_p w(x_c - x_p) (8 in the bulk)
+   marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
+   where rho crosses 4, at theta = (rho_c - 4) / (rho_c - rho_n) of the way to an air
+   neighbour (ghost-fluid Dirichlet p = 0 there, Gibou et al. 2002).
+5. Implicit viscosity when nu > 0 (`solvers.viscosity`).
+6. Pressure, variational (Batty, Bertails & Bridson 2007), one solve per substep: with
+   P = -dt p / (rho dx), the fluid face update u_f = u*_f + (P_L - P_R) and each rigid body's
+   update V = V* + rho dx^3 M^-1 J^T P, incompressibility sum_f s_f (w_f u_f + (1 - w_f) u_s,f) = 0
+   in every liquid cell gives the SPD system (A + rho dx^3 sum_b J_b M_b^-1 J_b^T) P = -(div* + J V*),
+   solved by the shared MGPCG (`solvers.pressure`) to the preset's relative residual. J_b maps
+   the body's 6-velocity to the flux it pushes through the faces it covers; rho dx^3 J_b^T P is
+   the impulse the liquid gives the body, applied to MuJoCo as a wrench for the substep. The
+   body is inside the solve, so it is stable at any density ratio (no added-mass instability).
+   Volume correction (Kugelstadt et al. 2019): a bulk cell whose density exceeds the rest
+   density by e gets the divergence target e dx / dt * `VOLUME_CORRECTION`, pushing clustered
+   particles apart, so volume lost to drift comes back.
+7. Velocities are extrapolated `EXTRAPOLATION_LAYERS` faces into the air; G2P; advection;
+   particles inside a solid (or within `SOLID_MARGIN_CELLS` of it) are moved out along its
+   normal and lose their velocity into it (relative to the solid); the domain is a closed tank.
+
+Time-step rule (CFL, Bridson 2015): dt <= cfl dx / (u_max + sqrt(5 dx |g + a|)), u_max the fastest
+particle, jet or rigid surface point; the second term bounds the speed gravity adds in a step.
+The substep count of a frame is fixed at its start; past `max_substeps_per_frame` a
+`SubstepLimitError` says why.
+
+Limits
+------
+- One liquid per scene (one density in the pressure solve); no surface tension.
+- Free-slip solid walls (the variational face weights); particles never leave the domain.
+- Thin walls leak below about 2 cells (the colliders should be at least 2 dx thick).
+- Determinism: no float atomics (gathers in canonical order, integer counts, deterministic
+  reductions in the pressure solve): a run is bit-for-bit reproducible on one machine with any
+  thread count on the CPU.
+"""
+
+# No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from .mpm import DivergenceError, SubstepLimitError
+from .pressure import PressureSolver
+from .viscosity import ImplicitViscosity
+
+#: Rest particles per cell (2 per axis).
+PARTICLES_PER_CELL = 8
+#: Density threshold (of `PARTICLES_PER_CELL`) above which a cell centre is inside the liquid.
+SURFACE_DENSITY = 0.5 * PARTICLES_PER_CELL
+#: Fraction of the excess density corrected per substep (volume correction).
+VOLUME_CORRECTION = 0.5
+#: Faces of extrapolated velocity around the liquid.
+EXTRAPOLATION_LAYERS = 3
+#: Particles are kept at least this many cells outside solids.
+SOLID_MARGIN_CELLS = 0.05
+#: Smallest ghost-fluid fraction (caps the Dirichlet coefficient at 1 / this).
+MIN_THETA = 0.05
+#: Ceiling on the pressure solver's iterations per substep.
+MAX_PRESSURE_ITERATIONS = 300
+#: A particle moving more than this many cells in a substep means the step failed.
+MAX_REALISED_CFL = 2.0
+#: Node sdf value standing for "far outside every solid".
+FAR = 1e6
+
+
+@dataclass
+class FlipModel:
+    """What a run never changes: the grid, the particle rows and where they are born, the solids."""
+
+    origin_m: np.ndarray  # (3,) the grid's lowest corner
+    dx_m: float
+    shape: tuple  # cells (nx, ny, nz)
+    density_kg_m3: float
+    kinematic_viscosity_m2_s: float
+    gravity_m_s2: np.ndarray
+    birth_position_m: np.ndarray  # (N, 3) float32: initial particles, then every jet's rows at their nozzle
+    jet_rows: np.ndarray  # (J, 2) int: [start, stop) rows of each jet
+    jet_disc: int  # particles per emitted layer (the same disc lattice for every jet)
+    jet_centre_m: np.ndarray  # (J, 3)
+    jet_direction: np.ndarray  # (J, 3) unit
+    jet_speed_m_s: np.ndarray  # (J,)
+    jet_window_s: np.ndarray  # (J, 2) start, stop
+    static_sdf_nodes: np.ndarray  # (nx+1, ny+1, nz+1) float32 colliders' signed distance (FAR without colliders)
+    n_initial: int  # rows alive at t = 0
+    rigid: object = None  # `solvers.rigid.RigidModel` of the rigid bodies in the liquid, or None
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.birth_position_m)
+
+    @property
+    def spacing_m(self) -> float:
+        return self.dx_m / 2.0
+
+
+@dataclass(frozen=True)
+class LiquidFrameStats:
+    substeps: int
+    dt_s: float
+    limiting_term: str
+    max_cfl: float  # realised max |v| dt / dx
+    pressure_iterations: int  # the frame's largest
+    pressure_residual: float  # the frame's largest relative residual reached
+    viscosity_iterations: int
+    particles: int  # alive
+    liquid_volume_m3: float  # sum over cells of min(rho_c / rest, 1) dx^3
+    kinetic_energy_j: float
+    momentum_kg_m_s: tuple
+    max_speed_m_s: float
+
+
+@ti.func
+def _hat(t):
+    return ti.max(0.0, 1.0 - ti.abs(t))
+
+
+@ti.func
+def _triangle_fraction(a, b, c):
+    """Fraction of a triangle's area where the linear interpolant of corner values a, b, c is < 0."""
+    # sort so that a <= b <= c
+    if a > b:
+        a, b = b, a
+    if b > c:
+        b, c = c, b
+    if a > b:
+        a, b = b, a
+    out = 0.0
+    if c <= 0.0:
+        out = 1.0
+    elif a >= 0.0:
+        out = 0.0
+    elif b < 0.0:  # two inside: one minus the outside corner's triangle
+        out = 1.0 - (c / (c - a)) * (c / (c - b))
+    else:  # one inside
+        out = (a / (a - b)) * (a / (a - c))
+    return out
+
+
+@ti.func
+def _square_fraction(p00, p10, p11, p01):
+    """Fraction of a square face inside solids (phi < 0) from its corner values: four triangles
+    around the centre (the corners' mean), each linear."""
+    m = 0.25 * (p00 + p10 + p11 + p01)
+    return 0.25 * (_triangle_fraction(p00, p10, m) + _triangle_fraction(p10, p11, m)
+                   + _triangle_fraction(p11, p01, m) + _triangle_fraction(p01, p00, m))
+
+
+@ti.data_oriented
+class FlipSolver:
+    """A `FlipModel`'s dynamic state and its stepping (see the module docstring). Rigid bodies are
+    stepped by the caller's `RigidSolver`, passed to `advance`."""
+
+    def __init__(self, model: FlipModel, *, cfl: float = 0.8, pressure_tolerance: float = 1e-4,
+                 max_substeps_per_frame: int = 2000):
+        if not 0.0 < cfl <= 2.0:
+            raise ValueError(f"cfl must be in (0, 2], got {cfl}")
+        self.model = model
+        self.cfl = float(cfl)
+        self.pressure_tolerance = float(pressure_tolerance)
+        self.max_substeps_per_frame = int(max_substeps_per_frame)
+        nx, ny, nz = self.shape = tuple(int(n) for n in model.shape)
+        self.n = model.n_rows
+        self.n_cells = nx * ny * nz
+        self.dx = float(model.dx_m)
+        self.n_bodies = 0 if model.rigid is None else model.rigid.n_bodies
+        self._build_fields()
+        self._upload_static()
+        self.gravity = np.asarray(model.gravity_m_s2, np.float64)
+        self.accel = np.zeros(3)
+        self.jet_scale = 1.0
+        self.limiting_term = "motion"
+        self.last_fluid_wrench = np.zeros((self.n_bodies, 6))
+        self.reset(np.zeros(0, np.int64))
+
+    # ------------------------------------------------------------------ fields
+    def _build_fields(self) -> None:
+        nx, ny, nz = self.shape
+        n = max(self.n, 1)
+        self.x = ti.Vector.field(3, ti.f32, shape=n)
+        self.v = ti.Vector.field(3, ti.f32, shape=n)
+        self.C = ti.Matrix.field(3, 3, ti.f32, shape=n)
+        self.alive = ti.field(ti.i32, shape=n)
+        self.birth = ti.Vector.field(3, ti.f32, shape=n)
+        self.cell_of = ti.field(ti.i32, shape=n)
+        self.sorted_ids = ti.field(ti.i32, shape=n)
+        self.cell_start = ti.field(ti.i32, shape=self.n_cells + 1)
+        self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
+        face_shapes = ((nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1))
+        self.vel = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.vel_tmp = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.valid = [ti.field(ti.i8, shape=s) for s in face_shapes]
+        self.valid_tmp = [ti.field(ti.i8, shape=s) for s in face_shapes]
+        self.open = [ti.field(ti.f32, shape=s) for s in face_shapes]  # w_f, fraction outside solids
+        self.solid_vel = [ti.field(ti.f32, shape=s) for s in face_shapes]
+        self.owner = [ti.field(ti.i8, shape=s) for s in face_shapes]  # -1 static / none, else rigid body
+        self.density = ti.field(ti.f32, shape=self.shape)
+        self.static_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
+        self.node_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
+        self.node_owner = ti.field(ti.i8, shape=(nx + 1, ny + 1, nz + 1))
+        self.origin = ti.Vector.field(3, ti.f32, shape=())
+        self.g = ti.Vector.field(3, ti.f32, shape=())
+        self.vmax = ti.field(ti.f32, shape=())
+        k = max(self.n_bodies, 1)
+        self.body_pos = ti.Vector.field(3, ti.f32, shape=k)  # COM
+        self.body_rot = ti.Matrix.field(3, 3, ti.f32, shape=k)  # body -> world
+        self.body_lin = ti.Vector.field(3, ti.f32, shape=k)  # predicted velocity V*
+        self.body_ang = ti.Vector.field(3, ti.f32, shape=k)
+        self.body_radius = ti.field(ti.f32, shape=k)
+        box = 1
+        if self.n_bodies:
+            rigid = self.model.rigid
+            box = int(math.ceil(2.0 * float(rigid.bound_radius_m.max()) / self.dx)) + 4
+            sizes = [int(np.prod(s.shape)) for s in rigid.sdf_m]
+            self.sdf_offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32)
+            self.body_sdf = ti.field(ti.f32, shape=int(sum(sizes)))
+            self.body_sdf_meta = ti.Vector.field(4, ti.f32, shape=k)  # origin xyz, dx
+            self.body_sdf_dims = ti.Vector.field(4, ti.i32, shape=k)  # nx ny nz, offset
+        self.rigid_box = box
+        self.pressure = PressureSolver(self.shape, max_rigid_bodies=self.n_bodies, rigid_box=box if self.n_bodies else 0)
+        self.viscosity = ImplicitViscosity(self, SURFACE_DENSITY) if self.model.kinematic_viscosity_m2_s > 0.0 else None
+
+    def _upload_static(self) -> None:
+        m = self.model
+        self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
+        self.static_sdf.from_numpy(np.asarray(m.static_sdf_nodes, np.float32))
+        if self.n > 0:
+            self.birth.from_numpy(np.asarray(m.birth_position_m, np.float32))
+        if self.n_bodies:
+            rigid = m.rigid
+            self.body_sdf.from_numpy(np.concatenate([s.ravel() for s in rigid.sdf_m]).astype(np.float32))
+            meta = np.zeros((self.n_bodies, 4), np.float32)
+            dims = np.zeros((self.n_bodies, 4), np.int32)
+            for b, grid in enumerate(rigid.sdf_m):
+                meta[b, :3] = rigid.sdf_origin_m[b]
+                meta[b, 3] = rigid.sdf_dx_m[b]
+                dims[b, :3] = grid.shape
+                dims[b, 3] = self.sdf_offset[b]
+            self.body_sdf_meta.from_numpy(meta)
+            self.body_sdf_dims.from_numpy(dims)
+            self.body_radius.from_numpy(np.asarray(rigid.bound_radius_m, np.float32))
+
+    # ------------------------------------------------------------------ host API
+    def reset(self, jitter_m: np.ndarray, velocity_m_s=(0.0, 0.0, 0.0)) -> None:
+        """t = 0: the initial rows at their birth positions plus `jitter_m` ((N, 3) or empty),
+        jets rewound; rows of jets are not alive."""
+        birth = np.asarray(self.model.birth_position_m, np.float32)
+        if len(jitter_m):
+            birth = birth + np.asarray(jitter_m, np.float32)
+        self._birth_now = birth
+        alive = np.zeros(self.n, np.int32)
+        alive[: self.model.n_initial] = 1
+        v = np.zeros((self.n, 3), np.float32)
+        v[: self.model.n_initial] = np.asarray(velocity_m_s, np.float32)
+        self._load(birth, v, np.zeros((self.n, 3, 3), np.float32), alive)
+        self.jet_length = np.zeros(len(self.model.jet_rows))  # liquid length each jet has pushed out
+        self.jet_layers = np.zeros(len(self.model.jet_rows), np.int64)
+        self.time_s = 0.0
+        self.capacity_reached = False
+        for f in self.vel:
+            f.fill(0.0)
+
+    def _load(self, x, v, C, alive) -> None:
+        if self.n == 0:
+            return
+        self.x.from_numpy(np.asarray(x, np.float32))
+        self.v.from_numpy(np.asarray(v, np.float32))
+        self.C.from_numpy(np.asarray(C, np.float32))
+        self.alive.from_numpy(np.asarray(alive, np.int32))
+        if len(self._birth_now):
+            self.birth.from_numpy(np.asarray(self._birth_now, np.float32))
+
+    def set_forcing(self, accel_m_s2, jet_scale: float = 1.0) -> None:
+        """Extra acceleration of the liquid (a push) and this frame's jet speed factor."""
+        self.accel = np.asarray(accel_m_s2, np.float64)
+        self.jet_scale = float(jet_scale)
+
+    def positions(self) -> np.ndarray:
+        return self.x.to_numpy()[: self.n]
+
+    def velocities(self) -> np.ndarray:
+        return self.v.to_numpy()[: self.n]
+
+    def alive_rows(self) -> np.ndarray:
+        return self.alive.to_numpy()[: self.n].astype(bool)
+
+    def get_state(self) -> dict:
+        return {"x": self.positions(), "v": self.velocities(), "C": self.C.to_numpy()[: self.n],
+                "alive": self.alive.to_numpy()[: self.n], "birth": self._birth_now.copy(),
+                "jets": np.concatenate([self.jet_length, self.jet_layers.astype(np.float64), [self.time_s]])}
+
+    def set_state(self, state: dict) -> None:
+        self._birth_now = np.asarray(state["birth"], np.float32)
+        self._load(state["x"], state["v"], state["C"], state["alive"])
+        jets = np.asarray(state["jets"], np.float64)
+        count = len(self.model.jet_rows)
+        self.jet_length = jets[:count].copy()
+        self.jet_layers = jets[count : 2 * count].astype(np.int64)
+        self.time_s = float(jets[-1])
+
+    # ------------------------------------------------------------------ time step
+    def _speed_bound(self, extra_speed: float, rigid) -> tuple[float, str]:
+        self.vmax[None] = 0.0
+        self._reduce_vmax()
+        speeds = {"motion": float(self.vmax[None]) + extra_speed}
+        if len(self.model.jet_rows):
+            speeds["jet"] = float(self.model.jet_speed_m_s.max()) * max(self.jet_scale, 0.0)
+        if rigid is not None:
+            velocity = rigid.velocities()
+            speeds["rigid_motion"] = float((np.linalg.norm(velocity[:, :3], axis=1)
+                                            + np.linalg.norm(velocity[:, 3:], axis=1) * self.model.rigid.bound_radius_m).max())
+        term = max(speeds, key=speeds.get)
+        return speeds[term], term
+
+    def substeps_for_frame(self, frame_dt: float, extra_speed: float = 0.0, rigid=None) -> int:
+        """Substeps of this frame by the CFL rule (module docstring); SubstepLimitError past the cap."""
+        speed, term = self._speed_bound(extra_speed, rigid)
+        g = float(np.linalg.norm(self.gravity + self.accel))
+        u_max = speed + math.sqrt(5.0 * self.dx * g)
+        dt_max = self.cfl * self.dx / max(u_max, 1e-9)
+        substeps = max(1, math.ceil(frame_dt / dt_max - 1e-9))
+        if u_max < 1e-9:
+            term = "motion"
+        elif math.sqrt(5.0 * self.dx * g) > speed:
+            term = "gravity"
+        if rigid is not None:
+            rigid_substeps, rigid_term = rigid.substeps_for_frame(frame_dt)
+            if rigid_substeps > substeps:
+                substeps, term = rigid_substeps, rigid_term
+        self.limiting_term = term
+        if substeps > self.max_substeps_per_frame:
+            raise SubstepLimitError(
+                f"the liquid needs {substeps} substeps this frame (|u|max {u_max:.3g} m/s at dx {self.dx:.3g} m, "
+                f"cfl {self.cfl:g}), more than max_substeps_per_frame={self.max_substeps_per_frame}", term)
+        return substeps
+
+    def advance(self, frame_dt: float, substeps: int, rigid=None, wrench=None) -> LiquidFrameStats:
+        """One frame of `substeps` substeps; with `rigid` (a `RigidSolver`), its bodies are inside
+        the pressure solve and stepped by MuJoCo every substep (`wrench`: extra (R, 6) world wrench)."""
+        dt = frame_dt / substeps
+        worst_iterations, worst_residual, visc_iterations, worst_cfl = 0, 0.0, 0, 0.0
+        for _ in range(substeps):
+            self._emit(dt)
+            self._sort()
+            g = self.gravity + self.accel
+            self.g[None] = ti.Vector(g.astype(np.float32).tolist())
+            self._p2g(dt)
+            predicted = None
+            if rigid is not None:
+                predicted = self._prepare_bodies(rigid, dt, g, wrench)
+            self._solids(self.n_bodies if rigid is not None else 0)
+            self._liquid_cells()
+            if self.viscosity is not None:
+                visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
+            self._pressure_system(dt, VOLUME_CORRECTION)
+            n_rigid = self.n_bodies if rigid is not None else 0
+            if n_rigid:
+                self._rigid_jacobians(self.pressure.rigid_J, self.pressure.rigid_origin)
+                self._upload_minv(rigid, dt)
+            stats = self.pressure.solve(tolerance=self.pressure_tolerance, max_iterations=MAX_PRESSURE_ITERATIONS,
+                                        warm_start=True, n_rigid=n_rigid)
+            if not stats.converged:
+                raise DivergenceError(
+                    f"the pressure solve did not reach relative residual {self.pressure_tolerance:g} in "
+                    f"{MAX_PRESSURE_ITERATIONS} iterations (reached {stats.relative_residual:.3g})", "pressure")
+            worst_iterations = max(worst_iterations, stats.iterations)
+            worst_residual = max(worst_residual, stats.relative_residual)
+            if n_rigid:
+                new_velocity = self._rigid_update(rigid, dt, predicted, wrench)
+                self._set_body_velocity(new_velocity)
+            self._project()
+            self._extrapolate()
+            if rigid is not None:
+                self._set_poses(rigid)
+            self._g2p(dt, n_rigid)
+            self.vmax[None] = 0.0
+            self._reduce_vmax()
+            worst_cfl = max(worst_cfl, float(self.vmax[None]) * dt / self.dx)
+            self.time_s += dt
+        if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
+            raise DivergenceError(
+                f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})", "motion")
+        return self._stats(substeps, dt, worst_iterations, worst_residual, visc_iterations, worst_cfl)
+
+    # ------------------------------------------------------------------ jets
+    def _emit(self, dt: float) -> None:
+        m = self.model
+        h = m.spacing_m
+        for j, (start, stop) in enumerate(m.jet_rows):
+            t0, t1 = m.jet_window_s[j]
+            if not (t0 <= self.time_s < t1):
+                continue
+            speed = m.jet_speed_m_s[j] * max(self.jet_scale, 0.0)
+            self.jet_length[j] += speed * dt
+            layers = int(self.jet_length[j] / h)
+            capacity = (stop - start) // m.jet_disc
+            if layers > capacity:
+                layers = capacity
+                self.capacity_reached = True
+            if layers > self.jet_layers[j]:
+                first = start + int(self.jet_layers[j]) * m.jet_disc
+                last = start + layers * m.jet_disc
+                self._emit_rows(first, last, m.jet_disc, int(self.jet_layers[j]), float(self.jet_length[j]), float(h),
+                                ti.Vector(m.jet_direction[j].astype(np.float32).tolist()), float(speed))
+                self.jet_layers[j] = layers
+
+    @ti.kernel
+    def _emit_rows(self, first: ti.i32, last: ti.i32, disc: ti.i32, first_layer: ti.i32, length: ti.f32, h: ti.f32,
+                   direction: ti.types.vector(3, ti.f32), speed: ti.f32):
+        for r in range(first, last):
+            layer = first_layer + (r - first) // disc
+            self.x[r] = self.birth[r] + direction * (length - (layer + 0.5) * h)
+            self.v[r] = direction * speed
+            self.C[r] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.alive[r] = 1
+
+    # ------------------------------------------------------------------ kernels
+    @ti.func
+    def _cell_index(self, xp):
+        nx, ny, nz = ti.static(self.shape)
+        g = (xp - self.origin[None]) / self.dx
+        i = ti.min(ti.max(ti.cast(ti.floor(g[0]), ti.i32), 0), nx - 1)
+        j = ti.min(ti.max(ti.cast(ti.floor(g[1]), ti.i32), 0), ny - 1)
+        k = ti.min(ti.max(ti.cast(ti.floor(g[2]), ti.i32), 0), nz - 1)
+        return ti.Vector([i, j, k])
+
+    @ti.func
+    def _flat(self, c):
+        nx, ny, nz = ti.static(self.shape)
+        return (c[0] * ny + c[1]) * nz + c[2]
+
+    @ti.kernel
+    def _sort(self):
+        """Counting sort of the alive particles by cell, canonical (row) order within a cell."""
+        for c in self.cell_fill:
+            self.cell_fill[c] = 0
+        for p in self.alive:
+            self.cell_of[p] = -1
+            if self.alive[p]:
+                c = self._flat(self._cell_index(self.x[p]))
+                self.cell_of[p] = c
+                ti.atomic_add(self.cell_fill[c], 1)  # integer: exact in any order
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            running = 0
+            for c in range(self.n_cells):
+                self.cell_start[c] = running
+                running += self.cell_fill[c]
+                self.cell_fill[c] = 0
+            self.cell_start[self.n_cells] = running
+            for p in range(self.x.shape[0]):
+                c = self.cell_of[p]
+                if c >= 0:
+                    self.sorted_ids[self.cell_start[c] + self.cell_fill[c]] = p
+                    self.cell_fill[c] += 1
+
+    @ti.kernel
+    def _p2g(self, dt: ti.f32):
+        """APIC gather onto every face, then body forces; and the particle density at cell centres."""
+        nx, ny, nz = ti.static(self.shape)
+        dims = ti.Vector([nx, ny, nz])
+        for a in ti.static(range(3)):
+            for I in ti.grouped(self.vel[a]):
+                xf = ti.cast(I, ti.f32) + 0.5
+                xf[a] -= 0.5  # face position in cells
+                lo = I - 1
+                hi = I + 1
+                hi[a] = I[a]
+                wsum = 0.0
+                msum = 0.0
+                for ci in range(ti.max(lo[0], 0), ti.min(hi[0], dims[0] - 1) + 1):
+                    for cj in range(ti.max(lo[1], 0), ti.min(hi[1], dims[1] - 1) + 1):
+                        for ck in range(ti.max(lo[2], 0), ti.min(hi[2], dims[2] - 1) + 1):
+                            c = (ci * ny + cj) * nz + ck
+                            for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                                p = self.sorted_ids[s]
+                                d = (self.x[p] - self.origin[None]) / self.dx - xf
+                                w = _hat(d[0]) * _hat(d[1]) * _hat(d[2])
+                                if w > 0.0:
+                                    row = ti.Vector([self.C[p][a, 0], self.C[p][a, 1], self.C[p][a, 2]])
+                                    wsum += w
+                                    msum += w * (self.v[p][a] - self.dx * row.dot(d))
+                self.valid[a][I] = ti.i8(0)
+                self.vel[a][I] = 0.0
+                if wsum > 0.0:
+                    self.vel[a][I] = msum / wsum + dt * self.g[None][a]
+                    self.valid[a][I] = ti.i8(1)
+        for I in ti.grouped(self.density):
+            xc = ti.cast(I, ti.f32) + 0.5
+            rho = 0.0
+            for ci in range(ti.max(I[0] - 1, 0), ti.min(I[0] + 1, nx - 1) + 1):
+                for cj in range(ti.max(I[1] - 1, 0), ti.min(I[1] + 1, ny - 1) + 1):
+                    for ck in range(ti.max(I[2] - 1, 0), ti.min(I[2] + 1, nz - 1) + 1):
+                        c = (ci * ny + cj) * nz + ck
+                        for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                            d = (self.x[self.sorted_ids[s]] - self.origin[None]) / self.dx - xc
+                            rho += _hat(d[0]) * _hat(d[1]) * _hat(d[2])
+            self.density[I] = rho
+
+    @ti.func
+    def _body_sdf(self, b, xw):
+        """Signed distance of world point `xw` to rigid body b at its current pose (FAR outside its grid)."""
+        r = self.body_rot[b].transpose() @ (xw - self.body_pos[b])
+        meta = self.body_sdf_meta[b]
+        dims = self.body_sdf_dims[b]
+        g = (r - ti.Vector([meta[0], meta[1], meta[2]])) / meta[3]
+        out = FAR
+        if g[0] >= 0 and g[1] >= 0 and g[2] >= 0 and g[0] < dims[0] - 1 and g[1] < dims[1] - 1 and g[2] < dims[2] - 1:
+            base = ti.cast(ti.floor(g), ti.i32)
+            f = g - ti.cast(base, ti.f32)
+            out = 0.0
+            for o in ti.static(ti.grouped(ti.ndrange(2, 2, 2))):
+                n = base + o
+                w = (f[0] if o[0] else 1.0 - f[0]) * (f[1] if o[1] else 1.0 - f[1]) * (f[2] if o[2] else 1.0 - f[2])
+                out += w * self.body_sdf[dims[3] + (n[0] * dims[1] + n[1]) * dims[2] + n[2]]
+        return out
+
+    @ti.kernel
+    def _solids(self, n_rigid: ti.i32):
+        """Node signed distance (nearest solid), face open fractions and solid face velocities."""
+        for I in ti.grouped(self.node_sdf):
+            phi = self.static_sdf[I]
+            owner = -1
+            xw = self.origin[None] + ti.cast(I, ti.f32) * self.dx
+            if ti.static(self.n_bodies > 0):
+                for b in range(n_rigid):
+                    if (xw - self.body_pos[b]).norm() < self.body_radius[b] + 2.0 * self.dx:
+                        pb = self._body_sdf(b, xw)
+                        if pb < phi:
+                            phi = pb
+                            owner = b
+            self.node_sdf[I] = phi
+            self.node_owner[I] = ti.cast(owner, ti.i8)
+        nx, ny, nz = ti.static(self.shape)
+        dims = ti.Vector([nx, ny, nz])
+        for a in ti.static(range(3)):
+            b1 = ti.static((a + 1) % 3)
+            b2 = ti.static((a + 2) % 3)
+            e1 = ti.Vector.unit(3, b1, ti.i32)
+            e2 = ti.Vector.unit(3, b2, ti.i32)
+            for I in ti.grouped(self.vel[a]):
+                p00 = self.node_sdf[I]
+                p10 = self.node_sdf[I + e1]
+                p11 = self.node_sdf[I + e1 + e2]
+                p01 = self.node_sdf[I + e2]
+                w = 1.0 - _square_fraction(p00, p10, p11, p01)
+                if I[a] == 0 or I[a] == dims[a]:
+                    w = 0.0  # the domain's walls
+                self.open[a][I] = w
+                # the solid that covers the face: its deepest corner's
+                owner = self.node_owner[I]
+                deepest = p00
+                for corner in ti.static(range(3)):
+                    n = I + (e1 if corner == 0 else (e1 + e2 if corner == 1 else e2))
+                    if self.node_sdf[n] < deepest:
+                        deepest = self.node_sdf[n]
+                        owner = self.node_owner[n]
+                self.owner[a][I] = owner
+                us = 0.0
+                if owner >= 0:
+                    xf = self.origin[None] + (ti.cast(I, ti.f32) + 0.5) * self.dx
+                    xf[a] -= 0.5 * self.dx
+                    vel = self.body_lin[owner] + self.body_ang[owner].cross(xf - self.body_pos[owner])
+                    us = vel[a]
+                self.solid_vel[a][I] = us
+
+    @ti.func
+    def _is_liquid(self, I):
+        nx, ny, nz = ti.static(self.shape)
+        inside = 0 <= I[0] < nx and 0 <= I[1] < ny and 0 <= I[2] < nz
+        out = False
+        if inside:
+            out = self.density[I] > SURFACE_DENSITY
+        return out
+
+    @ti.kernel
+    def _liquid_cells(self):
+        for I in ti.grouped(self.density):
+            self.pressure.mask[I] = ti.cast(1 if self.density[I] > SURFACE_DENSITY else 0, ti.i8)
+
+    @ti.func
+    def _theta(self, liquid, air):
+        """Fraction of the way from a liquid cell centre to an air neighbour's at which the density crosses the surface value."""
+        rl = self.density[liquid]
+        ra = 0.0
+        nx, ny, nz = ti.static(self.shape)
+        if 0 <= air[0] < nx and 0 <= air[1] < ny and 0 <= air[2] < nz:
+            ra = self.density[air]
+        return ti.max((rl - SURFACE_DENSITY) / ti.max(rl - ra, 1e-6), MIN_THETA)
+
+    @ti.kernel
+    def _pressure_system(self, dt: ti.f32, correction: ti.f32):
+        """Face coefficients (w, or w / theta to air) and the right-hand side -(div* - target)."""
+        for a in ti.static(range(3)):
+            coef = ti.static((self.pressure.coef_x, self.pressure.coef_y, self.pressure.coef_z)[a])
+            for I in ti.grouped(self.vel[a]):
+                left = I - ti.Vector.unit(3, a, ti.i32)
+                lw = self._is_liquid(left)
+                rw = self._is_liquid(I)
+                c = 0.0
+                w = self.open[a][I]
+                if lw and rw:
+                    c = w
+                elif lw:
+                    c = w / self._theta(left, I)
+                elif rw:
+                    c = w / self._theta(I, left)
+                coef[I] = c
+        nx, ny, nz = ti.static(self.shape)
+        for I in ti.grouped(self.density):
+            div = 0.0
+            interior = True
+            for a in ti.static(range(3)):
+                e = ti.Vector.unit(3, a, ti.i32)
+                lo = I
+                hi = I + e
+                wl = self.open[a][lo]
+                wh = self.open[a][hi]
+                div += wh * self.vel[a][hi] + (1.0 - wh) * self.solid_vel[a][hi]
+                div -= wl * self.vel[a][lo] + (1.0 - wl) * self.solid_vel[a][lo]
+                interior = interior and self._is_liquid(I - e) and self._is_liquid(I + e)
+            target = 0.0
+            if interior:
+                target = correction * ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0) * 1.0 / dt
+            # div is in face-velocity units (dx times the divergence): the target too
+            self.pressure.rhs[I] = -(div - target * self.dx) if self.pressure.mask[I] else 0.0
+
+    @ti.kernel
+    def _rigid_jacobians(self, J: ti.template(), origin: ti.template()):
+        """J_b (cells x 6) on each body's box: sum over its faces covered by b of s_f (1 - w_f) [e_f, r_f x e_f].
+        Its own rigid velocity term was put into the right-hand side through the solid face velocities."""
+        B = ti.static(self.rigid_box)
+        for b in range(self.n_bodies):
+            base = ti.cast(ti.floor((self.body_pos[b] - self.origin[None]) / self.dx), ti.i32) - B // 2
+            origin[b] = base
+        for b, i, j, k in ti.ndrange(self.n_bodies, B, B, B):
+            I = origin[b] + ti.Vector([i, j, k])
+            row = ti.Vector.zero(ti.f32, 6)
+            if self._is_liquid(I):
+                for a in ti.static(range(3)):
+                    e = ti.Vector.unit(3, a, ti.i32)
+                    ef = ti.Vector.unit(3, a, ti.f32)
+                    for side in ti.static(range(2)):
+                        F = I + e * side
+                        s = 1.0 if side == 1 else -1.0
+                        if self.owner[a][F] == b:
+                            xf = self.origin[None] + (ti.cast(F, ti.f32) + 0.5) * self.dx
+                            xf[a] -= 0.5 * self.dx
+                            cover = s * (1.0 - self.open[a][F])
+                            r = xf - self.body_pos[b]
+                            ang = r.cross(ef)
+                            row += cover * ti.Vector([ef[0], ef[1], ef[2], ang[0], ang[1], ang[2]])
+            J[b, i, j, k] = row
+
+    def _prepare_bodies(self, rigid, dt: float, g: np.ndarray, wrench) -> np.ndarray:
+        """Upload each body's pose and predicted velocity V* = V + dt (g + F_extra / m)."""
+        poses = rigid.poses()
+        velocity = rigid.velocities().copy()
+        predicted = velocity.copy()
+        predicted[:, :3] += dt * g  # MuJoCo's gravity is the scene's; pushes on bodies come as `wrench`
+        if wrench is not None:
+            predicted[:, :3] += dt * wrench[:, :3] / self.model.rigid.mass_kg[:, None]
+            predicted[:, 3:] += dt * np.linalg.solve(self._inertia_world(rigid), wrench[:, 3:, None])[..., 0]
+        self._upload_poses(poses)
+        self.body_lin.from_numpy(predicted[:, :3].astype(np.float32))
+        self.body_ang.from_numpy(predicted[:, 3:].astype(np.float32))
+        return predicted
+
+    def _upload_poses(self, poses: np.ndarray) -> None:
+        from ..geometry.rotation import quaternion_matrices
+
+        self.body_pos.from_numpy(poses[:, :3].astype(np.float32))
+        self.body_rot.from_numpy(quaternion_matrices(poses[:, 3:]).astype(np.float32))
+
+    def _set_poses(self, rigid) -> None:
+        self._upload_poses(rigid.poses())
+
+    @staticmethod
+    def _inertia_world(rigid) -> np.ndarray:
+        from ..geometry.rotation import quaternion_matrices
+
+        R = quaternion_matrices(rigid.poses()[:, 3:])
+        return np.einsum("rij,rjk,rlk->ril", R, rigid.inertia_body_kg_m2, R)
+
+    def _upload_minv(self, rigid, dt: float) -> None:
+        scale = self.model.density_kg_m3 * self.dx**3
+        minv = np.zeros((self.n_bodies, 6, 6))
+        minv[:, :3, :3] = np.eye(3) / self.model.rigid.mass_kg[:, None, None]
+        minv[:, 3:, 3:] = np.linalg.inv(self._inertia_world(rigid))
+        self.pressure.rigid_minv.from_numpy((scale * minv).astype(np.float32))
+
+    def _rigid_update(self, rigid, dt: float, predicted: np.ndarray, wrench) -> np.ndarray:
+        """Step MuJoCo with the liquid's impulse (and `wrench`) as a wrench over dt; returns the
+        solved velocities V = V* + M^-1 rho dx^3 J^T P the covered faces move with."""
+        scale = self.model.density_kg_m3 * self.dx**3
+        impulse = np.array([self.pressure.rigid_impulse(b) for b in range(self.n_bodies)]) * scale
+        applied = impulse / dt
+        if wrench is not None:
+            applied = applied + wrench
+        self.last_fluid_wrench = impulse / dt
+        solved = predicted.copy()
+        solved[:, :3] += impulse[:, :3] / self.model.rigid.mass_kg[:, None]
+        solved[:, 3:] += np.linalg.solve(self._inertia_world(rigid), impulse[:, 3:, None])[..., 0]
+        rigid.step(dt, applied)
+        return solved
+
+    def _set_body_velocity(self, velocity: np.ndarray) -> None:
+        self.body_lin.from_numpy(velocity[:, :3].astype(np.float32))
+        self.body_ang.from_numpy(velocity[:, 3:].astype(np.float32))
+
+    @ti.kernel
+    def _project(self):
+        """u = u* + (P_L - P_R) (ghost values at air faces), covered faces take their solid's velocity
+        (the solved rigid velocity), and what is valid for extrapolation."""
+        for a in ti.static(range(3)):
+            for I in ti.grouped(self.vel[a]):
+                left = I - ti.Vector.unit(3, a, ti.i32)
+                lw = self._is_liquid(left)
+                rw = self._is_liquid(I)
+                w = self.open[a][I]
+                if w > 0.0 and (lw or rw):
+                    pl = self.pressure.p[left] if lw else 0.0
+                    pr = self.pressure.p[I] if rw else 0.0
+                    if lw and not rw:
+                        pr = pl * (1.0 - 1.0 / self._theta(left, I))
+                    elif rw and not lw:
+                        pl = pr * (1.0 - 1.0 / self._theta(I, left))
+                    self.vel[a][I] += pl - pr
+                    self.valid[a][I] = ti.i8(1)
+                if w <= 0.0:
+                    self.vel[a][I] = self.solid_vel[a][I]
+                    self.valid[a][I] = ti.i8(1)
+
+    @ti.kernel
+    def _extrapolate_layer(self):
+        for a in ti.static(range(3)):
+            for I in ti.grouped(self.vel[a]):
+                self.vel_tmp[a][I] = self.vel[a][I]
+                self.valid_tmp[a][I] = self.valid[a][I]
+                if not self.valid[a][I]:
+                    total = 0.0
+                    count = 0
+                    for d in ti.static(range(3)):
+                        for side in ti.static((-1, 1)):
+                            J = I + side * ti.Vector.unit(3, d, ti.i32)
+                            if 0 <= J[d] < self.vel[a].shape[d] and self.valid[a][J]:
+                                total += self.vel[a][J]
+                                count += 1
+                    if count > 0:
+                        self.vel_tmp[a][I] = total / count
+                        self.valid_tmp[a][I] = ti.i8(1)
+            for I in ti.grouped(self.vel[a]):
+                self.vel[a][I] = self.vel_tmp[a][I]
+                self.valid[a][I] = self.valid_tmp[a][I]
+
+    def _extrapolate(self) -> None:
+        for _ in range(EXTRAPOLATION_LAYERS):
+            self._extrapolate_layer()
+
+    @ti.func
+    def _static_sdf_at(self, xp):
+        """Trilinear colliders' signed distance at a point (clamped to the grid)."""
+        nx, ny, nz = ti.static(self.shape)
+        g = (xp - self.origin[None]) / self.dx
+        base = ti.Vector([0, 0, 0])
+        for d in ti.static(range(3)):
+            base[d] = ti.min(ti.max(ti.cast(ti.floor(g[d]), ti.i32), 0), ti.static((nx, ny, nz)[d]) - 1)
+        f = g - ti.cast(base, ti.f32)
+        out = 0.0
+        for o in ti.static(ti.grouped(ti.ndrange(2, 2, 2))):
+            w = (f[0] if o[0] else 1.0 - f[0]) * (f[1] if o[1] else 1.0 - f[1]) * (f[2] if o[2] else 1.0 - f[2])
+            out += w * self.static_sdf[base + o]
+        return out
+
+    @ti.func
+    def _solid_at(self, xp, n_rigid):
+        """(distance, outward normal, solid velocity) of the nearest solid at xp."""
+        phi = self._static_sdf_at(xp)
+        owner = -1
+        if ti.static(self.n_bodies > 0):
+            for b in range(n_rigid):
+                if (xp - self.body_pos[b]).norm() < self.body_radius[b] + self.dx:
+                    pb = self._body_sdf(b, xp)
+                    if pb < phi:
+                        phi = pb
+                        owner = b
+        h = 0.25 * self.dx
+        grad = ti.Vector.zero(ti.f32, 3)
+        for d in ti.static(range(3)):
+            e = ti.Vector.unit(3, d, ti.f32) * h
+            hi = 0.0
+            lo = 0.0
+            if owner < 0:
+                hi = self._static_sdf_at(xp + e)
+                lo = self._static_sdf_at(xp - e)
+            elif ti.static(self.n_bodies > 0):
+                hi = self._body_sdf(owner, xp + e)
+                lo = self._body_sdf(owner, xp - e)
+            grad[d] = hi - lo
+        normal = grad / ti.max(grad.norm(), 1e-12)
+        velocity = ti.Vector.zero(ti.f32, 3)
+        if owner >= 0:
+            velocity = self.body_lin[owner] + self.body_ang[owner].cross(xp - self.body_pos[owner])
+        return phi, normal, velocity
+
+    @ti.kernel
+    def _g2p(self, dt: ti.f32, n_rigid: ti.i32):
+        """APIC G2P, advection, solids and the tank's walls."""
+        nx, ny, nz = ti.static(self.shape)
+        dims = ti.Vector([nx, ny, nz])
+        lo_wall = self.origin[None] + 0.25 * self.dx
+        hi_wall = self.origin[None] + (ti.cast(dims, ti.f32) - 0.25) * self.dx
+        for p in self.x:
+            if self.alive[p]:
+                gpos = (self.x[p] - self.origin[None]) / self.dx
+                v = ti.Vector.zero(ti.f32, 3)
+                C = ti.Matrix.zero(ti.f32, 3, 3)
+                for a in ti.static(range(3)):
+                    ga = gpos - 0.5
+                    ga[a] += 0.5
+                    base = ti.cast(ti.floor(ga), ti.i32)
+                    for d in ti.static(range(3)):
+                        top = dims[d] - 1 if d != a else dims[d]
+                        base[d] = ti.min(ti.max(base[d], 0), top - 1)
+                    f = ga - ti.cast(base, ti.f32)
+                    for o in ti.static(ti.grouped(ti.ndrange(2, 2, 2))):
+                        wx = f[0] if o[0] else 1.0 - f[0]
+                        wy = f[1] if o[1] else 1.0 - f[1]
+                        wz = f[2] if o[2] else 1.0 - f[2]
+                        u = self.vel[a][base + o]
+                        v[a] += wx * wy * wz * u
+                        sx = 1.0 if o[0] else -1.0
+                        sy = 1.0 if o[1] else -1.0
+                        sz = 1.0 if o[2] else -1.0
+                        C[a, 0] += sx * wy * wz * u / self.dx
+                        C[a, 1] += wx * sy * wz * u / self.dx
+                        C[a, 2] += wx * wy * sz * u / self.dx
+                x = self.x[p] + dt * v
+                phi, normal, vs = self._solid_at(x, n_rigid)
+                margin = SOLID_MARGIN_CELLS * self.dx
+                if phi < margin:
+                    x += (margin - phi) * normal
+                    vn = (v - vs).dot(normal)
+                    if vn < 0.0:
+                        v -= vn * normal
+                for d in ti.static(range(3)):
+                    if x[d] < lo_wall[d]:
+                        x[d] = lo_wall[d]
+                        v[d] = ti.max(v[d], 0.0)
+                    if x[d] > hi_wall[d]:
+                        x[d] = hi_wall[d]
+                        v[d] = ti.min(v[d], 0.0)
+                self.x[p] = x
+                self.v[p] = v
+                self.C[p] = C
+
+    @ti.kernel
+    def _reduce_vmax(self):
+        for p in self.v:
+            if self.alive[p]:
+                ti.atomic_max(self.vmax[None], self.v[p].norm())  # max is exact in any order
+
+    # ------------------------------------------------------------------ telemetry
+    def liquid_volume_m3(self) -> float:
+        rho = self.density.to_numpy().astype(np.float64)
+        return float(np.minimum(rho / PARTICLES_PER_CELL, 1.0).sum() * self.dx**3)
+
+    def _stats(self, substeps, dt, iterations, residual, visc_iterations, cfl) -> LiquidFrameStats:
+        alive = self.alive_rows()
+        v = self.velocities()[alive].astype(np.float64)
+        mass = self.model.density_kg_m3 * self.model.spacing_m**3
+        return LiquidFrameStats(
+            substeps=substeps, dt_s=dt, limiting_term=self.limiting_term, max_cfl=cfl,
+            pressure_iterations=iterations, pressure_residual=residual, viscosity_iterations=visc_iterations,
+            particles=int(alive.sum()), liquid_volume_m3=self.liquid_volume_m3(),
+            kinetic_energy_j=float(0.5 * mass * (v**2).sum()),
+            momentum_kg_m_s=tuple(float(c) for c in mass * v.sum(axis=0)),
+            max_speed_m_s=float(np.linalg.norm(v, axis=1).max(initial=0.0)),
+        )
