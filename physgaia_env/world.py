@@ -72,6 +72,7 @@ class World:
         self.frame = 0
         self.last_stats: dict | None = None
         self._rate = _prior_rate()  # point-substeps per second, measured after each frame
+        self._compiled = False
         self._warned_slow = False
 
     @staticmethod
@@ -167,7 +168,9 @@ class World:
             except DivergenceError as error:
                 raise SimulationDivergedError(f"{where}: {error}; {family.likely_cause()}") from None
             work += substeps * family.work_per_substep
-        self._rate = work / max(time.perf_counter() - start, 1e-9)
+        if self._compiled:  # a world's first frame compiles its kernels: it says nothing about throughput
+            self._rate = work / max(time.perf_counter() - start, 1e-9)
+        self._compiled = True
         self.frame += 1
         self.last_stats = stats
         return stats

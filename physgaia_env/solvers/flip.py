@@ -206,6 +206,10 @@ class FlipSolver:
         self.birth = ti.Vector.field(3, ti.f32, shape=n)
         self.cell_of = ti.field(ti.i32, shape=n)
         self.sorted_ids = ti.field(ti.i32, shape=n)
+        # particles in sorted (cell) order, copied once per substep so the gathers read contiguously
+        self.xs = ti.Vector.field(3, ti.f32, shape=n)
+        self.vs = ti.Vector.field(3, ti.f32, shape=n)
+        self.Cs = ti.Matrix.field(3, 3, ti.f32, shape=n)
         self.cell_start = ti.field(ti.i32, shape=self.n_cells + 1)
         self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
         face_shapes = ((nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1))
@@ -475,49 +479,55 @@ class FlipSolver:
                 if c >= 0:
                     self.sorted_ids[self.cell_start[c] + self.cell_fill[c]] = p
                     self.cell_fill[c] += 1
+        for s in range(self.cell_start[self.n_cells]):
+            p = self.sorted_ids[s]
+            self.xs[s] = self.x[p]
+            self.vs[s] = self.v[p]
+            self.Cs[s] = self.C[p]
 
     @ti.kernel
     def _p2g(self, dt: ti.f32):
-        """APIC gather onto every face, then body forces; and the particle density at cell centres."""
+        """APIC gather, one pass per cell over the particles of its 3 x 3 x 3 neighbourhood: the
+        cell's three low faces (x, y, z) and its centre's particle density; then body forces."""
         nx, ny, nz = ti.static(self.shape)
-        dims = ti.Vector([nx, ny, nz])
-        for a in ti.static(range(3)):
-            for I in ti.grouped(self.vel[a]):
-                xf = ti.cast(I, ti.f32) + 0.5
-                xf[a] -= 0.5  # face position in cells
-                lo = I - 1
-                hi = I + 1
-                hi[a] = I[a]
-                wsum = 0.0
-                msum = 0.0
-                for ci in range(ti.max(lo[0], 0), ti.min(hi[0], dims[0] - 1) + 1):
-                    for cj in range(ti.max(lo[1], 0), ti.min(hi[1], dims[1] - 1) + 1):
-                        for ck in range(ti.max(lo[2], 0), ti.min(hi[2], dims[2] - 1) + 1):
-                            c = (ci * ny + cj) * nz + ck
-                            for s in range(self.cell_start[c], self.cell_start[c + 1]):
-                                p = self.sorted_ids[s]
-                                d = (self.x[p] - self.origin[None]) / self.dx - xf
-                                w = _hat(d[0]) * _hat(d[1]) * _hat(d[2])
-                                if w > 0.0:
-                                    row = ti.Vector([self.C[p][a, 0], self.C[p][a, 1], self.C[p][a, 2]])
-                                    wsum += w
-                                    msum += w * (self.v[p][a] - self.dx * row.dot(d))
-                self.valid[a][I] = ti.i8(0)
-                self.vel[a][I] = 0.0
-                if wsum > 0.0:
-                    self.vel[a][I] = msum / wsum + dt * self.g[None][a]
-                    self.valid[a][I] = ti.i8(1)
         for I in ti.grouped(self.density):
-            xc = ti.cast(I, ti.f32) + 0.5
+            centre = ti.cast(I, ti.f32) + 0.5
+            wsum = ti.Vector.zero(ti.f32, 3)
+            msum = ti.Vector.zero(ti.f32, 3)
             rho = 0.0
             for ci in range(ti.max(I[0] - 1, 0), ti.min(I[0] + 1, nx - 1) + 1):
                 for cj in range(ti.max(I[1] - 1, 0), ti.min(I[1] + 1, ny - 1) + 1):
                     for ck in range(ti.max(I[2] - 1, 0), ti.min(I[2] + 1, nz - 1) + 1):
                         c = (ci * ny + cj) * nz + ck
                         for s in range(self.cell_start[c], self.cell_start[c + 1]):
-                            d = (self.x[self.sorted_ids[s]] - self.origin[None]) / self.dx - xc
-                            rho += _hat(d[0]) * _hat(d[1]) * _hat(d[2])
+                            d = (self.xs[s] - self.origin[None]) / self.dx - centre  # from the cell centre
+                            h = ti.Vector([_hat(d[0]), _hat(d[1]), _hat(d[2])])
+                            rho += h[0] * h[1] * h[2]
+                            for a in ti.static(range(3)):
+                                da = d
+                                da[a] += 0.5  # from the cell's low face along a
+                                w = _hat(da[a])
+                                for b in ti.static(range(3)):
+                                    if ti.static(b != a):
+                                        w *= h[b]
+                                if w > 0.0:
+                                    row = ti.Vector([self.Cs[s][a, 0], self.Cs[s][a, 1], self.Cs[s][a, 2]])
+                                    wsum[a] += w
+                                    msum[a] += w * (self.vs[s][a] - self.dx * row.dot(da))
             self.density[I] = rho
+            for a in ti.static(range(3)):
+                u = 0.0
+                valid = 0
+                if wsum[a] > 0.0:
+                    u = msum[a] / wsum[a] + dt * self.g[None][a]
+                    valid = 1
+                self.vel[a][I] = u
+                self.valid[a][I] = ti.cast(valid, ti.i8)
+        for a in ti.static(range(3)):  # the domain's high walls (no cell above them): overwritten by the walls
+            for I in ti.grouped(self.vel[a]):
+                if I[a] == ti.static((nx, ny, nz)[a]):
+                    self.vel[a][I] = 0.0
+                    self.valid[a][I] = ti.i8(0)
 
     @ti.func
     def _body_sdf(self, b, xw):
@@ -795,8 +805,8 @@ class FlipSolver:
         return out
 
     @ti.func
-    def _solid_at(self, xp, n_rigid):
-        """(distance, outward normal, solid velocity) of the nearest solid at xp."""
+    def _solid_distance(self, xp, n_rigid):
+        """(distance, owner) of the nearest solid at xp: -1 for the colliders, else the rigid body."""
         phi = self._static_sdf_at(xp)
         owner = -1
         if ti.static(self.n_bodies > 0):
@@ -806,6 +816,11 @@ class FlipSolver:
                     if pb < phi:
                         phi = pb
                         owner = b
+        return phi, owner
+
+    @ti.func
+    def _solid_normal(self, xp, owner):
+        """(outward normal, surface velocity) of solid `owner` at xp (central differences of its sdf)."""
         h = 0.25 * self.dx
         grad = ti.Vector.zero(ti.f32, 3)
         for d in ti.static(range(3)):
@@ -821,9 +836,10 @@ class FlipSolver:
             grad[d] = hi - lo
         normal = grad / ti.max(grad.norm(), 1e-12)
         velocity = ti.Vector.zero(ti.f32, 3)
-        if owner >= 0:
-            velocity = self.body_lin[owner] + self.body_ang[owner].cross(xp - self.body_pos[owner])
-        return phi, normal, velocity
+        if ti.static(self.n_bodies > 0):
+            if owner >= 0:
+                velocity = self.body_lin[owner] + self.body_ang[owner].cross(xp - self.body_pos[owner])
+        return normal, velocity
 
     @ti.kernel
     def _g2p(self, dt: ti.f32, n_rigid: ti.i32):
@@ -858,9 +874,10 @@ class FlipSolver:
                         C[a, 1] += wx * sy * wz * u / self.dx
                         C[a, 2] += wx * wy * sz * u / self.dx
                 x = self.x[p] + dt * v
-                phi, normal, vs = self._solid_at(x, n_rigid)
+                phi, owner = self._solid_distance(x, n_rigid)
                 margin = SOLID_MARGIN_CELLS * self.dx
                 if phi < margin:
+                    normal, vs = self._solid_normal(x, owner)
                     x += (margin - phi) * normal
                     vn = (v - vs).dot(normal)
                     if vn < 0.0:

@@ -12,8 +12,10 @@ velocity Laplacian) leaves rigid rotation free of viscous torque; the step is un
 stable, so nu = 10 m^2/s (the Hanok snow) costs a linear solve, not the ~1000 explicit substeps
 per frame its explicit limit dx^2 / (6 nu) would need.
 
-Boundaries: faces inside solids keep their solid's velocity (no-slip, Dirichlet, moved to the
-right-hand side); the domain's walls are no-slip at the wall (ghost value -u). The free surface is
+Boundaries: faces inside colliders and rigid bodies keep their solid's velocity (no-slip,
+Dirichlet, moved to the right-hand side); the domain's walls are free-slip (no shear stress: the
+edges on them are dropped), as they are for the pressure, so a tank's walls add no drag (a scene
+whose liquid must stick to the ground puts the ground collider inside the grid). The free surface is
 traction-free only approximately: edges that touch an air cell are dropped (Batty & Bridson
 weight them by their liquid fraction; dropping them makes the surface a little too free).
 
@@ -35,6 +37,17 @@ PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
 @ti.data_oriented
+class _Faces:
+    """One scalar per MAC face, by component (`c[a]`): a CG vector (a kernel argument)."""
+
+    def __init__(self, shapes):
+        self.c = [ti.field(ti.f32, shape=s) for s in shapes]
+
+    def __getitem__(self, a):
+        return self.c[a]
+
+
+@ti.data_oriented
 class ImplicitViscosity:
     """The viscous step of a `FlipSolver` (reads its face velocities, open fractions, density)."""
 
@@ -44,8 +57,7 @@ class ImplicitViscosity:
         nx, ny, nz = self.shape = flip.shape
         dims = (nx, ny, nz)
         face_shapes = [tuple(d + (1 if k == a else 0) for k, d in enumerate(dims)) for a in range(3)]
-        make = lambda: [ti.field(ti.f32, shape=s) for s in face_shapes]  # noqa: E731
-        self.x, self.r, self.z, self.d, self.q, self.rhs, self.diag = (make() for _ in range(7))
+        self.x, self.r, self.z, self.d, self.q, self.rhs, self.diag = (_Faces(face_shapes) for _ in range(7))
         self.unknown = [ti.field(ti.i8, shape=s) for s in face_shapes]
         self.cell_w = ti.field(ti.f32, shape=dims)
         self.cell_kind = ti.field(ti.i8, shape=dims)  # 0 air, 1 liquid, 2 solid
@@ -57,7 +69,7 @@ class ImplicitViscosity:
     # ------------------------------------------------------------------ setup
     @ti.kernel
     def _classify(self):
-        f = ti.static(self.flip)
+        f = self.flip
         for I in ti.grouped(self.cell_kind):
             kind = 0
             if f.density[I] > ti.static(self.surface_density):
@@ -82,7 +94,8 @@ class ImplicitViscosity:
                         liquid += 1
                     elif k == 0:
                         air += 1
-                self.edge_w[p][E] = 1.0 if liquid > 0 and air == 0 else 0.0
+                wall = E[a] == 0 or E[a] == ti.static(self.shape[a]) or E[b] == 0 or E[b] == ti.static(self.shape[b])
+                self.edge_w[p][E] = 1.0 if liquid > 0 and air == 0 and not wall else 0.0
         for a in ti.static(range(3)):
             for I in ti.grouped(self.unknown[a]):
                 left = I - ti.Vector.unit(3, a, ti.i32)
@@ -101,39 +114,11 @@ class ImplicitViscosity:
     # ------------------------------------------------------------------ operator
     @ti.func
     def _shear(self, src: ti.template(), p: ti.template(), E):
-        """d_b u_a + d_a u_b at edge E of pair p (in units of 1 / dx); a face beyond the domain is the
-        no-slip ghost -u of the face across the wall."""
+        """d_b u_a + d_a u_b at interior edge E of pair p, in units of 1 / dx."""
         a, b = ti.static(PAIRS[p])
         ea = ti.Vector.unit(3, a, ti.i32)
         eb = ti.Vector.unit(3, b, ti.i32)
-        na = ti.static(self.shape[a])
-        nb = ti.static(self.shape[b])
-        ua_hi = src[a][ti.min(E, ti.Vector(src[a].shape) - 1)]
-        ua_lo = src[a][ti.max(E - eb, 0)]
-        if E[b] == 0:
-            ua_lo = -ua_hi
-        if E[b] == nb:
-            ua_hi = -ua_lo
-        ub_hi = src[b][ti.min(E, ti.Vector(src[b].shape) - 1)]
-        ub_lo = src[b][ti.max(E - ea, 0)]
-        if E[a] == 0:
-            ub_lo = -ub_hi
-        if E[a] == na:
-            ub_hi = -ub_lo
-        return (ua_hi - ua_lo) + (ub_hi - ub_lo)
-
-    @ti.func
-    def _edge_factor(self, a: ti.template(), other: ti.template(), side: ti.template(), I):
-        """d s / d u_I for face I of component a at its edge on `side` along `other`: +-1, or +-2
-        where the edge's other face is a wall ghost."""
-        g = 1.0
-        if ti.static(side == 0):
-            if I[other] == 0:
-                g = 2.0
-        else:
-            if I[other] == ti.static(self.shape[other]) - 1:
-                g = 2.0
-        return g if ti.static(side == 0) else -g
+        return (src[a][E] - src[a][E - eb]) + (src[b][E] - src[b][E - ea])
 
     @ti.func
     def _in_edges(self, p: ti.template(), E):
@@ -166,14 +151,14 @@ class ImplicitViscosity:
                                 if self._in_edges(p, E):
                                     w = self.edge_w[p][E]
                                     if w > 0.0:
-                                        out += c * w * self._shear(src, p, E) * self._edge_factor(a, other, side, I)
+                                        out += c * w * self._shear(src, p, E) * (1.0 if side == 0 else -1.0)
                 dst[a][I] = out
 
     @ti.kernel
     def _dot(self, u: ti.template(), v: ti.template()):
         """Deterministic sum over unknown faces of u v (per-x-slice partials, summed in order)."""
         for i in self.partial:
-            total = 0.0
+            total = ti.f64(0.0)
             for a in ti.static(range(3)):
                 n = ti.static(u[a].shape)
                 if i < n[0]:
@@ -184,7 +169,7 @@ class ImplicitViscosity:
             self.partial[i] = total
         ti.loop_config(serialize=True)
         for _ in range(1):
-            s = 0.0
+            s = ti.f64(0.0)
             for i in range(self.partial.shape[0]):
                 s += self.partial[i]
             self.result[None] = s
@@ -196,7 +181,7 @@ class ImplicitViscosity:
     @ti.kernel
     def _prepare(self):
         """x = 0 on unknown faces and the fixed values elsewhere (for lifting); the Jacobi diagonal."""
-        f = ti.static(self.flip)
+        f = self.flip
         c = self.coefficient[None]
         for a in ti.static(range(3)):
             for I in ti.grouped(self.x[a]):
@@ -219,14 +204,13 @@ class ImplicitViscosity:
                         for side in ti.static(range(2)):
                             E = I + side * eo
                             if self._in_edges(p, E):
-                                g = self._edge_factor(a, other, side, I)
-                                dg += c * self.edge_w[p][E] * g * g
+                                dg += c * self.edge_w[p][E]
                 self.diag[a][I] = dg
 
     @ti.kernel
     def _initial_residual(self):
         """rhs = u* - K x_fixed (x_fixed held in q), r = rhs (x starts at 0 on unknowns), z = r / diag, d = z."""
-        f = ti.static(self.flip)
+        f = self.flip
         for a in ti.static(range(3)):
             for I in ti.grouped(self.r[a]):
                 r = 0.0
@@ -255,7 +239,7 @@ class ImplicitViscosity:
 
     @ti.kernel
     def _write_back(self):
-        f = ti.static(self.flip)
+        f = self.flip
         for a in ti.static(range(3)):
             for I in ti.grouped(self.x[a]):
                 if self.unknown[a][I]:
