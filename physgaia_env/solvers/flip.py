@@ -20,8 +20,8 @@ One substep of length dt
    signed distance at its pose give node phi; a face is open by the fraction w_f of its area
    outside every solid (from its 4 corners, Batty et al. 2007) and a covered face moves with
    its solid (static: 0; rigid: U + Omega x (x_f - X)).
-4. Liquid cells and ghost fluid: the particle density rho_c = sum_p w(x_c - x_p) (8 in the bulk)
-   marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
+4. Liquid cells and ghost fluid: the particle density rho_c = s_c sum_p w(x_c - x_p) (8 in the
+   bulk; s_c restores the kernel mass a domain wall or static collider cuts off) marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
    where rho crosses 4, at theta = (rho_c - 4) / (rho_c - rho_n) of the way to an air
    neighbour (ghost-fluid Dirichlet p = 0 there, Gibou et al. 2002).
 5. Implicit viscosity when nu > 0 (`solvers.viscosity`).
@@ -77,7 +77,7 @@ EXTRAPOLATION_LAYERS = 3
 #: Particles are kept at least this many cells outside solids.
 SOLID_MARGIN_CELLS = 0.05
 #: Smallest ghost-fluid fraction (caps the Dirichlet coefficient at 1 / this).
-MIN_THETA = 0.05
+MIN_THETA = 0.2
 #: Ceiling on the pressure solver's iterations per substep.
 MAX_PRESSURE_ITERATIONS = 300
 #: A particle moving more than this many cells in a substep means the step failed.
@@ -105,6 +105,7 @@ class FlipModel:
     jet_window_s: np.ndarray  # (J, 2) start, stop
     static_sdf_nodes: np.ndarray  # (nx+1, ny+1, nz+1) float32 colliders' signed distance (FAR without colliders)
     n_initial: int  # rows alive at t = 0
+    density_scale: np.ndarray  # (nx, ny, nz) float32: rest density / what a full lattice gives (walls cut the kernel)
     rigid: object = None  # `solvers.rigid.RigidModel` of the rigid bodies in the liquid, or None
 
     @property
@@ -221,12 +222,14 @@ class FlipSolver:
         self.solid_vel = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.owner = [ti.field(ti.i8, shape=s) for s in face_shapes]  # -1 static / none, else rigid body
         self.density = ti.field(ti.f32, shape=self.shape)
+        self.density_scale = ti.field(ti.f32, shape=self.shape)
         self.static_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
         self.node_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
         self.node_owner = ti.field(ti.i8, shape=(nx + 1, ny + 1, nz + 1))
         self.origin = ti.Vector.field(3, ti.f32, shape=())
         self.g = ti.Vector.field(3, ti.f32, shape=())
         self.vmax = ti.field(ti.f32, shape=())
+        self.bad = ti.field(ti.i32, shape=())
         k = max(self.n_bodies, 1)
         self.body_pos = ti.Vector.field(3, ti.f32, shape=k)  # COM
         self.body_rot = ti.Matrix.field(3, 3, ti.f32, shape=k)  # body -> world
@@ -250,6 +253,7 @@ class FlipSolver:
         m = self.model
         self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
         self.static_sdf.from_numpy(np.asarray(m.static_sdf_nodes, np.float32))
+        self.density_scale.from_numpy(np.asarray(m.density_scale, np.float32))
         if self.n > 0:
             self.birth.from_numpy(np.asarray(m.birth_position_m, np.float32))
         if self.n_bodies:
@@ -339,7 +343,9 @@ class FlipSolver:
         return speeds[term], term
 
     def substeps_for_frame(self, frame_dt: float, extra_speed: float = 0.0, rigid=None) -> int:
-        """Substeps of this frame by the CFL rule (module docstring); SubstepLimitError past the cap."""
+        """Substeps of this frame by the CFL rule (module docstring); SubstepLimitError past the cap,
+        DivergenceError if the state is not finite."""
+        self._check_finite()
         speed, term = self._speed_bound(extra_speed, rigid)
         g = float(np.linalg.norm(self.gravity + self.accel))
         u_max = speed + math.sqrt(5.0 * self.dx * g)
@@ -376,7 +382,7 @@ class FlipSolver:
                 predicted = self._prepare_bodies(rigid, dt, g, wrench)
             self._solids(self.n_bodies if rigid is not None else 0)
             self._liquid_cells()
-            if self.viscosity is not None:
+            if self.viscosity is not None and self.model.kinematic_viscosity_m2_s > 0.0:
                 visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
             self._pressure_system(dt, VOLUME_CORRECTION)
             n_rigid = self.n_bodies if rigid is not None else 0
@@ -403,6 +409,7 @@ class FlipSolver:
             self._reduce_vmax()
             worst_cfl = max(worst_cfl, float(self.vmax[None]) * dt / self.dx)
             self.time_s += dt
+        self._check_finite()
         if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
             raise DivergenceError(
                 f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})", "motion")
@@ -514,7 +521,7 @@ class FlipSolver:
                                     row = ti.Vector([self.Cs[s][a, 0], self.Cs[s][a, 1], self.Cs[s][a, 2]])
                                     wsum[a] += w
                                     msum[a] += w * (self.vs[s][a] - self.dx * row.dot(da))
-            self.density[I] = rho
+            self.density[I] = rho * self.density_scale[I]
             for a in ti.static(range(3)):
                 u = 0.0
                 valid = 0
@@ -580,13 +587,13 @@ class FlipSolver:
                     w = 0.0  # the domain's walls
                 self.open[a][I] = w
                 # the solid that covers the face: its deepest corner's
-                owner = self.node_owner[I]
+                owner = ti.cast(self.node_owner[I], ti.i32)
                 deepest = p00
                 for corner in ti.static(range(3)):
                     n = I + (e1 if corner == 0 else (e1 + e2 if corner == 1 else e2))
                     if self.node_sdf[n] < deepest:
                         deepest = self.node_sdf[n]
-                        owner = self.node_owner[n]
+                        owner = ti.cast(self.node_owner[n], ti.i32)
                 self.owner[a][I] = owner
                 us = 0.0
                 if owner >= 0:
@@ -675,7 +682,7 @@ class FlipSolver:
                     for side in ti.static(range(2)):
                         F = I + e * side
                         s = 1.0 if side == 1 else -1.0
-                        if self.owner[a][F] == b:
+                        if ti.cast(self.owner[a][F], ti.i32) == b:
                             xf = self.origin[None] + (ti.cast(F, ti.f32) + 0.5) * self.dx
                             xf[a] -= 0.5 * self.dx
                             cover = s * (1.0 - self.open[a][F])
@@ -873,6 +880,8 @@ class FlipSolver:
                         C[a, 0] += sx * wy * wz * u / self.dx
                         C[a, 1] += wx * sy * wz * u / self.dx
                         C[a, 2] += wx * wy * sz * u / self.dx
+                if self.density[self._cell_index(self.x[p])] <= SURFACE_DENSITY:
+                    C = ti.Matrix.zero(ti.f32, 3, 3)  # a splash: no affine part (it amplifies a lone particle's jumps)
                 x = self.x[p] + dt * v
                 phi, owner = self._solid_distance(x, n_rigid)
                 margin = SOLID_MARGIN_CELLS * self.dx
@@ -892,6 +901,23 @@ class FlipSolver:
                 self.x[p] = x
                 self.v[p] = v
                 self.C[p] = C
+
+    def _check_finite(self) -> None:
+        self.bad[None] = 0
+        self._count_nonfinite()
+        if self.bad[None]:
+            raise DivergenceError(f"{self.bad[None]} liquid particles have non-finite positions or velocities", "motion")
+
+    @ti.kernel
+    def _count_nonfinite(self):
+        for p in self.x:
+            if self.alive[p]:
+                ok = True
+                for d in ti.static(range(3)):
+                    ok = ok and not ti.math.isnan(self.x[p][d]) and not ti.math.isinf(self.x[p][d])
+                    ok = ok and not ti.math.isnan(self.v[p][d]) and not ti.math.isinf(self.v[p][d])
+                if not ok:
+                    ti.atomic_add(self.bad[None], 1)
 
     @ti.kernel
     def _reduce_vmax(self):

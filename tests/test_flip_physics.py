@@ -1,0 +1,320 @@
+"""The FLIP/APIC liquid against analytic expectations: a tank at rest, volume over a sloshing run,
+the implicit viscosity's decay rate, Archimedes, neutral buoyancy, momentum exchanged with a
+moving body, jets' growing rows, determinism and the extremes."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from physgaia_env.geometry import Box, HalfSpace, Transformed
+from physgaia_env.materials import LiquidMaterial, RigidMaterial
+from physgaia_env.quality import PRESETS
+from physgaia_env.render.camera import CameraRig
+from physgaia_env.render.primitives import PointLight
+from physgaia_env.scene import BodyForce, Collider, Jet, Liquid, RigidBody, Scene
+from physgaia_env.world import SimulationDivergedError, World
+
+G = 9.81
+#: One grid for every test (16 cells along the tank's longest side): kernels compile once.
+PRESET = dataclasses.replace(PRESETS["draft"], grid_cells=16, pressure_tolerance=1e-4)
+LEVEL_M = 0.3
+BOX_HALF = (0.12, 0.08, 0.12)
+
+
+def liquid_scene(*, level_m=LEVEL_M, nu=0.0, density=1000.0, body_density=None, body_y=None, gravity=(0.0, -G, 0.0),
+                 jet=None, full=False, blob=False, push=False, duration_s=12.0) -> Scene:
+    """A closed 0.8 x 0.6 x 0.8 m tank, water `level_m` deep (or `full`, or a free-floating `blob`
+    0.5 m wide in its middle), optionally a box in it at height `body_y`."""
+    half, height = 0.4, 0.6
+    lo, hi = (-half, 0.0, -half), (half, height if not full else 2 * half, half)
+    water = Transformed(Box((half + 0.1, (hi[1] if full else level_m) / 2, half + 0.1)),
+                        translation=(0.0, (hi[1] if full else level_m) / 2, 0.0))
+    if blob:
+        water = Transformed(Box((0.25, 0.2, 0.25)), translation=(0.0, 0.3, 0.0))
+    bodies = [Liquid("water", "water", shape=None if jet else water, jets=(jet,) if jet else ())]
+    materials = {"water": LiquidMaterial(density, nu)}
+    if body_density is not None:
+        materials["wood"] = RigidMaterial(body_density, 0.5)
+        bodies.append(RigidBody("box", Transformed(Box(BOX_HALF), translation=(0.0, body_y, 0.0)), "wood"))
+    target = (0.0, 0.3, 0.0)
+    return Scene(
+        name="tank", materials=materials, bodies=tuple(bodies),
+        colliders=(Collider("ground", HalfSpace((0.0, 1.0, 0.0), 0.0)),),
+        actuators=(BodyForce("slosh", "water", 10.0),) if push else (),
+        camera_rig=CameraRig(target=target, radius_m=2.0, height_m=1.0, fov_y_deg=40.0, coverage="360"),
+        lights=(PointLight((1.0, 2.0, 1.0)),), domain_lo_m=lo, domain_hi_m=hi, duration_s=duration_s,
+        gravity_m_s2=gravity,
+    )
+
+
+def equilibrium_y(body_density: float) -> float:
+    """The box's centre height where its weight equals the weight of the water it displaces."""
+    draft = 2 * BOX_HALF[1] * body_density / 1000.0
+    return LEVEL_M - draft + BOX_HALF[1]
+
+
+def run(world: World, frames: int, action=None):
+    stats = []
+    for _ in range(frames):
+        stats.append(world.advance(np.zeros(world.scene.action_size) if action is None else action)["flip"])
+    return stats
+
+
+@pytest.fixture(scope="module")
+def tank():
+    world = World(liquid_scene(push=True), PRESET)
+    world.reset(world.scene, 0)
+    return world
+
+
+def test_a_tank_at_rest_stays_at_rest_with_hydrostatic_pressure(tank):
+    """After the jittered sampling settles (0.5 s), over the next 0.5 s no particle moves faster
+    than 10 % of the gravity wave speed sqrt(g dx) (7 cm/s at dx = 5 cm) and the mean speed is
+    below 5 mm/s; the pressure at the bottom is rho g h within a cell's depth."""
+    tank.reset(tank.scene, 1)
+    run(tank, 12)
+    stats = run(tank, 12)
+    flip = tank.family("flip").solver
+    speeds = np.linalg.norm(flip.velocities()[flip.alive_rows()], axis=1)
+    assert max(s.max_speed_m_s for s in stats) < 0.1 * np.sqrt(G * flip.dx)
+    assert speeds.mean() < 0.005
+    dt = stats[-1].dt_s
+    p = -flip.pressure.p.to_numpy() * 1000.0 * flip.dx / dt  # P = -dt p / (rho dx)
+    bottom = p[4:-4, 0, 4:-4].mean()
+    depth = LEVEL_M - 0.5 * flip.dx  # the bottom cells' centres
+    assert abs(bottom - 1000.0 * G * depth) < 1000.0 * G * flip.dx
+
+
+@pytest.mark.slow
+def test_volume_is_kept_over_ten_seconds_of_sloshing(tank):
+    """A push sets the tank sloshing for 0.5 s, then it sloshes freely for 9.5 s; the liquid volume
+    (cells' particle density, capped at the rest density) stays within 3 % of its start, and
+    within 2 % of it at the end: the density correction returns what drift takes."""
+    tank.reset(tank.scene, 2)
+    start = tank.family("flip").solver.liquid_volume_m3()
+    push = run(tank, 12, np.array([1.0, 0.0, 0.0]))
+    free = run(tank, 228)
+    volumes = np.array([s.liquid_volume_m3 for s in push + free])
+    assert max(s.max_speed_m_s for s in push) > 0.3  # it really sloshed
+    assert np.abs(volumes / start - 1.0).max() < 0.03
+    assert abs(volumes[-1] / start - 1.0) < 0.02
+
+
+def _taylor_green_energy_ratio(world: World, nu: float, frames: int) -> float:
+    """Kinetic energy after `frames` of the 2-D Taylor-Green cell u = (sin kx cos ky, -cos kx sin ky)
+    in a full, closed box (free-slip walls: an exact mode), k = pi / L, without gravity."""
+    world.reset(world.scene.with_parameters({"water": {"kinematic_viscosity_m2_s": nu}}), 0)
+    flip = world.family("flip").solver
+    x = flip.positions().astype(np.float64)
+    k = np.pi / 0.8
+    v = np.zeros_like(x)
+    v[:, 0] = 0.1 * np.sin(k * (x[:, 0] + 0.4)) * np.cos(k * x[:, 1])
+    v[:, 1] = -0.1 * np.cos(k * (x[:, 0] + 0.4)) * np.sin(k * x[:, 1])
+    state = flip.get_state()
+    state["v"] = v.astype(np.float32)
+    flip.set_state(state)
+    e0 = (v**2).sum()
+    run(world, frames)
+    return float((flip.velocities().astype(np.float64) ** 2).sum() / e0)
+
+
+@pytest.mark.slow
+def test_implicit_viscosity_decays_a_taylor_green_cell_at_the_analytic_rate():
+    """With nu = 0.02 m^2/s the cell's energy decays as exp(-4 nu k^2 t); dividing by the inviscid
+    run removes the transfers' own dissipation. Within 2 % after 0.5 s (energy ratio ~0.67)."""
+    world = World(liquid_scene(full=True, nu=0.02, gravity=(0.0, 0.0, 0.0)), PRESET)
+    frames = 12
+    viscous = _taylor_green_energy_ratio(world, 0.02, frames)
+    inviscid = _taylor_green_energy_ratio(world, 0.0, frames)
+    k = np.pi / 0.8
+    expected = np.exp(-4 * 0.02 * k**2 * frames / 24.0)
+    assert inviscid > 0.9  # APIC keeps most of an inviscid vortex at 16 cells
+    assert abs(viscous / inviscid - expected) < 0.02
+
+
+@pytest.fixture(scope="module")
+def floating():
+    world = World(liquid_scene(body_density=500.0, body_y=equilibrium_y(500.0) + 0.02), PRESET)
+    world.reset(world.scene, 0)
+    return world
+
+
+@pytest.mark.slow
+def test_a_floating_box_rests_at_the_archimedes_draft(floating):
+    """Density 500 in water: half of the box under water. Released 2 cm high, it bobs; over its
+    last 1.5 s its mean height is within a third of a cell of Archimedes' and the liquid's mean
+    force on it is its weight within 5 %."""
+    floating.reset(floating.scene, 0)
+    run(floating, 12)
+    heights, forces = [], []
+    family = floating.family("flip")
+    for _ in range(36):
+        run(floating, 1)
+        heights.append(family.rigid.poses()[0, 1])
+        forces.append(family.solver.last_fluid_wrench[0, 1])
+    weight = family.rigid_model.mass_kg[0] * G
+    assert abs(np.mean(heights) - equilibrium_y(500.0)) < family.solver.dx / 3
+    assert abs(np.mean(forces) / weight - 1.0) < 0.05
+
+
+@pytest.fixture(scope="module")
+def submerged():
+    world = World(liquid_scene(body_density=1000.0, body_y=0.15), PRESET)
+    world.reset(world.scene, 0)
+    return world
+
+
+@pytest.mark.slow
+def test_a_body_of_the_liquids_density_neither_rises_nor_sinks(submerged):
+    """Density 1000, fully submerged and at rest: after 1 s it has moved less than 1 cm."""
+    submerged.reset(submerged.scene, 0)
+    family = submerged.family("flip")
+    start = family.rigid.poses()[0, :3].copy()
+    run(submerged, 24)
+    assert np.linalg.norm(family.rigid.poses()[0, :3] - start) < 0.01
+
+
+@pytest.mark.slow
+def test_a_body_a_hundred_times_denser_sinks_to_the_floor(submerged):
+    """Density 1e5 in water (100x): it must run, sink and rest on the ground collider, finite."""
+    submerged.reset(submerged.scene.with_parameters({"wood": {"density_kg_m3": 1e5}}), 0)
+    run(submerged, 12)
+    family = submerged.family("flip")
+    assert family.rigid.poses()[0, 1] < BOX_HALF[1] + 0.02
+    assert np.isfinite(family.solver.velocities()).all()
+
+
+@pytest.mark.slow
+def test_a_body_pushing_through_a_free_blob_conserves_the_total_momentum():
+    """No gravity, a blob of water touching no wall, a box inside it launched at 1 m/s: no
+    external force acts, so the liquid gains the momentum the box loses (within 5 %) and the box
+    really is slowed (it drags liquid along: added mass)."""
+    world = World(liquid_scene(blob=True, body_density=500.0, body_y=0.3, gravity=(0.0, 0.0, 0.0)), PRESET)
+    world.reset(world.scene, 0)
+    family = world.family("flip")
+    family.rigid.reset(np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]))
+    mass = family.rigid_model.mass_kg[0]
+    stats = run(world, 3)
+    body_loss = mass * (1.0 - family.rigid.velocities()[0, 0])
+    liquid_gain = stats[-1].momentum_kg_m_s[0]
+    assert body_loss > 0.1 * mass
+    assert abs(liquid_gain / body_loss - 1.0) < 0.05
+
+
+def test_a_jet_adds_rows_in_birth_order_with_persistent_ids():
+    """Alive rows grow, each row once born stays alive, the count is the emitted volume over the
+    particle volume (within one layer), and positions of older rows move on, newer ones appear
+    at the nozzle."""
+    jet = Jet(centre_m=(0.0, 0.45, 0.0), direction=(0.0, -1.0, 0.0), radius_m=0.06, speed_m_s=1.0, stop_s=0.5)
+    world = World(liquid_scene(jet=jet, duration_s=1.0), PRESET)
+    world.reset(world.scene, 0)
+    flip = world.family("flip").solver
+    previous = flip.alive_rows()
+    assert not previous.any()
+    counts = []
+    for _ in range(12):
+        run(world, 1)
+        alive = flip.alive_rows()
+        assert (alive | ~previous).all()  # nothing born dies
+        born = np.flatnonzero(alive)
+        assert (born == np.arange(len(born))).all()  # rows are taken in birth order
+        counts.append(len(born))
+        previous = alive
+    h = flip.model.spacing_m
+    per_layer = flip.model.jet_disc
+    expected = int(0.5 / h) * per_layer
+    assert abs(counts[-1] - expected) <= per_layer
+    assert counts == sorted(counts) and counts[0] > 0
+    assert np.isfinite(flip.positions()).all()
+
+
+DETERMINISM = textwrap.dedent(
+    """
+    import hashlib, sys
+    import numpy as np, taichi as ti
+    ti.init(arch=ti.cpu, cpu_max_num_threads=int(sys.argv[1]), offline_cache=True, default_fp=ti.f32, log_level=ti.WARN)
+    sys.path.insert(0, sys.argv[2])
+    from test_flip_physics import PRESET, liquid_scene, equilibrium_y
+    from physgaia_env.world import World
+    world = World(liquid_scene(body_density=500.0, body_y=equilibrium_y(500.0) + 0.05), PRESET)
+    world.reset(world.scene, 7)
+    for _ in range(6):
+        world.advance(np.zeros(0))
+    digest = hashlib.sha256()
+    for key, value in sorted(world.get_state().items()):
+        if isinstance(value, np.ndarray):
+            digest.update(np.ascontiguousarray(value).tobytes())
+    print(digest.hexdigest())
+    """
+)
+
+
+@pytest.mark.slow
+def test_liquid_runs_are_bitwise_identical_whatever_the_thread_count():
+    """Gathers in canonical order, integer counts, deterministic reductions: a floating body in a
+    liquid gives the same bits with 1 and 2 threads."""
+    import pathlib
+
+    here = str(pathlib.Path(__file__).parent)
+    digests = []
+    for threads in (1, 2):
+        result = subprocess.run([sys.executable, "-c", DETERMINISM, str(threads), here], capture_output=True,
+                                text=True, timeout=600)
+        assert result.returncode == 0, result.stderr[-2000:]
+        digests.append(result.stdout.strip().splitlines()[-1])
+    assert digests[0] == digests[1]
+    assert len(digests[0]) == len(hashlib.sha256().hexdigest())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params", [
+    {"water": {"density_kg_m3": 1.0}},
+    {"water": {"density_kg_m3": 2e4}},
+    {"water": {"kinematic_viscosity_m2_s": 1e4}},
+], ids=["density-1", "density-2e4", "viscosity-1e4"])
+def test_extreme_liquids_run_and_stay_finite(floating, params):
+    """These must run: the pressure solve is scale-free in density (the body is inside it) and the
+    viscosity is implicit, so neither limits the step."""
+    scene = floating.scene.with_parameters(params)
+    floating.reset(scene, 0)
+    stats = run(floating, 3)
+    flip = floating.family("flip").solver
+    assert np.isfinite(flip.positions()).all() and np.isfinite(flip.velocities()).all()
+    assert np.isfinite(floating.family("flip").rigid.poses()).all()
+    assert all(s.pressure_residual <= PRESET.pressure_tolerance for s in stats)
+
+
+def test_a_50_m_s_jet_runs_in_more_substeps_and_a_tight_cap_refuses():
+    """A 50 m/s jet must run: the CFL rule takes the substeps it needs (dx / 50 m/s each); with a
+    cap below that it must refuse, naming the jet and the fix."""
+    from physgaia_env.world import SimulationLimitError
+
+    jet = Jet(centre_m=(0.0, 0.3, 0.0), direction=(1.0, 0.0, 0.0), radius_m=0.05, speed_m_s=50.0, stop_s=0.05)
+    world = World(liquid_scene(jet=jet, duration_s=0.2), PRESET)
+    world.reset(world.scene, 0)
+    stats = run(world, 2)
+    flip = world.family("flip").solver
+    assert stats[0].substeps >= 50.0 * (1 / 24) / flip.dx
+    assert np.isfinite(flip.positions()).all()
+    world.reset(world.scene, 0)
+    flip.max_substeps_per_frame = 5
+    with pytest.raises(SimulationLimitError, match="jets' speed"):
+        run(world, 1)
+
+
+def test_divergence_error_names_the_liquid(tank):
+    """Non-finite state never leaves the world: a NaN velocity is refused with the cause."""
+    tank.reset(tank.scene, 0)
+    flip = tank.family("flip").solver
+    state = flip.get_state()
+    state["v"][0] = np.nan
+    flip.set_state(state)
+    with pytest.raises(SimulationDivergedError, match="liquid"):
+        run(tank, 1)
