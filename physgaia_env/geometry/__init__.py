@@ -4,9 +4,11 @@ Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
 at y = 0.
 
 * ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
-  ``Box``, ``Cylinder``, ``Capsule``, ``HalfSpace``, ``BowlShell``) and their
-  combinations (``Union``, smooth with ``blend``; ``Transformed`` to place a
-  shape in the world), each with ``sdf``, ``bounds`` and ``mesh``.
+  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``HalfSpace``, ``BowlShell``)
+  and their combinations (``Union``, smooth with ``blend``; ``Intersection``;
+  ``Difference``; ``Transformed`` to place a shape in the world), each with
+  ``sdf``, ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching
+  cubes.
 * ``rotation``: rotation matrices from Euler angles, quaternions, directions.
 * ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
   per-point part labels (for per-part muscle actuation) and Holstein colours.
@@ -24,12 +26,16 @@ from physgaia_env.geometry.shapes import (
     Box,
     Capsule,
     Cylinder,
+    Difference,
     Ellipsoid,
     HalfSpace,
+    Intersection,
     Shape,
     Sphere,
+    Torus,
     Transformed,
     Union,
+    sdf_mesh,
 )
 from physgaia_env.geometry.statue import Statue
 
@@ -39,11 +45,14 @@ __all__ = [
     "Capsule",
     "Cow",
     "Cylinder",
+    "Difference",
     "Ellipsoid",
     "HalfSpace",
+    "Intersection",
     "Shape",
     "Sphere",
     "Statue",
+    "Torus",
     "Transformed",
     "Union",
     "grid_sdf",
@@ -52,4 +61,5 @@ __all__ = [
     "rotation_from_euler_deg",
     "rotation_from_quaternion",
     "sample_volume",
+    "sdf_mesh",
 ]

@@ -5,7 +5,9 @@ Every shape is an immutable (frozen) dataclass with three operations:
 * ``sdf(points)``: signed distance in metres for an (N,3) array of points
   (negative inside). Exact for every primitive and under ``Transformed``;
   ``Union`` is exact outside its children and a conservative bound inside or
-  when smooth (never larger in magnitude than the true distance, same sign).
+  when smooth (never larger in magnitude than the true distance, same sign);
+  ``Intersection`` and ``Difference`` are exact inside and a conservative
+  bound outside.
 * ``bounds()``: the axis-aligned box ``(lo, hi)`` containing the solid
   (infinite entries for unbounded shapes such as ``HalfSpace``).
 * ``mesh(resolution)``: a triangle mesh ``(vertices float32 (V,3), faces
@@ -23,12 +25,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from skimage.measure import marching_cubes
 
 from physgaia_env.geometry import meshing
 from physgaia_env.geometry.rotation import as_rotation_matrix, rotation_between
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _MIN_RESOLUTION = 4
+_SDF_MESH_CHUNK = 1 << 18  # grid nodes per sdf call when meshing by marching cubes (bounds the work arrays)
 
 
 # --------------------------------------------------------------------------- validation
@@ -81,6 +85,48 @@ def _box_bounds_rotated(lo: np.ndarray, hi: np.ndarray, rotation: np.ndarray) ->
     a = np.where(rotation == 0.0, 0.0, a)
     b = np.where(rotation == 0.0, 0.0, b)
     return np.minimum(a, b).sum(axis=1), np.maximum(a, b).sum(axis=1)
+
+
+def sdf_mesh(shape: "Shape", cells: int, lo=None, hi=None) -> tuple[np.ndarray, np.ndarray]:
+    """Closed outward surface of ``shape`` by marching cubes of its sdf over its bounds.
+
+    The grid has ``cells`` cubes along the longest side of the box ``[lo, hi]``
+    (default ``shape.bounds()``), padded by two cubes so the surface closes.
+    Marching cubes (scikit-image) places vertices by linear interpolation; two
+    Newton steps along the sdf gradient then move each onto the zero level
+    (for an exact or 1-Lipschitz conservative sdf they only move it closer).
+    Sharp creases come out chamfered by about one cube. Deterministic.
+    """
+    cells = _check_resolution(cells)
+    bounds = shape.bounds()
+    lo = np.asarray(bounds[0] if lo is None else lo, dtype=np.float64)
+    hi = np.asarray(bounds[1] if hi is None else hi, dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(hi <= lo):
+        raise ValueError(f"{type(shape).__name__}.mesh needs a finite, non-empty box to mesh in, got "
+                         f"{lo.tolist()} .. {hi.tolist()}: intersect an unbounded shape with a bounded one")
+    dx = float(np.max(hi - lo)) / cells
+    lo, hi = lo - 2.0 * dx, hi + 2.0 * dx
+    counts = np.ceil((hi - lo) / dx).astype(np.int64) + 1
+    axes = [lo[i] + dx * np.arange(counts[i]) for i in range(3)]
+    volume = np.empty(int(np.prod(counts)))
+    plane = int(counts[1] * counts[2])
+    yz = np.stack(np.meshgrid(axes[1], axes[2], indexing="ij"), axis=-1).reshape(-1, 2)
+    rows = max(1, _SDF_MESH_CHUNK // plane)
+    for first in range(0, int(counts[0]), rows):
+        xs = axes[0][first : first + rows]
+        block = np.concatenate([np.repeat(xs, plane)[:, None], np.tile(yz, (len(xs), 1))], axis=1)
+        volume[first * plane : first * plane + len(block)] = shape.sdf(block)
+    volume = volume.reshape(tuple(counts))
+    if not (volume.min() < 0.0 < volume.max()):
+        raise ValueError(f"{type(shape).__name__}.mesh: the sdf has no zero crossing on the grid "
+                         f"(cells={cells}, cube {dx:.3g} m): the shape is empty or thinner than a cube; "
+                         "raise the resolution")
+    volume[volume == 0.0] = 1e-12 * dx  # a node exactly on the surface would make degenerate triangles
+    vertices, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(dx, dx, dx), gradient_direction="descent")
+    vertices = vertices + lo
+    for _ in range(2):
+        vertices = vertices - shape.sdf(vertices)[:, None] * shape.sdf_gradient(vertices, step=1e-3 * dx)
+    return meshing.finish(vertices, faces)
 
 
 # --------------------------------------------------------------------------- base
@@ -392,6 +438,66 @@ class Capsule(Shape):
 
 
 @dataclass(frozen=True)
+class Torus(Shape):
+    """Solid ring torus about the local y axis, centred at the origin (a cereal loop, a ring).
+
+    The tube of radius ``minor_radius`` follows the centre circle of radius
+    ``major_radius`` in the y = 0 plane; ``0 < minor_radius < major_radius``
+    (metres), so the hole is open. Exact sdf: the distance to the centre
+    circle less the tube radius. Volume ``2 pi^2 R r^2``.
+    """
+
+    major_radius: float
+    minor_radius: float
+
+    def __post_init__(self):
+        major = _number("Torus", "major_radius", self.major_radius, positive=True)
+        minor = _number("Torus", "minor_radius", self.minor_radius, positive=True)
+        if minor >= major:
+            raise ValueError(f"Torus.minor_radius must be < major_radius = {major} (a ring torus with an open "
+                             f"hole), got {minor}: lower minor_radius or raise major_radius")
+        _set(self, "major_radius", major)
+        _set(self, "minor_radius", minor)
+
+    @property
+    def volume(self) -> float:
+        """Volume in m^3: ``2 pi^2 R r^2`` (Pappus)."""
+        return 2.0 * math.pi**2 * self.major_radius * self.minor_radius**2
+
+    def sdf(self, points) -> np.ndarray:
+        p = _as_points(points)
+        return np.hypot(np.hypot(p[:, 0], p[:, 2]) - self.major_radius, p[:, 1]) - self.minor_radius
+
+    def bounds(self):
+        outer = self.major_radius + self.minor_radius
+        return np.array([-outer, -self.minor_radius, -outer]), np.array([outer, self.minor_radius, outer])
+
+    def rotated_bounds(self, rotation):
+        axis = np.asarray(rotation)[:, 1]
+        half = self.major_radius * np.sqrt(np.maximum(0.0, 1.0 - axis**2)) + self.minor_radius
+        return -half, half
+
+    def mesh(self, resolution: int = 32):
+        """Parametric torus: ``resolution`` segments around the axis, proportionally fewer (at least 8)
+        around the tube; closed and watertight, vertices exactly on the surface."""
+        resolution = _check_resolution(resolution)
+        tube = max(8, int(round(resolution * self.minor_radius / self.major_radius)))
+        around = np.linspace(0.0, 2.0 * np.pi, resolution, endpoint=False)
+        # the tube circle in the (r, y) half-plane, counter-clockwise: the solid lies to its left (see revolve)
+        profile = np.linspace(0.0, 2.0 * np.pi, tube, endpoint=False)
+        rho = self.major_radius + self.minor_radius * np.cos(profile)
+        height = self.minor_radius * np.sin(profile)
+        vertices = np.stack(
+            [rho[:, None] * np.cos(around)[None, :], np.broadcast_to(height[:, None], (tube, resolution)),
+             rho[:, None] * np.sin(around)[None, :]], axis=-1).reshape(-1, 3)
+        index = np.arange(tube * resolution).reshape(tube, resolution)
+        a, b = index, np.roll(index, -1, axis=1)
+        c, d = np.roll(a, -1, axis=0), np.roll(b, -1, axis=0)
+        faces = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
+        return meshing.finish(vertices, faces)
+
+
+@dataclass(frozen=True)
 class HalfSpace(Shape):
     """The solid ``normal . x <= offset`` (the ground is ``HalfSpace((0, 1, 0), 0.0)``).
 
@@ -526,6 +632,15 @@ class BowlShell(Shape):
 # --------------------------------------------------------------------------- combinations
 
 
+def _checked_shapes(owner: str, shapes) -> tuple:
+    if not shapes:
+        raise ValueError(f"{owner}.shapes must contain at least one shape")
+    for i, shape in enumerate(shapes):
+        if not isinstance(shape, Shape):
+            raise ValueError(f"{owner}.shapes[{i}] must be a Shape, got {type(shape).__name__}")
+    return tuple(shapes)
+
+
 @dataclass(frozen=True, init=False)
 class Union(Shape):
     """Union of shapes; with ``blend > 0`` (metres) a smooth union that fillets the joins.
@@ -542,12 +657,7 @@ class Union(Shape):
     blend: float = field(default=0.0)
 
     def __init__(self, *shapes: Shape, blend: float = 0.0):
-        if not shapes:
-            raise ValueError("Union.shapes must contain at least one shape")
-        for i, shape in enumerate(shapes):
-            if not isinstance(shape, Shape):
-                raise ValueError(f"Union.shapes[{i}] must be a Shape, got {type(shape).__name__}")
-        _set(self, "shapes", tuple(shapes))
+        _set(self, "shapes", _checked_shapes("Union", shapes))
         _set(self, "blend", _number("Union", "blend", blend, non_negative=True))
 
     def sdf(self, points) -> np.ndarray:
@@ -581,6 +691,78 @@ class Union(Shape):
         vertices = np.concatenate([v for v, _ in meshes])
         faces = np.concatenate([f.astype(np.int64) + o for (_, f), o in zip(meshes, offsets)])
         return meshing.finish(vertices, faces)
+
+
+@dataclass(frozen=True, init=False)
+class Intersection(Shape):
+    """The solid common to all ``shapes`` (e.g. an ellipsoid cut flat by a half-space: a hull).
+
+    ``sdf`` is the maximum of the children's: exact inside (the nearest
+    boundary is the nearest child boundary), a conservative bound outside
+    (never larger than the true distance, so sphere tracing and collider
+    grids stay safe). ``bounds`` is the intersection of the children's boxes
+    (at least one child must be bounded along each axis). ``mesh`` is marching
+    cubes of the sdf (``sdf_mesh``): ``resolution`` cubes along the box's
+    longest side, creases chamfered by about one cube.
+    """
+
+    shapes: tuple[Shape, ...]
+
+    def __init__(self, *shapes: Shape):
+        _set(self, "shapes", _checked_shapes("Intersection", shapes))
+        lo, hi = self.bounds()
+        if np.any(lo > hi):
+            raise ValueError("Intersection.shapes have boxes that do not overlap: the intersection is empty; "
+                             "move the shapes so that they overlap")
+
+    def sdf(self, points) -> np.ndarray:
+        points = _as_points(points)
+        result = self.shapes[0].sdf(points)
+        for shape in self.shapes[1:]:
+            result = np.maximum(result, shape.sdf(points))
+        return result
+
+    def bounds(self):
+        return self.rotated_bounds(np.eye(3))
+
+    def rotated_bounds(self, rotation):
+        boxes = [shape.rotated_bounds(rotation) for shape in self.shapes]
+        return np.max([box[0] for box in boxes], axis=0), np.min([box[1] for box in boxes], axis=0)
+
+    def mesh(self, resolution: int = 32):
+        return sdf_mesh(self, resolution)
+
+
+@dataclass(frozen=True)
+class Difference(Shape):
+    """The solid ``a`` with ``b`` carved out of it (a basin: a cylinder less a narrower one above its floor).
+
+    ``sdf = max(a, -b)``: exact inside, a conservative bound outside, as for
+    ``Intersection``. ``bounds`` are ``a``'s (which must be bounded).
+    ``mesh`` is marching cubes of the sdf (``sdf_mesh``, ``resolution`` cubes
+    along the box's longest side): make walls at least two cubes thick.
+    """
+
+    a: Shape
+    b: Shape
+
+    def __post_init__(self):
+        for name in ("a", "b"):
+            if not isinstance(getattr(self, name), Shape):
+                raise ValueError(f"Difference.{name} must be a Shape, got {type(getattr(self, name)).__name__}")
+
+    def sdf(self, points) -> np.ndarray:
+        points = _as_points(points)
+        return np.maximum(self.a.sdf(points), -self.b.sdf(points))
+
+    def bounds(self):
+        return self.a.bounds()
+
+    def rotated_bounds(self, rotation):
+        return self.a.rotated_bounds(rotation)
+
+    def mesh(self, resolution: int = 32):
+        return sdf_mesh(self, resolution)
 
 
 @dataclass(frozen=True)
