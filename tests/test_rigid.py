@@ -10,11 +10,17 @@ import mujoco
 import numpy as np
 import pytest
 
-from physgaia_env.geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Sphere, Transformed, Union
+from physgaia_env.geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Sphere, Torus, Transformed, Union
 from physgaia_env.geometry.rotation import rotation_from_euler_deg
 from physgaia_env.materials import RigidMaterial
 from physgaia_env.scene import Collider, RigidBody
-from physgaia_env.solvers.rigid import DivergenceError, RigidSolver, make_rigid_model, quaternion_matrices
+from physgaia_env.solvers.rigid import (
+    DivergenceError,
+    RigidSolver,
+    make_rigid_model,
+    quaternion_matrices,
+    torus_capsule_count,
+)
 
 G = 9.81
 DT = 0.002
@@ -82,6 +88,67 @@ def test_union_and_offset_centre_of_mass():
     assert model.com_rest_m[0] == pytest.approx([expected, 0.5, 0.0], abs=1e-9)
     # body-frame rest data is centred on it
     assert model.mesh_vertices_body_m[0].mean(0)[1] == pytest.approx(0.0, abs=1e-6)
+
+
+CEREAL = Torus(0.035, 0.012)  # a cereal loop of the Cereal scene
+
+
+def _drop_torus(at, colliders=(GROUND,), seconds=1.0, rotation=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))):
+    body = RigidBody("loop", Transformed(CEREAL, translation=at, rotation=rotation), "wood")
+    solver = RigidSolver(_model([body], colliders=colliders, density=1000.0))
+    for _ in range(int(seconds / DT)):
+        solver.step(DT)
+    return solver
+
+
+def test_torus_mass_and_inertia_are_the_solid_torus():
+    """The capsule ring overlaps itself; the body still weighs rho 2 pi^2 R r^2 with the solid torus's
+    inertia m (R^2 + 3/4 r^2) about its axis and m (R^2 / 2 + 5/8 r^2) across, also when tilted."""
+    big_r, r = CEREAL.major_radius, CEREAL.minor_radius
+    tilt = rotation_from_euler_deg(40.0, 10.0, 0.0)
+    solver = RigidSolver(_model([RigidBody("loop", Transformed(CEREAL, (0.1, 0.5, 0.0), tilt), "wood")],
+                                colliders=(), density=1000.0))
+    mass = 1000.0 * 2 * math.pi**2 * big_r * r**2
+    assert solver.model.mass_kg[0] == pytest.approx(mass, rel=0.01)
+    assert solver.model.com_rest_m[0] == pytest.approx([0.1, 0.5, 0.0], abs=1e-9)
+    axis, across = mass * (big_r**2 + 0.75 * r**2), mass * (0.5 * big_r**2 + 0.625 * r**2)
+    expected = np.asarray(tilt) @ np.diag([across, axis, across]) @ np.asarray(tilt).T
+    assert np.allclose(solver._inertia_body[0], expected, rtol=0.0, atol=0.01 * across)
+    assert torus_capsule_count(big_r, r) == 13
+    geoms = solver._mj.body_geomnum[solver._body[0]]
+    assert geoms == 14  # 13 capsules for contact and one non-colliding box carrying the mass
+
+
+def test_torus_dropped_flat_rests_on_its_tube():
+    solver = _drop_torus((0.0, 0.1, 0.0))
+    pose = solver.poses()[0]
+    assert pose[1] == pytest.approx(CEREAL.minor_radius, abs=2e-3)
+    assert solver.stats().max_speed_m_s < 1e-3
+    up = quaternion_matrices(pose[None, 3:])[0] @ np.array([0.0, 1.0, 0.0])
+    assert up[1] > 0.999
+
+
+def test_torus_falls_over_a_peg_through_its_hole():
+    """A peg thinner than the hole (radius 1 cm < R - r = 2.3 cm, 12 cm tall) threads the loop, which
+    lands on the ground around it; a convex hull would have stopped it on the peg's top."""
+    peg = Collider("peg", Transformed(Cylinder(0.01, 0.06), translation=(0.0, 0.06, 0.0)), friction=0.3)
+    solver = _drop_torus((0.003, 0.2, 0.0), colliders=(GROUND, peg))
+    pose = solver.poses()[0]
+    assert pose[1] == pytest.approx(CEREAL.minor_radius, abs=3e-3)
+    assert np.hypot(pose[0], pose[2]) < CEREAL.major_radius - CEREAL.minor_radius - 0.01 + 1e-3  # around the peg
+
+
+def test_static_torus_collider_holds_a_ball_in_its_hole():
+    """A ball wider than the hole settles into a static ring at sqrt((s + r)^2 - R^2) above its plane,
+    within the capsule ring's chord error; a filled hull would hold it at the tube's top, s + r."""
+    s = 0.05
+    ring = Collider("ring", Transformed(Torus(0.04, 0.012), translation=(0.0, 0.1, 0.0)), friction=0.3)
+    solver = RigidSolver(_model([RigidBody("ball", Transformed(Sphere(s), (0.0, 0.25, 0.0)), "wood")],
+                                colliders=(GROUND, ring)))
+    for _ in range(int(1.0 / DT)):
+        solver.step(DT)
+    height = solver.poses()[0, 1] - 0.1
+    assert height == pytest.approx(math.sqrt((s + 0.012) ** 2 - 0.04**2), abs=1.5e-3)
 
 
 def test_rest_mesh_and_surface_points_move_with_the_pose():
