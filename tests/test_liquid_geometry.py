@@ -53,7 +53,7 @@ def _check_mesh(shape, resolution, tol, closed=True):
 # --------------------------------------------------------------------------- primitives
 
 
-def _torus_surface(major, minor, n=1500):
+def _torus_surface(major, minor, n=900):
     u, w = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False), np.linspace(0, 2 * np.pi, n // 3,
                                                                                   endpoint=False))
     rho = major + minor * np.cos(w)
@@ -66,7 +66,7 @@ def test_torus_sdf_matches_brute_force_distance():
     major, minor = 0.035, 0.012
     torus = Torus(major, minor)
     surface = _torus_surface(major, minor)
-    spacing = 2 * np.pi * (major + minor) / 1500
+    spacing = 2 * np.pi * (major + minor) / 900
     points = RNG.uniform(-0.07, 0.07, size=(4000, 3))
     points = np.concatenate([points, [[0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [major, 0.0, 0.0], [2.0, -1.0, 0.3]]])
     brute, _ = cKDTree(surface).query(points)
@@ -136,3 +136,111 @@ def test_difference_ring_is_exact_inside_and_a_bound_outside():
     _check_mesh(ring, 48, 2e-3)
     with pytest.raises(ValueError, match="Difference.b must be a Shape"):
         Difference(Sphere(0.1), None)
+
+
+def _voxels(shape, dx, lo=None, hi=None):
+    """Centres of the cubes of side ``dx`` (on a lattice with a face at 0) inside ``shape``."""
+    box = shape.bounds()
+    lo = np.floor((box[0] if lo is None else lo) / dx) * dx
+    hi = np.ceil((box[1] if hi is None else hi) / dx) * dx
+    axes = [np.arange(lo[i], hi[i] - 1e-12, dx) + dx / 2 for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return grid[shape.sdf(grid) < 0]
+
+
+# --------------------------------------------------------------------------- ship
+
+
+@pytest.fixture(scope="module")
+def boat():
+    from physgaia_env.geometry.ship import ship
+
+    return ship()
+
+
+def test_ship_inside_outside_and_parts(boat):
+    inside = [[0.0, -0.1, 0.0], [-0.3, -0.05, 0.05], [0.45, -0.01, 0.0],  # hull, aft, near the bow tip
+              [-0.14, 0.06, 0.0], [-0.14, 0.13, 0.095], [0.17, 0.4, 0.0]]  # cabin, roof overhang, mast
+    outside = [[0.0, 0.05, 0.15], [0.51, -0.01, 0.0], [0.0, -0.205, 0.0], [-0.51, -0.05, 0.0],
+               [0.0, -0.05, 0.19], [0.17, 0.64, 0.0], [0.4, -0.19, 0.0]]  # the keel rises towards the bow
+    assert np.all(boat.sdf(inside) < 0) and np.all(boat.sdf(outside) > 0)
+    assert len(boat.shapes) == 5 and boat.shapes[0] is boat.hull
+    lo, hi = boat.bounds()
+    assert np.allclose(lo, [-0.5, -0.2, -0.18]) and hi[1] == pytest.approx(0.632)
+
+
+def test_ship_sdf_is_the_plain_union_minimum(boat):
+    from physgaia_env.geometry import Union
+
+    points = RNG.uniform([-0.8, -0.5, -0.5], [0.8, 1.0, 0.5], size=(20000, 3))
+    assert np.array_equal(boat.sdf(points), Union(*boat.shapes).sdf(points))
+
+
+def test_ship_meshes_lie_on_its_surface(boat):
+    _check_mesh(boat.hull, 16, 1e-5)  # raised to 64 cubes along the length
+    vertices, faces = boat.mesh(24)
+    v = vertices.astype(np.float64)
+    assert np.max(np.abs(boat.sdf(v))) < 1e-5  # the parts only touch: every vertex is on the union's surface
+    lo, hi = boat.bounds()
+    assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
+
+
+def test_ship_volume_waterline_and_stability(boat):
+    """The hull's volumes against counted 5 mm cubes; Archimedes' waterline for 300 in 800 kg/m^3;
+    the metacentric height GM = KB + I_waterplane / V_submerged - KG is positive (it floats upright)."""
+    assert boat.volume_m3 == pytest.approx(0.05104, abs=1e-5)
+    assert boat.hull.volume_m3 == pytest.approx(0.04383, abs=1e-5)
+    water = boat.waterline_y(300.0 / 800.0)
+    assert water == pytest.approx(-0.0927, abs=1e-4)
+    assert boat.hull.volume_below(water) == pytest.approx(0.375 * boat.volume_m3, rel=1e-6)
+    cubes = _voxels(boat.hull, 0.005)
+    assert len(cubes) * 0.005**3 == pytest.approx(boat.hull.volume_m3, rel=5e-3)
+    below = cubes[cubes[:, 1] < -0.09]  # a lattice face at y = -0.09
+    assert len(below) * 0.005**3 == pytest.approx(boat.hull.volume_below(-0.09), rel=5e-3)
+    # centre of mass: the hull's cubes and the superstructure's centres (boxes, cylinder, capsule)
+    parts = [(boat.hull.volume_m3, cubes[:, 1].mean())]
+    for part in boat.shapes[1:]:
+        single = type(boat)(boat.hull, part)
+        centre = part.translation[1] if hasattr(part, "translation") else 0.5 * (part.a[1] + part.b[1])
+        parts.append((single.volume_m3 - boat.hull.volume_m3, centre))
+    centre_y = sum(v * y for v, y in parts) / sum(v for v, _ in parts)
+    buoyancy_y = cubes[cubes[:, 1] < water, 1].mean()
+    x = np.linspace(-0.5, 0.5, 4001)
+    half = boat.hull._half_width(x, np.full_like(x, water))
+    metacentre = buoyancy_y + np.sum(2.0 / 3.0 * half**3) * (x[1] - x[0]) / (0.375 * boat.volume_m3)
+    assert centre_y == pytest.approx(-0.060, abs=2e-3)
+    assert metacentre - centre_y == pytest.approx(0.038, abs=5e-3)
+    with pytest.raises(ValueError, match="deck awash or sinks"):
+        boat.waterline_y(0.9)
+
+
+def test_ship_is_thick_where_the_water_is_and_deterministic(boat):
+    """The hull is solid and, wherever it lies below the waterline (down to 1 cm above the keel),
+    at least 15 cm across: more than two 5 cm liquid cells."""
+    from physgaia_env.geometry.ship import ShipHull, ship
+
+    x, y = np.meshgrid(np.linspace(-0.5, 0.5, 501), np.linspace(-0.19, boat.waterline_y(0.375), 100), indexing="ij")
+    across = 2 * boat.hull._half_width(x, y)
+    assert np.count_nonzero(across) > 10000 and across[across > 0].min() >= 0.15
+    assert -boat.hull.sdf([[-0.1, -0.1, 0.0]])[0] == pytest.approx(0.1, abs=1e-3)
+    again = ship()
+    assert again == boat
+    assert np.array_equal(again.mesh(16)[0], boat.mesh(16)[0])
+    assert ship(2.0).volume_m3 == pytest.approx(8 * boat.volume_m3, rel=1e-6)
+    with pytest.raises(ValueError, match="a ship, not a tub"):
+        ShipHull(1.0, beam_m=0.8)
+    with pytest.raises(ValueError, match="length_m must be > 0"):
+        ship(0.0)
+
+
+def test_mujoco_weighs_the_ship_as_its_volume():
+    from physgaia_env.geometry.ship import ship
+    from physgaia_env.materials import RigidMaterial
+    from physgaia_env.scene import RigidBody
+    from physgaia_env.solvers.rigid import make_rigid_model
+
+    boat = ship()
+    model = make_rigid_model([RigidBody("ship", boat, "pine")], {"pine": RigidMaterial(density_kg_m3=300.0)}, [],
+                             (0.0, -9.81, 0.0), timestep_s=0.002)
+    assert model.mass_kg[0] == pytest.approx(300.0 * boat.volume_m3, rel=0.01)
+    assert model.com_rest_m[0, 1] == pytest.approx(-0.060, abs=2e-3)

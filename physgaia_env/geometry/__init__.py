@@ -14,6 +14,10 @@ at y = 0.
   per-point part labels (for per-part muscle actuation) and Holstein colours.
 * ``statue``: ``Statue``, a procedural winged statue raising a torch on a
   plinth (the Lucy scene's static collider), with a fast culled sdf.
+* ``ship``: ``ship.ship()`` builds a small steamboat (a ``Ship``: a convex
+  ``ShipHull`` and its superstructure) with its volume and Archimedes
+  waterline. (The builders keep their modules' names, so they are imported
+  from their modules, not from this package.)
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -35,8 +39,10 @@ from physgaia_env.geometry.shapes import (
     Torus,
     Transformed,
     Union,
+    culled_min_sdf,
     sdf_mesh,
 )
+from physgaia_env.geometry.ship import Ship, ShipHull
 from physgaia_env.geometry.statue import Statue
 
 __all__ = [
@@ -50,11 +56,14 @@ __all__ = [
     "HalfSpace",
     "Intersection",
     "Shape",
+    "Ship",
+    "ShipHull",
     "Sphere",
     "Statue",
     "Torus",
     "Transformed",
     "Union",
+    "culled_min_sdf",
     "grid_sdf",
     "make_cow",
     "rotation_between",

@@ -641,6 +641,35 @@ def _checked_shapes(owner: str, shapes) -> tuple:
     return tuple(shapes)
 
 
+def culled_min_sdf(shapes, points, boxes=None) -> np.ndarray:
+    """``min`` of the ``shapes``' sdfs at ``points``, skipping a shape wherever it cannot be the minimum.
+
+    The first shape is evaluated everywhere; every other one only at the
+    points whose distance to its box (``boxes[i]`` or its ``bounds()``) is below
+    the running minimum, since its distance there is at least that. With exact
+    child sdfs (primitives, ``Transformed``) the result equals ``Union``'s plain
+    minimum, bit for bit; the saving is large when many small parts make up a
+    big shape (a house of columns, walls and a roof).
+    """
+    points = _as_points(points)
+    shapes = tuple(shapes)
+    boxes = [shape.bounds() for shape in shapes] if boxes is None else boxes
+    result = shapes[0].sdf(points)
+    columns = [np.ascontiguousarray(points[:, axis]) for axis in range(3)]
+    gap2, step = np.empty(len(points)), np.empty(len(points))
+    for shape, (lo, hi) in zip(shapes[1:], boxes[1:]):
+        gap2[:] = 0.0
+        for axis, column in enumerate(columns):  # squared distance to the box, one contiguous column at a time
+            np.subtract(lo[axis], column, out=step)
+            np.maximum(step, column - hi[axis], out=step)
+            np.maximum(step, 0.0, out=step)
+            gap2 += step * step
+        rows = np.flatnonzero(np.where(result > 0.0, gap2 < result * result, gap2 == 0.0))
+        if len(rows):
+            result[rows] = np.minimum(result[rows], shape.sdf(points[rows]))
+    return result
+
+
 @dataclass(frozen=True, init=False)
 class Union(Shape):
     """Union of shapes; with ``blend > 0`` (metres) a smooth union that fillets the joins.
