@@ -4,14 +4,20 @@ Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
 at y = 0.
 
 * ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
-  ``Box``, ``Cylinder``, ``Capsule``, ``HalfSpace``, ``BowlShell``) and their
-  combinations (``Union``, smooth with ``blend``; ``Transformed`` to place a
-  shape in the world), each with ``sdf``, ``bounds`` and ``mesh``.
+  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``HalfSpace``, ``BowlShell``)
+  and their combinations (``Union``, smooth with ``blend``; ``Intersection``;
+  ``Difference``; ``Transformed`` to place a shape in the world), each with
+  ``sdf``, ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching
+  cubes.
 * ``rotation``: rotation matrices from Euler angles, quaternions, directions.
 * ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
   per-point part labels (for per-part muscle actuation) and Holstein colours.
 * ``statue``: ``Statue``, a procedural winged statue raising a torch on a
   plinth (the Lucy scene's static collider), with a fast culled sdf.
+* ``ship``: ``ship.ship()`` builds a small steamboat (a ``Ship``: a convex
+  ``ShipHull`` and its superstructure) with its volume and Archimedes
+  waterline. (The builders keep their modules' names, so they are imported
+  from their modules, not from this package.)
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -24,13 +30,19 @@ from physgaia_env.geometry.shapes import (
     Box,
     Capsule,
     Cylinder,
+    Difference,
     Ellipsoid,
     HalfSpace,
+    Intersection,
     Shape,
     Sphere,
+    Torus,
     Transformed,
     Union,
+    culled_min_sdf,
+    sdf_mesh,
 )
+from physgaia_env.geometry.ship import Ship, ShipHull
 from physgaia_env.geometry.statue import Statue
 
 __all__ = [
@@ -39,17 +51,24 @@ __all__ = [
     "Capsule",
     "Cow",
     "Cylinder",
+    "Difference",
     "Ellipsoid",
     "HalfSpace",
+    "Intersection",
     "Shape",
+    "Ship",
+    "ShipHull",
     "Sphere",
     "Statue",
+    "Torus",
     "Transformed",
     "Union",
+    "culled_min_sdf",
     "grid_sdf",
     "make_cow",
     "rotation_between",
     "rotation_from_euler_deg",
     "rotation_from_quaternion",
     "sample_volume",
+    "sdf_mesh",
 ]
