@@ -405,13 +405,17 @@ class Renderer:
         colors: np.ndarray,
         body_ids,
         meshes: Sequence[Mesh] = (),
+        liquid=None,
     ) -> list[dict]:
         """Render one scene state through several cameras: one ``render`` result per camera.
 
         The arguments after ``cameras`` are those of ``render``. The particles
         are uploaded and the shadow map (which depends on the scene, not the
         camera) is drawn once for all views; each image equals what ``render``
-        returns for its camera, bit for bit.
+        returns for its camera, bit for bit. ``liquid``: a
+        :class:`~physgaia_env.render.liquid.LiquidSurface` built on this
+        Renderer with this state's liquid uploaded, drawn over the opaque image
+        of every view before translucent meshes (None: no liquid).
         """
         for camera in cameras:
             self._check_camera(camera)
@@ -431,6 +435,8 @@ class Renderer:
             self.camera_view.set_pose(camera.world_to_camera, camera.intrinsics)
             self._draw_opaque(self.camera_view, self.camera_zbuffer, count)
             self._resolve_opaque(int(casts_shadow))
+            if liquid is not None:
+                liquid.draw(self.camera_view)
             if self._translucent_triangles:
                 self._blend_translucent(self.camera_view, self._opaque_triangles, self._translucent_triangles)
             image = {

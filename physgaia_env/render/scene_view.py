@@ -5,8 +5,9 @@ colliders into what the renderer draws (the ground half-space into the checkered
 another half-space into a wall, every other collider into a triangle mesh with its colour and
 opacity), assigns body ids (bodies first, in scene order, then colliders) and renders every
 requested camera from one snapshot: its particles as sphere splats, its meshes (cloth, posed
-rigid bodies; smooth normals, lit on both sides) as opaque triangles. Depth for pixels without a
-surface is reported as 0.
+rigid bodies; smooth normals, lit on both sides) as opaque triangles, its liquid particles (the
+alive `POINT_LIQUID` rows) as one smooth translucent water surface (`liquid.py`; needs
+``liquid_particle_spacing_m``). Depth for pixels without a surface is reported as 0.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from ..geometry import HalfSpace
 from ..scene import Scene
 from .camera import Camera
+from .liquid import LiquidSurface
 from .primitives import GroundPlane, Mesh, WallPlane
 from .rasterizer import Renderer
 
@@ -27,7 +29,17 @@ COLLIDER_MESH_RESOLUTION = 48
 class SceneRenderer:
     """One `Renderer` per image size, configured from `scene`'s colliders and lights."""
 
-    def __init__(self, scene: Scene, width: int, height: int, max_particles: int, max_dynamic_triangles: int = 0):
+    def __init__(
+        self,
+        scene: Scene,
+        width: int,
+        height: int,
+        max_particles: int,
+        max_dynamic_triangles: int = 0,
+        liquid_particle_spacing_m: float | None = None,
+    ):
+        """``liquid_particle_spacing_m``: the liquid solver's particle spacing (FLIP: grid dx / 2), which
+        sizes the liquid's splats and smoothing; None for scenes without liquid."""
         n_bodies = len(scene.bodies)
         self.body_names = tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders)
         ground = wall = None
@@ -57,6 +69,9 @@ class SceneRenderer:
             wall=wall,
             max_mesh_triangles=max(triangles + max_dynamic_triangles, 1),
         )
+        self.liquid = None
+        if liquid_particle_spacing_m is not None:
+            self.liquid = LiquidSurface(self.renderer, max(max_particles, 1), liquid_particle_spacing_m)
 
     def render(self, snapshot, cameras: Mapping[str, Camera], kinds: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
         """``{kind: {camera: image}}`` for kinds among rgb, depth, mask."""
@@ -70,6 +85,7 @@ class SceneRenderer:
             snapshot.colors[rows],
             snapshot.body_id[rows],
             self.meshes + dynamic,
+            liquid=self._uploaded_liquid(snapshot),
         )
         for name, image in zip(cameras, images):
             if "rgb" in out:
@@ -80,3 +96,16 @@ class SceneRenderer:
             if "mask" in out:
                 out["mask"][name] = image["body_id"].astype(np.int32)
         return out
+
+    def _uploaded_liquid(self, snapshot):
+        """The `LiquidSurface` holding this snapshot's alive liquid rows, or None if it has none."""
+        rows = snapshot.liquid_rows
+        if not len(rows):
+            return None
+        if self.liquid is None:
+            raise ValueError(
+                f"the snapshot has {len(rows)} liquid particles but this SceneRenderer was built without "
+                "liquid_particle_spacing_m: pass the liquid solver's particle spacing (FLIP: grid dx / 2)"
+            )
+        self.liquid.upload(snapshot.positions_m[rows], snapshot.colors[rows], snapshot.body_id[rows])
+        return self.liquid

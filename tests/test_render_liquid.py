@@ -1,0 +1,212 @@
+"""The screen-space liquid surface (render/liquid.py) through SceneRenderer: a block of liquid
+particles on a lattice in front of a coloured wall, seen straight on (tiny images, CPU)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import block_scene
+
+from physgaia_env.geometry import Box, HalfSpace, Transformed
+from physgaia_env.render.camera import Camera
+from physgaia_env.render.primitives import PointLight
+from physgaia_env.render.scene_view import SceneRenderer
+from physgaia_env.snapshot import POINT_LIQUID, POINT_PARTICLE, Snapshot
+from physgaia_env.scene import Collider
+
+WIDTH, HEIGHT = 32, 36
+SPACING = 0.04
+HALF = 0.12  # particle centres span [-HALF, HALF] around CENTRE: 7 per axis
+CENTRE = np.array([0.0, 0.3, 0.0])
+EYE = (0.0, 0.3, 0.9)
+FACE_Z = HALF + SPACING / 2  # the block's front face: the particles' cells end half a spacing out
+LIQUID_ID, GROUND_ID, WALL_ID = 0, 1, 2
+WATER = (0.35, 0.6, 0.85)
+MIRROR_LIGHT = PointLight((0.0, 0.3, 2.0), intensity=3.5)  # on the face normal through its centre, behind the eye
+OFF_MIRROR_LIGHT = PointLight((1.86 * np.sin(np.radians(60.0)), 0.3, FACE_Z + 1.86 * 0.5), intensity=3.5)
+
+
+def scene(wall_color=(0.8, 0.25, 0.2), light=OFF_MIRROR_LIGHT):
+    colliders = (
+        Collider("ground", HalfSpace((0.0, 1.0, 0.0), 0.0)),
+        Collider("wall", Transformed(Box((0.4, 0.4, 0.05)), (0.0123, 0.3, -0.3)), color=wall_color),
+    )
+    return dataclasses.replace(block_scene(), colliders=colliders, lights=(light,))
+
+
+def lattice():
+    axis = np.arange(-HALF, HALF + 1e-9, SPACING)
+    return (np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + CENTRE).astype(np.float32)
+
+
+def snapshot(points, kind=POINT_LIQUID, alive=None, radius=0.01):
+    n = len(points)
+    return Snapshot(
+        positions_m=np.asarray(points, np.float32),
+        velocities_m_s=np.zeros((n, 3), np.float32),
+        body_id=np.full(n, LIQUID_ID, np.int32),
+        material_id=np.zeros(n, np.int32),
+        colors=np.tile(np.array(WATER, np.float32), (n, 1)),
+        radius_m=radius,
+        point_kind=np.full(n, kind, np.uint8),
+        alive=alive,
+    )
+
+
+def camera(eye=EYE):
+    return Camera.from_look_at("front", eye, CENTRE, 40.0, WIDTH, HEIGHT)
+
+
+def render(snap, renderer=None, cameras=None, **scene_kwargs):
+    renderer = renderer or SceneRenderer(scene(**scene_kwargs), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+    cameras = cameras or {"front": camera()}
+    out = renderer.render(snap, cameras, ("rgb", "depth", "mask"))
+    return {kind: out[kind]["front"] for kind in out} if len(cameras) == 1 else out
+
+
+def pixel_box(half_extent, depth):
+    """Rows and columns whose centres see the square |x|, |y - 0.3| <= half_extent at camera depth `depth`."""
+    cam = camera()
+    uv, _ = cam.project(np.array([[-half_extent, CENTRE[1] + half_extent, EYE[2] - depth], [half_extent, CENTRE[1] - half_extent, EYE[2] - depth]]))
+    cols = np.arange(WIDTH) + 0.5
+    rows = np.arange(HEIGHT) + 0.5
+    inside_cols = (cols >= uv[0, 0]) & (cols <= uv[1, 0])
+    inside_rows = (rows >= uv[0, 1]) & (rows <= uv[1, 1])
+    return inside_rows[:, None] & inside_cols[None, :]
+
+
+@pytest.fixture(scope="module")
+def empty():
+    """The scene with no liquid at all: what lies behind the block."""
+    return render(snapshot(np.zeros((0, 3))))
+
+
+@pytest.fixture(scope="module")
+def block():
+    return render(snapshot(lattice()))
+
+
+def interior():
+    """Pixels surely inside the block's silhouette: the particle centres' face, shrunk by a pixel."""
+    box = pixel_box(HALF, EYE[2] - FACE_Z)
+    shrunk = box.copy()
+    shrunk[1:-1, 1:-1] = box[1:-1, 1:-1] & box[:-2, 1:-1] & box[2:, 1:-1] & box[1:-1, :-2] & box[1:-1, 2:]
+    return shrunk
+
+
+def test_mask_labels_the_liquid_where_the_block_projects_and_the_collider_elsewhere(block, empty):
+    inside = interior()
+    outside = ~pixel_box(HALF + SPACING * 1.5, EYE[2] - HALF - SPACING)  # beyond the splats' reach
+    assert inside.sum() > 100 and outside.sum() > 400
+    assert np.all(block["mask"][inside] == LIQUID_ID)
+    np.testing.assert_array_equal(block["mask"][outside], empty["mask"][outside])
+    assert {GROUND_ID, WALL_ID} <= set(np.unique(block["mask"][outside]).tolist())
+    assert set(np.unique(block["mask"]).tolist()) == {-1, LIQUID_ID, GROUND_ID, WALL_ID}
+
+
+def test_depth_over_the_block_is_its_front_face(block):
+    """Within half a spacing of the face: the splat radius (one spacing) and the smoothing shift it less."""
+    depth = block["depth"][interior()]
+    np.testing.assert_allclose(depth, EYE[2] - FACE_Z, atol=0.5 * SPACING)
+
+
+def test_liquid_is_translucent_and_tinted(block, empty):
+    inside = interior()
+    green_wall = render(snapshot(lattice()), wall_color=(0.2, 0.8, 0.25))
+    red_through, green_through = block["rgb"][inside].astype(float), green_wall["rgb"][inside].astype(float)
+    assert red_through[:, 0].mean() > green_through[:, 0].mean() + 20  # the wall shows through
+    assert green_through[:, 1].mean() > red_through[:, 1].mean() + 20
+    bare = empty["rgb"][inside].astype(float)
+    tint = np.array(WATER)
+    # through the water the red wall loses most of its red (the water absorbs red most)
+    assert red_through[:, 0].mean() < 0.8 * bare[:, 0].mean()
+    assert (red_through[:, 2] / red_through[:, 0]).mean() > (bare[:, 2] / bare[:, 0]).mean() * tint[2] / tint[0] ** 0.5
+
+
+def test_surface_is_much_smoother_than_raw_sphere_splats(block):
+    """Second differences of depth over the flat face: the liquid surface against the same particles
+    drawn as plain sphere splats of the liquid's splat radius (one spacing)."""
+    raw_renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512)
+    raw = render(snapshot(lattice(), kind=POINT_PARTICLE, radius=SPACING), renderer=raw_renderer)
+    inside = interior()
+    core = inside[1:-1, 1:-1] & inside[:-2, 1:-1] & inside[2:, 1:-1] & inside[1:-1, :-2] & inside[1:-1, 2:]
+
+    def roughness(depth):
+        laplacian = depth[:-2, 1:-1] + depth[2:, 1:-1] + depth[1:-1, :-2] + depth[1:-1, 2:] - 4.0 * depth[1:-1, 1:-1]
+        return np.abs(laplacian[core]).mean()
+
+    assert np.all(raw["mask"][inside] == LIQUID_ID)
+    assert roughness(raw["depth"]) > 1e-3  # the sphere caps are there to smooth
+    assert roughness(block["depth"]) < 0.2 * roughness(raw["depth"])
+
+
+def test_specular_highlight_for_a_light_at_the_mirror_direction(block):
+    """The face's normal points at the mirror light: a bright spot at the face centre, none for a light
+    60 degrees off."""
+    mirror = render(snapshot(lattice()), light=MIRROR_LIGHT)
+    inside = interior()
+    rows, cols = np.nonzero(inside)
+    for image, expect_highlight in ((mirror["rgb"], True), (block["rgb"], False)):
+        brightness = image.astype(float).sum(axis=2)[inside]
+        contrast = brightness.max() - np.median(brightness)
+        if expect_highlight:
+            peak = np.argmax(brightness)
+            assert abs(rows[peak] + 0.5 - HEIGHT / 2) <= 2 and abs(cols[peak] + 0.5 - WIDTH / 2) <= 2
+            assert contrast > 200 and brightness.max() > 600
+        else:
+            assert contrast < 100
+
+
+def test_rows_not_alive_are_not_drawn(empty):
+    points = lattice()
+    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+    unborn = render(snapshot(points, alive=np.zeros(len(points), bool)), renderer=renderer)
+    for kind in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(unborn[kind], empty[kind])
+    front_half = points[:, 2] > 0.0
+    partly = render(snapshot(points, alive=front_half), renderer=renderer)
+    only_born = render(snapshot(points[front_half]), renderer=renderer)
+    for kind in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(partly[kind], only_born[kind])
+
+
+def test_snapshot_without_liquid_renders_as_before():
+    """The MPM splat path is untouched: a renderer built for liquid draws particles bit for bit as one without."""
+    points = lattice()
+    particles = snapshot(points, kind=POINT_PARTICLE, radius=0.02)
+    with_liquid = render(particles)
+    plain = render(particles, renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 512))
+    for kind in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(with_liquid[kind], plain[kind])
+
+
+def test_several_cameras_match_one_at_a_time():
+    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+    cameras = {"front": camera(), "side": camera(eye=(0.7, 0.6, 0.5))}
+    both = render(snapshot(lattice()), renderer=renderer, cameras=cameras)
+    for name, cam in cameras.items():
+        alone = renderer.render(snapshot(lattice()), {name: cam}, ("rgb", "depth", "mask"))
+        for kind in ("rgb", "depth", "mask"):
+            np.testing.assert_array_equal(both[kind][name], alone[kind][name])
+    assert (both["mask"]["side"] == LIQUID_ID).sum() > 50
+
+
+def test_no_nan_for_stray_isolated_and_near_particles():
+    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+    stray = np.array([[np.nan, 0.3, 0.0], [0.0, 0.3, 5.0], [0.0, 0.3, 0.84], [0.0, 0.3, 0.0], [1e20, 0.0, 0.0]])
+    points = np.concatenate([lattice(), stray]).astype(np.float32)
+    out = render(snapshot(points), renderer=renderer)
+    assert np.isfinite(out["depth"]).all() and (out["depth"] >= 0.0).all()
+    for field in (renderer.liquid.depth, renderer.liquid.thickness, renderer.liquid.rgb):
+        assert not np.isnan(field.to_numpy()).any()
+    single = render(snapshot(stray[3:4]), renderer=renderer)
+    assert (single["mask"] == LIQUID_ID).any() and np.isfinite(single["depth"]).all()
+
+
+def test_liquid_needs_the_particle_spacing():
+    with pytest.raises(ValueError, match="liquid_particle_spacing_m"):
+        render(snapshot(lattice()), renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 512))
+    with pytest.raises(ValueError, match="liquid_particle_spacing_m must be finite and > 0"):
+        SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=0.0)
+    with pytest.raises(ValueError, match="more than max_particles"):
+        render(snapshot(lattice()), renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 10, liquid_particle_spacing_m=SPACING))
