@@ -11,7 +11,7 @@ from physgaia_env.geometry import Box, HalfSpace, Transformed
 from physgaia_env.render.camera import Camera
 from physgaia_env.render.primitives import PointLight
 from physgaia_env.render.scene_view import SceneRenderer
-from physgaia_env.snapshot import POINT_LIQUID, POINT_PARTICLE, Snapshot
+from physgaia_env.snapshot import POINT_LIQUID, POINT_PARTICLE, MeshPart, Snapshot
 from physgaia_env.scene import Collider
 
 WIDTH, HEIGHT = 32, 36
@@ -26,12 +26,37 @@ MIRROR_LIGHT = PointLight((0.0, 0.3, 2.0), intensity=3.5)  # on the face normal 
 OFF_MIRROR_LIGHT = PointLight((1.86 * np.sin(np.radians(60.0)), 0.3, FACE_Z + 1.86 * 0.5), intensity=3.5)
 
 
-def scene(wall_color=(0.8, 0.25, 0.2), light=OFF_MIRROR_LIGHT):
+PANEL_ID = 5
+
+
+def scene(light=OFF_MIRROR_LIGHT):
     colliders = (
         Collider("ground", HalfSpace((0.0, 1.0, 0.0), 0.0)),
-        Collider("wall", Transformed(Box((0.4, 0.4, 0.05)), (0.0123, 0.3, -0.3)), color=wall_color),
+        Collider("wall", Transformed(Box((0.4, 0.4, 0.05)), (0.0123, 0.3, -0.3)), color=(0.8, 0.25, 0.2)),
     )
     return dataclasses.replace(block_scene(), colliders=colliders, lights=(light,))
+
+
+def liquid_renderer(light=OFF_MIRROR_LIGHT):
+    return SceneRenderer(scene(light), WIDTH, HEIGHT, 512, max_dynamic_triangles=2, liquid_particle_spacing_m=SPACING)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    """One renderer for the tests that share the scene (each new renderer compiles its kernels)."""
+    return liquid_renderer()
+
+
+@pytest.fixture(scope="module")
+def plain_renderer():
+    """The same scene without liquid support: the path every MPM and cloth scene takes."""
+    return SceneRenderer(scene(), WIDTH, HEIGHT, 512, max_dynamic_triangles=2)
+
+
+def panel(color):
+    """A square between the block and the wall, as a snapshot mesh: a second background of another colour."""
+    vertices = np.array([[-0.3, 0.0, -0.2], [0.3, 0.0, -0.2], [0.3, 0.6, -0.2], [-0.3, 0.6, -0.2]], np.float32)
+    return MeshPart(PANEL_ID, vertices, np.array([[0, 1, 2], [0, 2, 3]], np.int32), color)
 
 
 def lattice():
@@ -39,7 +64,7 @@ def lattice():
     return (np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + CENTRE).astype(np.float32)
 
 
-def snapshot(points, kind=POINT_LIQUID, alive=None, radius=0.01):
+def snapshot(points, kind=POINT_LIQUID, alive=None, radius=0.01, meshes=()):
     n = len(points)
     return Snapshot(
         positions_m=np.asarray(points, np.float32),
@@ -50,6 +75,7 @@ def snapshot(points, kind=POINT_LIQUID, alive=None, radius=0.01):
         radius_m=radius,
         point_kind=np.full(n, kind, np.uint8),
         alive=alive,
+        meshes=meshes,
     )
 
 
@@ -57,8 +83,7 @@ def camera(eye=EYE):
     return Camera.from_look_at("front", eye, CENTRE, 40.0, WIDTH, HEIGHT)
 
 
-def render(snap, renderer=None, cameras=None, **scene_kwargs):
-    renderer = renderer or SceneRenderer(scene(**scene_kwargs), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+def render(snap, renderer, cameras=None):
     cameras = cameras or {"front": camera()}
     out = renderer.render(snap, cameras, ("rgb", "depth", "mask"))
     return {kind: out[kind]["front"] for kind in out} if len(cameras) == 1 else out
@@ -76,14 +101,14 @@ def pixel_box(half_extent, depth):
 
 
 @pytest.fixture(scope="module")
-def empty():
+def empty(renderer):
     """The scene with no liquid at all: what lies behind the block."""
-    return render(snapshot(np.zeros((0, 3))))
+    return render(snapshot(np.zeros((0, 3))), renderer)
 
 
 @pytest.fixture(scope="module")
-def block():
-    return render(snapshot(lattice()))
+def block(renderer):
+    return render(snapshot(lattice()), renderer)
 
 
 def interior():
@@ -110,24 +135,23 @@ def test_depth_over_the_block_is_its_front_face(block):
     np.testing.assert_allclose(depth, EYE[2] - FACE_Z, atol=0.5 * SPACING)
 
 
-def test_liquid_is_translucent_and_tinted(block, empty):
+def test_liquid_is_translucent_and_tinted(renderer, block, empty):
     inside = interior()
-    green_wall = render(snapshot(lattice()), wall_color=(0.2, 0.8, 0.25))
-    red_through, green_through = block["rgb"][inside].astype(float), green_wall["rgb"][inside].astype(float)
+    green_panel = render(snapshot(lattice(), meshes=(panel((0.2, 0.8, 0.25)),)), renderer)
+    assert np.all(green_panel["mask"][inside] == LIQUID_ID)
+    red_through, green_through = block["rgb"][inside].astype(float), green_panel["rgb"][inside].astype(float)
     assert red_through[:, 0].mean() > green_through[:, 0].mean() + 20  # the wall shows through
     assert green_through[:, 1].mean() > red_through[:, 1].mean() + 20
     bare = empty["rgb"][inside].astype(float)
-    tint = np.array(WATER)
-    # through the water the red wall loses most of its red (the water absorbs red most)
+    # the blue water absorbs red most: the red wall seen through it is darker and bluer
     assert red_through[:, 0].mean() < 0.8 * bare[:, 0].mean()
-    assert (red_through[:, 2] / red_through[:, 0]).mean() > (bare[:, 2] / bare[:, 0]).mean() * tint[2] / tint[0] ** 0.5
+    assert (red_through[:, 2] / red_through[:, 0]).mean() > 1.2 * (bare[:, 2] / bare[:, 0]).mean()
 
 
-def test_surface_is_much_smoother_than_raw_sphere_splats(block):
+def test_surface_is_much_smoother_than_raw_sphere_splats(block, plain_renderer):
     """Second differences of depth over the flat face: the liquid surface against the same particles
     drawn as plain sphere splats of the liquid's splat radius (one spacing)."""
-    raw_renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512)
-    raw = render(snapshot(lattice(), kind=POINT_PARTICLE, radius=SPACING), renderer=raw_renderer)
+    raw = render(snapshot(lattice(), kind=POINT_PARTICLE, radius=SPACING), plain_renderer)
     inside = interior()
     core = inside[1:-1, 1:-1] & inside[:-2, 1:-1] & inside[2:, 1:-1] & inside[1:-1, :-2] & inside[1:-1, 2:]
 
@@ -143,7 +167,7 @@ def test_surface_is_much_smoother_than_raw_sphere_splats(block):
 def test_specular_highlight_for_a_light_at_the_mirror_direction(block):
     """The face's normal points at the mirror light: a bright spot at the face centre, none for a light
     60 degrees off."""
-    mirror = render(snapshot(lattice()), light=MIRROR_LIGHT)
+    mirror = render(snapshot(lattice()), liquid_renderer(MIRROR_LIGHT))
     inside = interior()
     rows, cols = np.nonzero(inside)
     for image, expect_highlight in ((mirror["rgb"], True), (block["rgb"], False)):
@@ -157,33 +181,30 @@ def test_specular_highlight_for_a_light_at_the_mirror_direction(block):
             assert contrast < 100
 
 
-def test_rows_not_alive_are_not_drawn(empty):
+def test_rows_not_alive_are_not_drawn(renderer, empty):
     points = lattice()
-    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
-    unborn = render(snapshot(points, alive=np.zeros(len(points), bool)), renderer=renderer)
+    unborn = render(snapshot(points, alive=np.zeros(len(points), bool)), renderer)
     for kind in ("rgb", "depth", "mask"):
         np.testing.assert_array_equal(unborn[kind], empty[kind])
     front_half = points[:, 2] > 0.0
-    partly = render(snapshot(points, alive=front_half), renderer=renderer)
-    only_born = render(snapshot(points[front_half]), renderer=renderer)
+    partly = render(snapshot(points, alive=front_half), renderer)
+    only_born = render(snapshot(points[front_half]), renderer)
     for kind in ("rgb", "depth", "mask"):
         np.testing.assert_array_equal(partly[kind], only_born[kind])
 
 
-def test_snapshot_without_liquid_renders_as_before():
+def test_snapshot_without_liquid_renders_as_before(renderer, plain_renderer):
     """The MPM splat path is untouched: a renderer built for liquid draws particles bit for bit as one without."""
-    points = lattice()
-    particles = snapshot(points, kind=POINT_PARTICLE, radius=0.02)
-    with_liquid = render(particles)
-    plain = render(particles, renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 512))
+    particles = snapshot(lattice(), kind=POINT_PARTICLE, radius=0.02, meshes=(panel((0.2, 0.8, 0.25)),))
+    with_liquid = render(particles, renderer)
+    plain = render(particles, plain_renderer)
     for kind in ("rgb", "depth", "mask"):
         np.testing.assert_array_equal(with_liquid[kind], plain[kind])
 
 
-def test_several_cameras_match_one_at_a_time():
-    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+def test_several_cameras_match_one_at_a_time(renderer):
     cameras = {"front": camera(), "side": camera(eye=(0.7, 0.6, 0.5))}
-    both = render(snapshot(lattice()), renderer=renderer, cameras=cameras)
+    both = render(snapshot(lattice()), renderer, cameras)
     for name, cam in cameras.items():
         alone = renderer.render(snapshot(lattice()), {name: cam}, ("rgb", "depth", "mask"))
         for kind in ("rgb", "depth", "mask"):
@@ -191,22 +212,21 @@ def test_several_cameras_match_one_at_a_time():
     assert (both["mask"]["side"] == LIQUID_ID).sum() > 50
 
 
-def test_no_nan_for_stray_isolated_and_near_particles():
-    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=SPACING)
+def test_no_nan_for_stray_isolated_and_near_particles(renderer):
     stray = np.array([[np.nan, 0.3, 0.0], [0.0, 0.3, 5.0], [0.0, 0.3, 0.84], [0.0, 0.3, 0.0], [1e20, 0.0, 0.0]])
     points = np.concatenate([lattice(), stray]).astype(np.float32)
-    out = render(snapshot(points), renderer=renderer)
+    out = render(snapshot(points), renderer)
     assert np.isfinite(out["depth"]).all() and (out["depth"] >= 0.0).all()
     for field in (renderer.liquid.depth, renderer.liquid.thickness, renderer.liquid.rgb):
         assert not np.isnan(field.to_numpy()).any()
-    single = render(snapshot(stray[3:4]), renderer=renderer)
+    single = render(snapshot(stray[3:4]), renderer)
     assert (single["mask"] == LIQUID_ID).any() and np.isfinite(single["depth"]).all()
 
 
-def test_liquid_needs_the_particle_spacing():
+def test_liquid_needs_the_particle_spacing(plain_renderer):
     with pytest.raises(ValueError, match="liquid_particle_spacing_m"):
-        render(snapshot(lattice()), renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 512))
+        render(snapshot(lattice()), plain_renderer)
     with pytest.raises(ValueError, match="liquid_particle_spacing_m must be finite and > 0"):
         SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=0.0)
     with pytest.raises(ValueError, match="more than max_particles"):
-        render(snapshot(lattice()), renderer=SceneRenderer(scene(), WIDTH, HEIGHT, 10, liquid_particle_spacing_m=SPACING))
+        render(snapshot(lattice()), SceneRenderer(scene(), WIDTH, HEIGHT, 10, liquid_particle_spacing_m=SPACING))

@@ -57,17 +57,18 @@ from .rasterizer import (
     _empty_key,
     _key_depth,
     _key_index,
-    _pixel_ray,
     _pixel_span,
     _power_of_two_exponent,
-    _tangent_extent,
 )
 
 SPLAT_RADIUS_SPACINGS = 1.0  # sphere radius / particle spacing: closes the gaps of a jittered FLIP cloud
-FILTER_RADIUS_SPACINGS = 2.0  # spatial radius of the depth filter (3 sigma), in spacings
-MAX_FILTER_PX = 16
-SMOOTHING_ITERATIONS = 3
-RANGE_SIGMA_SPACINGS = 1.0
+FILTER_RADIUS_SPACINGS = 2.0  # reach of the depth filter, in spacings (at the pixel's depth)
+SMOOTHING_LEVELS = 4  # a-trous levels, taps 1, 2, 4, 8 px apart: reach up to 30 px
+SMOOTHING_ITERATIONS = 1
+CPU_BAND_ROWS = 16  # rows per thread of the depth splat on the CPU
+RANGE_SPACINGS = 3.0  # support of the depth filter's range biweight: steps beyond it are other surfaces
+THICKNESS_DOWNSAMPLE = 4  # the thickness is a smooth field: splatted and blurred on a grid this much coarser
+THICKNESS_BLURS = 2
 TINT_DEPTH_M = 0.5
 MIN_TINT = 0.02  # a colour channel of 0 would absorb infinitely
 SCATTER_ALBEDO = 0.35
@@ -76,22 +77,6 @@ MAX_REFRACTION_PX = 24.0
 FRESNEL_F0 = 0.02  # water, n = 1.33
 SPECULAR = 1.5
 SHININESS_DOUBLINGS = 10  # Blinn-Phong exponent 1024: the small, sharp glints of water
-
-
-@ti.func
-def _ray_sphere_span(ray, centre, radius):
-    """Camera depths (front, back) where ray s * (x, y, 1) enters and leaves a sphere; (inf, inf) on a miss."""
-    ray_length_sq = ray.dot(ray)
-    along = ray.dot(centre) / ray_length_sq
-    offset = centre - along * ray
-    half_chord_sq = radius * radius - offset.dot(offset)
-    front = ti.math.inf
-    back = ti.math.inf
-    if half_chord_sq >= 0.0:
-        half = ti.sqrt(half_chord_sq / ray_length_sq)
-        front = along - half
-        back = along + half
-    return front, back
 
 
 @ti.data_oriented
@@ -120,18 +105,24 @@ class LiquidSurface:
         self.max_particles = int(max_particles)
         self.spacing = float(particle_spacing_m)
         self.radius = SPLAT_RADIUS_SPACINGS * self.spacing
-        self.volume_scale = self.spacing**3 / (4.0 / 3.0 * math.pi * self.radius**3)
+        self.volume_scale = self.spacing**3 / (4.0 / 3.0 * math.pi * self.radius**3)  # sphere volume -> the particle's
         self.count = 0
         h, w, p = renderer.height, renderer.width, self.max_particles
         self.position = ti.Vector.field(3, ti.f32, shape=p)
         self.color = ti.Vector.field(3, ti.f32, shape=p)
         self.body = ti.field(ti.i32, shape=p)
+        self.order = ti.field(ti.i32, shape=p)  # rows front to back for the current view
+        self.sprite = ti.Vector.field(4, ti.f32, shape=p)  # (u, v, radius px, camera z) in that order
+        on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.band_rows = CPU_BAND_ROWS if on_cpu else 1  # a GPU wants many threads, a CPU few long ones
+        self._positions = np.zeros((0, 3), np.float32)
         self.key = ti.field(ti.i64, shape=(h, w))
-        self.thickness_fixed = ti.field(ti.i32, shape=(h, w))
         self.depth = ti.field(ti.f32, shape=(h, w))
         self.depth_scratch = ti.field(ti.f32, shape=(h, w))
-        self.thickness = ti.field(ti.f32, shape=(h, w))
-        self.thickness_scratch = ti.field(ti.f32, shape=(h, w))
+        coarse = (-(-h // THICKNESS_DOWNSAMPLE), -(-w // THICKNESS_DOWNSAMPLE))
+        self.thickness_fixed = ti.field(ti.i32, shape=coarse)
+        self.thickness = ti.field(ti.f32, shape=coarse)
+        self.thickness_scratch = ti.field(ti.f32, shape=coarse)
         self.rgb = ti.Vector.field(3, ti.f32, shape=(h, w))
 
     def upload(self, positions: np.ndarray, colors: np.ndarray, body_ids: np.ndarray) -> None:
@@ -153,19 +144,32 @@ class LiquidSurface:
             raise ValueError("liquid body ids must be >= 0 (-1 is reserved for background)")
         if count:
             self._upload(positions, colors, body_ids)
+        self._positions = positions
         self.count = count
 
     def draw(self, view) -> None:
         """Draw the uploaded liquid through ``view`` (the renderer's camera view) over its opaque buffers."""
         if not self.count:
             return
-        self._splat(view, self.count)
-        self._start_filter(self.volume_scale)
+        # Front to back, a nearer sphere is usually in the z-buffer before a farther one reaches its
+        # pixels, so few fragments pass the depth test (the atomics are most of the splat's cost).
+        # The image does not depend on this order: the nearest key wins in any order.
+        rotation, translation = view.rotation.to_numpy(), view.translation.to_numpy()
+        camera_z = self._positions @ rotation[2].astype(np.float32) + np.float32(translation[2])
+        order = np.zeros(self.max_particles, np.int32)
+        order[: self.count] = np.argsort(camera_z, kind="stable")
+        self.order.from_numpy(order)
+        self._project(view, self.count)
+        self._splat_depth(self.count)
+        self._splat_thickness(view, self.count)
+        self._start_filter()
         for _ in range(SMOOTHING_ITERATIONS):
-            self._bilateral(view, self.depth, self.depth_scratch, 1, 0)
-            self._bilateral(view, self.depth_scratch, self.depth, 0, 1)
-        self._gaussian(view, self.thickness, self.thickness_scratch, 1, 0)
-        self._gaussian(view, self.thickness_scratch, self.thickness, 0, 1)
+            for level in range(SMOOTHING_LEVELS):
+                self._smooth(view, self.depth, self.depth_scratch, 2**level, 0)
+                self._smooth(view, self.depth_scratch, self.depth, 0, 2**level)
+        for _ in range(THICKNESS_BLURS):
+            self._blur_thickness(self.thickness, self.thickness_scratch, 1, 0)
+            self._blur_thickness(self.thickness_scratch, self.thickness, 0, 1)
         self._shade(view)
         self._write_over_opaque()
 
@@ -182,89 +186,147 @@ class LiquidSurface:
             self.body[i] = body_ids[i]
 
     @ti.kernel
-    def _splat(self, view: ti.template(), count: ti.i32):
-        """Nearest sphere per pixel (depth key) and the summed chords (thickness), in front of the opaque surface."""
-        for y, x in self.key:
-            self.key[y, x] = _empty_key()
-            self.thickness_fixed[y, x] = 0
+    def _project(self, view: ti.template(), count: ti.i32):
+        """Screen sprite (u, v, radius px, camera z) of every particle, in front-to-back order; z = inf
+        for particles that are not drawn (behind the near plane, not finite)."""
         radius = ti.static(self.radius)
-        for i in range(count):
-            centre = view.to_camera(self.position[i])
+        for j in range(count):
+            centre = view.to_camera(self.position[self.order[j]])
+            fp = view.focal_principal[None]
+            sprite = ti.Vector([0.0, -1e9, 0.0, ti.math.inf])
             if centre.z > NEAR_M + radius and centre.z < 1e15 and ti.abs(centre.x) < 1e15 and ti.abs(centre.y) < 1e15:
-                fp = view.focal_principal[None]
-                left, right = _tangent_extent(centre.x, centre.z, radius)
-                top, bottom = _tangent_extent(centre.y, centre.z, radius)
-                x0, x1 = _pixel_span(fp[0] * left + fp[2], fp[0] * right + fp[2], view.width)
-                y0, y1 = _pixel_span(fp[1] * top + fp[3], fp[1] * bottom + fp[3], view.height)
-                for y in range(y0, y1 + 1):
-                    for x in range(x0, x1 + 1):
-                        ray = _pixel_ray(fp, x, y)
-                        front, back = _ray_sphere_span(ray, centre, radius)
-                        behind = self.opaque_depth[y, x]
-                        if front < behind:
-                            key = _depth_key(front, i)
-                            if key < self.key[y, x]:
-                                ti.atomic_min(self.key[y, x], key)
-                            chord = (ti.min(back, behind) - front) * ray.norm()
-                            ti.atomic_add(self.thickness_fixed[y, x], ti.cast(chord * FIXED_POINT_SCALE, ti.i32))
+                u = fp[0] * centre.x / centre.z + fp[2]
+                v = fp[1] * centre.y / centre.z + fp[3]
+                sprite = ti.Vector([u, v, fp[0] * radius / centre.z, centre.z])
+            self.sprite[j] = sprite
 
     @ti.kernel
-    def _start_filter(self, volume_scale: ti.f32):
+    def _splat_depth(self, count: ti.i32):
+        """Nearest sphere front per pixel (depth key).
+
+        Spheres are splatted as depth sprites (van der Laan et al.): camera depth
+        ``z - r sqrt(1 - d^2)`` at screen distance d (in screen radii) from the projected centre.
+        The image is cut into bands of ``band_rows`` rows, one thread per band going through the
+        sprites front to back, so no two threads write one pixel: plain stores, no atomics (which
+        cost more than the splat itself on the CPU); the nearest key wins whatever the order.
+        """
+        radius = ti.static(self.radius)
+        rows = ti.static(self.band_rows)
+        height, width = self.key.shape[0], self.key.shape[1]
+        for band in range((height + rows - 1) // rows):
+            first_row = band * rows
+            last_row = ti.min(first_row + rows, height) - 1
+            for y in range(first_row, last_row + 1):
+                for x in range(width):
+                    self.key[y, x] = _empty_key()
+            for j in range(count):
+                u, v, screen_radius, z = self.sprite[j]
+                if v + screen_radius >= first_row and v - screen_radius <= last_row + 1 and z < ti.math.inf:
+                    y0, y1 = _pixel_span(v - screen_radius, v + screen_radius, height)
+                    inv_sq = 1.0 / (screen_radius * screen_radius)
+                    i = self.order[j]
+                    for y in range(ti.max(y0, first_row), ti.min(y1, last_row) + 1):
+                        row = (y + 0.5 - v) ** 2
+                        half_width = ti.sqrt(ti.max(screen_radius * screen_radius - row, 0.0))
+                        x0, x1 = _pixel_span(u - half_width, u + half_width, width)
+                        for x in range(x0, x1 + 1):
+                            d_sq = ti.min(((x + 0.5 - u) ** 2 + row) * inv_sq, 1.0)
+                            key = _depth_key(z - radius * ti.sqrt(1.0 - d_sq), i)
+                            if key < self.key[y, x]:
+                                self.key[y, x] = key
+
+    @ti.kernel
+    def _splat_thickness(self, view: ti.template(), count: ti.i32):
+        """Summed sphere chords on the coarse grid (every THICKNESS_DOWNSAMPLE-th pixel centre), clipped
+        at the opaque surface. A sphere smaller than a coarse pixel is widened to one, its chord
+        lowered to keep its volume, so droplets keep their share."""
+        for y, x in self.thickness_fixed:
+            self.thickness_fixed[y, x] = 0
+        step = ti.static(THICKNESS_DOWNSAMPLE)
+        peak = ti.static(2.0 * self.radius * self.volume_scale)
+        for j in range(count):
+            u, v, screen_radius, z = self.sprite[j]
+            if z < ti.math.inf:
+                footprint = ti.max(screen_radius, float(step))
+                amplitude = peak * (screen_radius / footprint) ** 2
+                half_depth = ti.static(self.radius) * (screen_radius / footprint)
+                x0, x1 = _pixel_span((u - footprint) / step, (u + footprint) / step, self.thickness_fixed.shape[1])
+                y0, y1 = _pixel_span((v - footprint) / step, (v + footprint) / step, self.thickness_fixed.shape[0])
+                inv_sq = 1.0 / (footprint * footprint)
+                for y in range(y0, y1 + 1):
+                    py = (y + 0.5) * step
+                    behind_y = ti.min(ti.cast(py, ti.i32), view.height - 1)
+                    for x in range(x0, x1 + 1):
+                        px = (x + 0.5) * step
+                        d_sq = ((px - u) ** 2 + (py - v) ** 2) * inv_sq
+                        if d_sq <= 1.0:
+                            half = ti.sqrt(1.0 - d_sq)
+                            behind = self.opaque_depth[behind_y, ti.min(ti.cast(px, ti.i32), view.width - 1)]
+                            front = z - half_depth * half
+                            back = ti.min(z + half_depth * half, behind)
+                            if back > front:
+                                chord = amplitude * half * (back - front) / (2.0 * half_depth * half)
+                                ti.atomic_add(self.thickness_fixed[y, x], ti.cast(chord * FIXED_POINT_SCALE, ti.i32))
+
+    @ti.kernel
+    def _start_filter(self):
         for y, x in self.key:
             self.depth[y, x] = _key_depth(self.key[y, x])
-            self.thickness[y, x] = self.thickness_fixed[y, x] * (volume_scale / FIXED_POINT_SCALE)
-
-    @ti.func
-    def _filter_radius_px(self, view: ti.template(), depth):
-        """Pixel radius of the filter at a camera depth: FILTER_RADIUS_SPACINGS spacings, 1 to MAX_FILTER_PX."""
-        world = ti.static(FILTER_RADIUS_SPACINGS * self.spacing)
-        return ti.math.clamp(world * view.focal_principal[None][0] / depth, 1.0, MAX_FILTER_PX)
+        for y, x in self.thickness_fixed:
+            self.thickness[y, x] = self.thickness_fixed[y, x] / FIXED_POINT_SCALE
 
     @ti.kernel
-    def _bilateral(self, view: ti.template(), source: ti.template(), target: ti.template(), dx: ti.i32, dy: ti.i32):
-        """One separable bilateral pass over liquid pixels along (dx, dy) (module docstring, step 2)."""
-        inv_range = ti.static(1.0 / (2.0 * (RANGE_SIGMA_SPACINGS * self.spacing) ** 2))
+    def _blur_thickness(self, source: ti.template(), target: ti.template(), dx: ti.i32, dy: ti.i32):
+        """One separable binomial (1 4 6 4 1) / 16 pass on the coarse thickness grid."""
+        height, width = source.shape[0], source.shape[1]
+        for y, x in source:
+            total = 0.0
+            for k in ti.static(range(-2, 3)):
+                xx = ti.math.clamp(x + k * dx, 0, width - 1)
+                yy = ti.math.clamp(y + k * dy, 0, height - 1)
+                total += ti.static((1.0, 4.0, 6.0, 4.0, 1.0)[k + 2] / 16.0) * source[yy, xx]
+            target[y, x] = total
+
+    @ti.kernel
+    def _smooth(self, view: ti.template(), source: ti.template(), target: ti.template(), dx: ti.i32, dy: ti.i32):
+        """One separable edge-avoiding a-trous pass over liquid pixels: taps (1 4 6 4 1) / 16 spaced
+        (dx, dy) pixels apart, times a range biweight of support ``RANGE_SPACINGS`` spacings; a pixel
+        whose filter radius is smaller than this pass's reach keeps its depth."""
+        inv_range = ti.static(1.0 / (RANGE_SPACINGS * self.spacing))
+        world = ti.static(FILTER_RADIUS_SPACINGS * self.spacing)
+        reach = 2 * ti.max(ti.abs(dx), ti.abs(dy))
         for y, x in source:
             depth = source[y, x]
             result = depth
-            if depth < ti.math.inf:
-                radius = self._filter_radius_px(view, depth)
-                inv_spatial = 4.5 / (radius * radius)  # sigma = radius / 3
-                reach = ti.cast(radius, ti.i32)
+            if depth < ti.math.inf and (reach <= 2 or world * view.focal_principal[None][0] >= reach * depth):
                 total = 0.0
                 weight_sum = 0.0
-                for k in range(-reach, reach + 1):
+                for k in ti.static(range(-2, 3)):
                     xx, yy = x + k * dx, y + k * dy
                     if 0 <= xx < view.width and 0 <= yy < view.height:
                         tap = source[yy, xx]
-                        if tap < ti.math.inf:
-                            step = tap - depth
-                            weight = ti.exp(-k * k * inv_spatial - step * step * inv_range)
+                        closeness = ti.abs(tap - depth) * inv_range
+                        if closeness < 1.0:
+                            weight = ti.static((1.0, 4.0, 6.0, 4.0, 1.0)[k + 2]) * (1.0 - closeness * closeness) ** 2
                             total += weight * tap
                             weight_sum += weight
                 result = total / weight_sum
             target[y, x] = result
 
-    @ti.kernel
-    def _gaussian(self, view: ti.template(), source: ti.template(), target: ti.template(), dx: ti.i32, dy: ti.i32):
-        """One separable Gaussian pass of the thickness, sized by the liquid depth at the pixel."""
-        for y, x in source:
-            depth = self.depth[y, x]
-            result = source[y, x]
-            if depth < ti.math.inf:
-                radius = self._filter_radius_px(view, depth)
-                inv_spatial = 4.5 / (radius * radius)
-                reach = ti.cast(radius, ti.i32)
-                total = 0.0
-                weight_sum = 0.0
-                for k in range(-reach, reach + 1):
-                    xx, yy = x + k * dx, y + k * dy
-                    if 0 <= xx < view.width and 0 <= yy < view.height:
-                        weight = ti.exp(-k * k * inv_spatial)
-                        total += weight * source[yy, xx]
-                        weight_sum += weight
-                result = total / weight_sum
-            target[y, x] = result
+    @ti.func
+    def _thickness_at(self, x, y):
+        """Coarse thickness bilinearly interpolated at the centre of pixel (x, y)."""
+        step = ti.static(THICKNESS_DOWNSAMPLE)
+        height, width = self.thickness.shape[0], self.thickness.shape[1]
+        gx = ti.math.clamp((x + 0.5) / step - 0.5, 0.0, width - 1.0)
+        gy = ti.math.clamp((y + 0.5) / step - 0.5, 0.0, height - 1.0)
+        x0 = ti.max(ti.min(ti.cast(gx, ti.i32), width - 2), 0)
+        y0 = ti.max(ti.min(ti.cast(gy, ti.i32), height - 2), 0)
+        x1, y1 = ti.min(x0 + 1, width - 1), ti.min(y0 + 1, height - 1)
+        fx, fy = gx - x0, gy - y0
+        top = (1.0 - fx) * self.thickness[y0, x0] + fx * self.thickness[y0, x1]
+        bottom = (1.0 - fx) * self.thickness[y1, x0] + fx * self.thickness[y1, x1]
+        return (1.0 - fy) * top + fy * bottom
 
     @ti.func
     def _camera_point(self, view: ti.template(), x, y):
@@ -303,7 +365,7 @@ class LiquidSurface:
                 point = view.origin[None] + depth * direction
                 to_eye = -direction.normalized()
                 tint = self.color[_key_index(self.key[y, x])]
-                thickness = self.thickness[y, x]
+                thickness = self._thickness_at(x, y) * ray.norm()
                 behind = self._refracted_background(view, x, y, camera_normal, thickness, depth)
                 sigma = -ti.log(ti.max(tint, MIN_TINT)) / TINT_DEPTH_M
                 transmittance = ti.exp(-sigma * thickness)
