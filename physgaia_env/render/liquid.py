@@ -8,22 +8,30 @@ costly and view-independent work; the screen-space method of van der Laan, Green
 (2009) builds only what each camera sees, from the particle splats, per view:
 
 1. Splat every liquid particle as a sphere of radius ``SPLAT_RADIUS_SPACINGS`` particle
-   spacings into a liquid depth buffer (nearest wins, ties to the lower row, as in the opaque
-   z-buffer), skipping the parts behind the opaque surface already drawn. The same pass adds
-   each sphere's chord (clipped at the opaque surface) into a thickness buffer, scaled by
-   spacing^3 / sphere volume so that the buffer holds metres of liquid along the ray.
-2. Smooth the depth with ``SMOOTHING_ITERATIONS`` separable bilateral passes: a spatial
-   Gaussian of ``FILTER_RADIUS_SPACINGS`` spacings (in pixels at the pixel's depth, at most
-   ``MAX_FILTER_PX``) times a range Gaussian of one spacing, so the sphere bumps of a flat
-   face average out while a liquid surface in front of another stays separate. Only liquid
-   pixels are filtered and read. The thickness gets one plain Gaussian pass of the same size.
-3. Normals from the smoothed depth (camera-space positions of the neighbours, the side with
+   spacings, as a depth sprite (camera depth ``z - r sqrt(1 - d^2)`` at screen distance d, in
+   screen radii, from its projected centre) into a liquid z-buffer: a 64-bit key of depth and
+   row, as in the opaque z-buffer, so the nearest sphere wins and exact ties go to the lower
+   row. The image is cut into bands of rows, one thread per band going through the particles
+   front to back: no two threads write one pixel, so there are no atomics (on the CPU they
+   cost more than the splat itself), and the key is the minimum whatever the order.
+2. Splat the same spheres' chords, clipped at the opaque surface, into a thickness grid
+   ``THICKNESS_DOWNSAMPLE`` times coarser than the image (thickness is a smooth field), scaled
+   by spacing^3 / sphere volume so that it holds metres of liquid (a sphere smaller than a coarse
+   pixel is widened to one with its volume kept), blurred ``THICKNESS_BLURS`` times (1 4 6 4 1)
+   and read back bilinearly.
+3. Smooth the depth with an edge-avoiding a-trous filter: ``SMOOTHING_LEVELS`` separable passes
+   of (1 4 6 4 1) / 16 taps 1, 2, 4, 8 pixels apart, each tap weighted by a biweight of its
+   depth step (support ``RANGE_SPACINGS`` spacings), so the sphere bumps of a flat face average
+   out while a surface in front of another stays apart; a pass whose reach exceeds
+   ``FILTER_RADIUS_SPACINGS`` spacings at the pixel's depth leaves the pixel alone (the filter
+   is as wide in the world near and far). Only liquid pixels are filtered and read.
+4. Normals from the smoothed depth (camera-space positions of the neighbours, the side with
    the smaller depth step, so silhouettes do not bend the normal).
-4. Shade, where the smoothed surface lies in front of the opaque surface:
+5. Shade, where the smoothed surface lies in front of the opaque surface:
    ``(1 - F) * transmitted + F * sky + specular``, with
 
-   * transmitted: the opaque image behind, looked up at an offset along the normal (a cheap
-     refraction, ``REFRACTION_OFFSET`` of the thickness), attenuated per channel by
+   * transmitted: the opaque image behind, looked up bilinearly at a shift along the normal (a
+     cheap refraction, ``REFRACTION_OFFSET`` of the thickness), attenuated per channel by
      Beer-Lambert ``exp(-sigma * thickness)``. ``sigma = -ln(colour) / TINT_DEPTH_M``: white
      light through ``TINT_DEPTH_M`` of the liquid comes out in the liquid's colour (the
      snapshot's per-row colour of the front particle). A fraction ``SCATTER_ALBEDO`` of the
@@ -36,12 +44,15 @@ costly and view-independent work; the screen-space method of van der Laan, Green
 
 The liquid writes the opaque buffers of its `Renderer` before translucent meshes are blended
 over them: ``depth`` reports the liquid surface (camera z) where it is in front, ``body_id``
-the liquid body of the front particle. It casts and receives no shadows.
+the liquid body of the front particle. It casts and receives no shadows. On a flat face the
+surface lies about 0.9 spacings in front of the outer particles' centres (the sphere radius,
+less what the smoothing takes off the bumps), 0.4 spacings outside their cells: a point-track
+occlusion test of the outer layer needs a tolerance of more than a spacing.
 
-Determinism: the depth key is an integer ``atomic_min``, the thickness a fixed-point integer
-``atomic_add``; the filters and shading are per-pixel gathers. Same inputs, same image.
+Determinism: depth keys are minima, the thickness a fixed-point integer ``atomic_add``, the
+filters and shading per-pixel gathers: same inputs, same image, on any thread count.
 
-Cost: see the README's rendering section (`benchmarks` figures, 640 x 720).
+Cost: see the README's rendering section (640 x 720).
 """
 
 import math
@@ -62,18 +73,18 @@ from .rasterizer import (
 )
 
 SPLAT_RADIUS_SPACINGS = 1.0  # sphere radius / particle spacing: closes the gaps of a jittered FLIP cloud
-FILTER_RADIUS_SPACINGS = 2.0  # reach of the depth filter, in spacings (at the pixel's depth)
+FILTER_RADIUS_SPACINGS = 3.0  # reach of the depth filter, in spacings (at the pixel's depth)
 SMOOTHING_LEVELS = 4  # a-trous levels, taps 1, 2, 4, 8 px apart: reach up to 30 px
 SMOOTHING_ITERATIONS = 1
 CPU_BAND_ROWS = 16  # rows per thread of the depth splat on the CPU
 RANGE_SPACINGS = 3.0  # support of the depth filter's range biweight: steps beyond it are other surfaces
 THICKNESS_DOWNSAMPLE = 4  # the thickness is a smooth field: splatted and blurred on a grid this much coarser
 THICKNESS_BLURS = 2
-TINT_DEPTH_M = 0.5
+TINT_DEPTH_M = 0.3
 MIN_TINT = 0.02  # a colour channel of 0 would absorb infinitely
 SCATTER_ALBEDO = 0.35
-REFRACTION_OFFSET = 0.25  # screen offset (m) per metre of thickness along the normal, (1 - 1/1.33) of water
-MAX_REFRACTION_PX = 24.0
+REFRACTION_OFFSET = 0.12  # screen shift (m) per metre of thickness along the normal's screen part
+MAX_REFRACTION_RAD = 0.03
 FRESNEL_F0 = 0.02  # water, n = 1.33
 SPECULAR = 1.5
 SHININESS_DOUBLINGS = 10  # Blinn-Phong exponent 1024: the small, sharp glints of water
@@ -389,15 +400,28 @@ class LiquidSurface:
 
     @ti.func
     def _refracted_background(self, view: ti.template(), x, y, camera_normal, thickness, depth):
-        """The opaque colour seen through the liquid, shifted along the normal; unshifted where the shift
-        lands on something in front of the liquid."""
-        shift = -camera_normal * (REFRACTION_OFFSET * thickness * view.focal_principal[None][0] / depth)
-        sx = ti.cast(ti.round(ti.math.clamp(shift.x, -MAX_REFRACTION_PX, MAX_REFRACTION_PX)), ti.i32) + x
-        sy = ti.cast(ti.round(ti.math.clamp(shift.y, -MAX_REFRACTION_PX, MAX_REFRACTION_PX)), ti.i32) + y
+        """The opaque colour seen through the liquid: bilinearly looked up at a shift along the normal
+        (``REFRACTION_OFFSET`` of the thickness, at most ``MAX_REFRACTION_RAD`` of view angle), from
+        the taps that lie behind the liquid; the pixel's own colour where none does."""
+        focal = view.focal_principal[None][0]
+        limit = MAX_REFRACTION_RAD * focal
+        shift = -camera_normal * (REFRACTION_OFFSET * thickness * focal / depth)
+        gx = x + ti.math.clamp(shift.x, -limit, limit)
+        gy = y + ti.math.clamp(shift.y, -limit, limit)
+        x0, y0 = ti.cast(ti.floor(gx), ti.i32), ti.cast(ti.floor(gy), ti.i32)
+        fx, fy = gx - x0, gy - y0
+        total = ti.Vector([0.0, 0.0, 0.0])
+        weight_sum = 0.0
+        for dy, dx in ti.static(ti.ndrange(2, 2)):
+            sx, sy = x0 + dx, y0 + dy
+            weight = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy)
+            if 0 <= sx < view.width and 0 <= sy < view.height and weight > 0.0:
+                if self.opaque_depth[sy, sx] > depth:
+                    total += weight * self.opaque_rgb[sy, sx]
+                    weight_sum += weight
         color = self.opaque_rgb[y, x]
-        if 0 <= sx < view.width and 0 <= sy < view.height:
-            if self.opaque_depth[sy, sx] > depth:
-                color = self.opaque_rgb[sy, sx]
+        if weight_sum > 1e-3:
+            color = total / weight_sum
         return color
 
     @ti.kernel

@@ -32,6 +32,9 @@ What is drawn
   rasteriser, fitted to the bounding sphere of the particles and opaque
   meshes; 3x3 percentage-closer filtering.  Particles and opaque meshes cast
   shadows on everything opaque, themselves included.
+* Liquid (optional, ``render_views(..., liquid=)``): a screen-space water
+  surface (:mod:`.liquid`) drawn over the resolved opaque image, with its
+  depth and body id, before translucent meshes.
 * Translucent meshes (``Mesh.opacity < 1``, e.g. a glass fish bowl): every
   fragment in front of the opaque surface is blended over the opaque image
   with weighted order-independent blending; alpha grows towards grazing
