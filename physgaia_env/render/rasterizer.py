@@ -32,6 +32,9 @@ What is drawn
   rasteriser, fitted to the bounding sphere of the particles and opaque
   meshes; 3x3 percentage-closer filtering.  Particles and opaque meshes cast
   shadows on everything opaque, themselves included.
+* Liquid (optional, ``render_views(..., liquid=)``): a screen-space water
+  surface (:mod:`.liquid`) drawn over the resolved opaque image, with its
+  depth and body id, before translucent meshes.
 * Translucent meshes (``Mesh.opacity < 1``, e.g. a glass fish bowl): every
   fragment in front of the opaque surface is blended over the opaque image
   with weighted order-independent blending; alpha grows towards grazing
@@ -405,13 +408,17 @@ class Renderer:
         colors: np.ndarray,
         body_ids,
         meshes: Sequence[Mesh] = (),
+        liquid=None,
     ) -> list[dict]:
         """Render one scene state through several cameras: one ``render`` result per camera.
 
         The arguments after ``cameras`` are those of ``render``. The particles
         are uploaded and the shadow map (which depends on the scene, not the
         camera) is drawn once for all views; each image equals what ``render``
-        returns for its camera, bit for bit.
+        returns for its camera, bit for bit. ``liquid``: a
+        :class:`~physgaia_env.render.liquid.LiquidSurface` built on this
+        Renderer with this state's liquid uploaded, drawn over the opaque image
+        of every view before translucent meshes (None: no liquid).
         """
         for camera in cameras:
             self._check_camera(camera)
@@ -431,6 +438,8 @@ class Renderer:
             self.camera_view.set_pose(camera.world_to_camera, camera.intrinsics)
             self._draw_opaque(self.camera_view, self.camera_zbuffer, count)
             self._resolve_opaque(int(casts_shadow))
+            if liquid is not None:
+                liquid.draw(self.camera_view)
             if self._translucent_triangles:
                 self._blend_translucent(self.camera_view, self._opaque_triangles, self._translucent_triangles)
             image = {
