@@ -173,7 +173,9 @@ class PhysGaiaEnv(gym.Env):
 
                 world = World(self.base_scene, self.preset)
                 triangles = sum(len(mesh.triangles) for mesh in world.snapshot().meshes)
-                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_points, triangles))
+                spacing = world.family("flip").solver.model.spacing_m if "flip" in self.base_scene.solvers else None
+                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_points, triangles,
+                                              liquid_particle_spacing_m=spacing))
             else:  # a closed env's parts: put them in the state a new World starts in
                 parts[0].reset(self.base_scene, 0)
             self._parts = parts
