@@ -18,7 +18,11 @@ Info (ground truth; arrays are float32 / int32, points in a fixed canonical orde
 
 - ``positions`` (N, 3) m, ``velocities`` (N, 3) m/s: MPM particles, cloth vertices (persistent
   mesh order) and rigid-body surface points (a fixed sample moved by the pose)
-- ``point_kind`` (N,) uint8: 0 particle, 1 cloth vertex, 2 rigid surface point
+- ``point_kind`` (N,) uint8: 0 particle, 1 cloth vertex, 2 rigid surface point, 3 liquid particle
+- ``alive`` (N,) bool, only in scenes whose point set grows (a liquid emitter, smoke tracers):
+  the rows that exist now. Rows are every point the scene can ever hold, in birth order (the
+  row is the point's persistent id); a row that is not alive holds its birth position with zero
+  velocity and is not drawn, tracked or scored. Absent means every row exists.
 - ``body_id``, ``material_id`` (N,): indices into ``body_names`` / ``material_names``
 - ``meshes``: ``{body: {"triangles" (T, 3), "point_rows" (start, stop) of a cloth's vertices,
   "vertices_body_m" (V, 3) a rigid body's rest mesh in its body frame}}`` (static)
@@ -35,7 +39,8 @@ Info (ground truth; arrays are float32 / int32, points in a fixed canonical orde
 - ``tracks`` (only with ``point_tracks=``): ``{cam: {"ids" (K,) int64 particle ids, "uv_px" (K, 2)
   float32 pixels (NaN behind the camera), "depth_m" (K,) float32 camera z, "visible" (K,) bool}}``
   for the camera's query set: ``point_tracks=K`` draws K particles per camera, seeded by the
-  episode (fixed for the episode), ``point_tracks="all"`` tracks every particle. Visibility is
+  episode (fixed for the episode; in a growing point set, among the rows alive at reset),
+  ``point_tracks="all"`` tracks every particle (row). A row that is not alive is not visible. Visibility is
   decided against the rendered depth (`physgaia_env.render.tracks`); the depth image is rendered
   for this even when ``depth`` is not an observation. Envs without ``point_tracks`` pay nothing.
 
@@ -248,14 +253,15 @@ class PhysGaiaEnv(gym.Env):
         self._episode_params = params
         particle_seed = int(self.np_random.integers(0, 2**31 - 1))
         self.world.reset(self.scene, particle_seed)
+        snapshot = self.world.snapshot()
         if self.point_tracks is not None:
             count = None if self.point_tracks == "all" else self.point_tracks
             rig = self.scene.camera_rig.camera_names
             self._track_ids = {
-                cam: query_points(self.world.n_particles, count, particle_seed, rig.index(cam)) for cam in self.camera_names
+                cam: query_points(self.world.n_particles, count, particle_seed, rig.index(cam), snapshot.alive)
+                for cam in self.camera_names
             }
         self._needs_reset = False
-        snapshot = self.world.snapshot()
         return self._observe(snapshot), self._info(snapshot)
 
     def step(self, action):
@@ -330,6 +336,7 @@ class PhysGaiaEnv(gym.Env):
             "cameras": {name: cam.as_dict() for name, cam in self._cameras(self.scene.camera_rig.camera_names).items()},
             "telemetry": self.world.telemetry(),
             "point_kind": snap.kinds.copy(),
+            **({"alive": snap.alive.copy()} if snap.alive is not None else {}),
             "rigid_poses": snap.rigid_poses.copy(),
             "rigid_body_ids": snap.rigid_body_ids.copy(),
             "meshes": {
@@ -349,7 +356,8 @@ class PhysGaiaEnv(gym.Env):
         out = {}
         for name, camera in self._cameras(self.camera_names).items():
             ids = self._track_ids[name]
-            tracks = track_points(snap.positions_m[ids], camera, self._frame_obs["depth"][name], tolerance[ids])
+            alive = None if snap.alive is None else snap.alive[ids]
+            tracks = track_points(snap.positions_m[ids], camera, self._frame_obs["depth"][name], tolerance[ids], alive)
             out[name] = {"ids": ids.copy(), "uv_px": tracks.uv_px, "depth_m": tracks.depth_m, "visible": tracks.visible}
         return out
 

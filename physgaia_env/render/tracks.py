@@ -25,6 +25,12 @@ frame, each point (particle) gets
 A seeded query set (`query_points`) subsamples the points per camera for cheap storage, as the
 TAP-Vid datasets do; the full set is a query set of every point.
 
+Growing point sets (a liquid emitter, smoke tracers; `physgaia_env.snapshot.Snapshot.alive`):
+a row that is not alive at a frame is not visible there and has no projection (``uv_px`` NaN,
+as behind the camera); ``depth_m`` is that of the position the row holds. Ids are rows, so they
+stay the same while points are added; a subsampled query set is drawn among the points alive at
+the query frame (a full set holds every row, born or not).
+
 Cost: one projection and one gather per camera, a few milliseconds for 1e5 points (the depth
 image must be rendered, which envs that ask for tracks do even without a depth observation).
 """
@@ -60,10 +66,12 @@ def tolerances(point_kind: np.ndarray, splat_radius_m: float) -> np.ndarray:
     return np.where(np.asarray(point_kind) == POINT_PARTICLE, DEPTH_TOLERANCE_RADII * splat_radius_m, MESH_DEPTH_TOLERANCE_M)
 
 
-def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m) -> PointTracks:
+def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m,
+                 alive: np.ndarray | None = None) -> PointTracks:
     """Project world points (N, 3) into `camera` and decide their visibility against
     `depth_image` (H, W), the rendered camera-z depth of this frame (0 where nothing was drawn).
-    `tolerance_m` is one number or one per point (`tolerances`)."""
+    `tolerance_m` is one number or one per point (`tolerances`); `alive` (N,) bool marks the
+    points that exist now (None: all): the others are invisible, with NaN ``uv_px``."""
     depth_image = np.asarray(depth_image)
     if depth_image.shape != (camera.height, camera.width):
         raise ValueError(
@@ -72,8 +80,13 @@ def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, 
     tolerance_m = np.asarray(tolerance_m, dtype=np.float64)
     if tolerance_m.ndim > 1 or tolerance_m.size not in (1, len(points_m)) or not (np.isfinite(tolerance_m).all() and (tolerance_m >= 0).all()):
         raise ValueError(f"tolerance_m must be finite non-negative metres, one number or one per point, got {tolerance_m!r}")
+    if alive is None:
+        alive = np.ones(len(points_m), bool)
+    alive = np.asarray(alive)
+    if alive.shape != (len(points_m),) or alive.dtype != np.bool_:
+        raise ValueError(f"alive must be a boolean array with one entry per point ({len(points_m)},), got {alive.dtype} {alive.shape}")
     uv, depth = camera.project(points_m)
-    in_front = depth > 0
+    in_front = (depth > 0) & alive
     with np.errstate(invalid="ignore"):
         inside = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
     col = np.where(inside, uv[:, 0], 0).astype(np.int64)
@@ -87,11 +100,20 @@ def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, 
     )
 
 
-def query_points(n_points: int, count: int | None, seed: int, camera_index: int) -> np.ndarray:
+def query_points(n_points: int, count: int | None, seed: int, camera_index: int, alive: np.ndarray | None = None) -> np.ndarray:
     """Sorted ids of the points tracked in one camera: `count` drawn without replacement from
     `n_points`, seeded by (seed, camera_index) so that cameras get independent query sets and an
-    episode always the same ones; every point when `count` is None or at least `n_points`."""
-    if count is None or count >= n_points:
+    episode always the same ones; every point when `count` is None.
+
+    With `alive` (n_points,) bool (a growing point set at the query frame), the `count` are drawn
+    among the alive rows only (all of them when there are at most `count`); without it, or when
+    every row is alive, the draw is the same as for a fixed point set."""
+    if count is None:
         return np.arange(n_points, dtype=np.int64)
+    candidates = np.arange(n_points) if alive is None else np.flatnonzero(np.asarray(alive, bool))
+    if alive is not None and np.shape(alive) != (n_points,):
+        raise ValueError(f"alive must have one entry per point ({n_points},), got shape {np.shape(alive)}")
+    if count >= len(candidates):
+        return candidates.astype(np.int64)
     rng = np.random.default_rng([int(seed), int(camera_index)])
-    return np.sort(rng.choice(n_points, size=int(count), replace=False)).astype(np.int64)
+    return np.sort(candidates[rng.choice(len(candidates), size=int(count), replace=False)]).astype(np.int64)
