@@ -20,6 +20,7 @@ from conftest import block_scene
 from torch.utils.data import DataLoader
 
 from physgaia_env.data import Episode, EpisodeFormatError, export_release, import_release, validate
+from physgaia_env.data import schema
 from physgaia_env.data.checksums import metadata_digest
 from physgaia_env.data.release import ReleaseFormatError
 from physgaia_env.data.torch_datasets import TrajectoryWindowDataset
@@ -116,7 +117,7 @@ def _edit(path, change) -> None:
 # ------------------------------------------------------------------------------ round trip
 def test_kinds_meshes_and_poses_round_trip(original):
     episode = Episode(original)
-    assert episode.schema_version == "1.3"
+    assert episode.schema_version == schema.SCHEMA_VERSION
     np.testing.assert_array_equal(episode.point_kind, KINDS)
     np.testing.assert_array_equal(episode.rows_of_kind("cloth_vertex"), np.arange(*CLOTH_ROWS))
     np.testing.assert_array_equal(episode.rows_of_kind(POINT_RIGID_SURFACE), np.arange(CLOTH_ROWS[1], N))
@@ -172,7 +173,7 @@ def test_writer_refuses_bad_meshes(tmp_path, case, make, message):
     ("body ids dropped", dict(rigid_body_ids=None), "rigid_body_ids \\[\\] differ"),
     ("other rigid bodies", dict(rigid_body_ids=np.array([BLOB], np.int32)), "rigid_body_ids \\[0\\] differ"),
     ("a kind changes", dict(point_kind=np.zeros(N, np.uint8)), "kind of existing particle rows changed"),
-    ("unknown kind", dict(point_kind=np.full(N, 3, np.uint8)), "point_kind values must be in"),
+    ("unknown kind", dict(point_kind=np.full(N, 9, np.uint8)), "point_kind values must be in"),
 ])
 def test_writer_refuses_bad_frames(tmp_path, case, changes, message):
     with pytest.raises(ValueError, match=message):
@@ -205,7 +206,7 @@ def _set(path, values):
     ("rigid triangle out of range", _set("meshes/box/triangles", np.full_like(CUBE_TRIANGLES, -1)),
      "/meshes/box/triangles: triangle indices must be in \\[0, 8\\)"),
     ("quaternion not unit", _set("rigid/quaternions", np.full((T, 1, 4), 0.9, np.float32)), "quaternions must have unit norm"),
-    ("unknown point kind", _set("particles/kind", np.full(N, 5, np.uint8)), "point kinds must be in \\[0, 3\\)"),
+    ("unknown point kind", _set("particles/kind", np.full(N, 5, np.uint8)), "point kinds must be in \\[0, 4\\)"),
     ("cloth rows are not cloth vertices", _set("particles/kind", np.zeros(N, np.uint8)), "must all be cloth vertices"),
     ("rigid body id out of range", lambda f: (_set("rigid/body_id", [7])(f), f.__delitem__("meshes/box")), "rigid body ids must be distinct"),
 ])
@@ -291,7 +292,7 @@ def test_a_newer_minor_version_reads_and_validation_says_to_upgrade(copy):
     np.testing.assert_array_equal(Episode(path).point_kind, KINDS)  # additive: everything this library knows reads
     report = validate(path)
     assert any("unexpected attribute /future@x" in problem for problem in report.problems)
-    assert "newer than this library's 1.3" in report.summary() and "pip install -U physgaia-env" in report.summary()
+    assert f"newer than this library's {schema.SCHEMA_VERSION}" in report.summary() and "pip install -U physgaia-env" in report.summary()
 
 
 # ------------------------------------------------------------------------------ the recorder's wiring

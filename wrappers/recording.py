@@ -3,7 +3,8 @@
 The recorder stores what the env returns, frame by frame: the images of the observation
 (``obs[kind][camera]`` for rgb, depth and mask, whichever the env renders), and from ``info``
 the camera poses, point positions, velocities, ids and kinds (MPM particles, cloth vertices,
-rigid surface points), the rigid bodies' poses, the physical parameters and the step's
+rigid surface points, liquid particles), which rows exist (``info["alive"]``, growing point sets
+only), the rigid bodies' poses, the physical parameters and the step's
 telemetry, plus the action. What is fixed for an episode (scene, seed, quality preset, solver
 settings, material units, body and collider geometry, the cloth and rigid meshes of
 ``info["meshes"]``, particle colours) comes from the unwrapped env and the first ``info`` when
@@ -191,6 +192,7 @@ class RecordEpisode(gym.Wrapper):
             point_kind=info.get("point_kind"),
             rigid_body_ids=info.get("rigid_body_ids"),
             rigid_poses=info.get("rigid_poses"),
+            alive=info.get("alive"),
         )
 
 

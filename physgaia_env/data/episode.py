@@ -21,6 +21,11 @@ Schema 1.3 files also say what each point row is (`Episode.point_kind`), hold th
 rigid meshes (`Episode.meshes`) and the rigid poses (`Episode.rigid_poses`); older 1.x files
 read as all particles, no meshes and no rigid bodies. A file of another major version is
 refused, saying whether to upgrade (a newer file) or regenerate it.
+
+Growing point sets (schema 1.4: liquid emitters, smoke tracers) say per frame which rows exist
+(`Episode.alive`, `Episode.trajectories`): a row that is not alive holds its birth position
+(simulations) or NaN (imports) and must be skipped. Files without ``/particles/alive`` (all
+1.0-1.3 files) read with every row below ``count[t]`` whose position is finite alive.
 """
 
 from __future__ import annotations
@@ -43,6 +48,8 @@ from .structure import structure_problems
 from .writer import MeshRecord
 
 VERIFY_MODES = ("none", "metadata", "data")
+#: per-frame particle datasets whose frame t holds rows [0, count[t]) (hashed over those rows only)
+PARTICLE_FRAME_DATASETS = ("particles/positions", "particles/velocities", "particles/alive")
 #: what h5py raises for missing or unreadable objects and chunks, and for datasets shorter than the metadata says
 READ_ERRORS = (OSError, RuntimeError, KeyError, IndexError, ValueError, TypeError)
 
@@ -199,7 +206,7 @@ class Episode:
         if name not in self._digests:
             dataset = self._object(name)
             counts = None
-            if name in ("particles/positions", "particles/velocities"):
+            if name in PARTICLE_FRAME_DATASETS:
                 counts = self._object("particles/count")
             try:
                 digest = dataset_digest(dataset, None if counts is None else counts[()])
@@ -437,7 +444,10 @@ class Episode:
         return self._read("particles/count")
 
     def positions(self, frame: int | None = None) -> np.ndarray:
-        """Frame `frame`: (count[frame], 3) float32 metres; ``None``: all frames (T, N, 3), NaN where absent."""
+        """Frame `frame`: (count[frame], 3) float32 metres; ``None``: all frames (T, N, 3), NaN where absent.
+
+        In a growing point set some rows are not alive (`alive`, `trajectories`): they hold their
+        birth position (simulations) or NaN (imports) and are to be skipped."""
         if frame is None:
             return self._read("particles/positions")
         frame = self._frame(frame)
@@ -457,8 +467,60 @@ class Episode:
         return self._read("particles/velocities", (frame, slice(0, int(self.particle_counts[frame]))))
 
     def positions_block(self, start: int, stop: int) -> np.ndarray:
-        """Positions of frames [start, stop), every row: (stop - start, N, 3) float32, NaN where absent."""
+        """Positions of frames [start, stop), every row: (stop - start, N, 3) float32, NaN where absent.
+
+        Rows that are not alive (`alive_block`) hold their birth position or NaN: skip them."""
         return self._read("particles/positions", slice(start, stop))
+
+    @property
+    def has_alive(self) -> bool:
+        """Whether the file stores which rows exist per frame (``/particles/alive``, a growing point set)."""
+        return "particles/alive" in self._file
+
+    def _alive_dataset(self) -> h5py.Dataset:
+        """``/particles/alive``, checked to be (T, N) bool (a corrupt one would silently pick wrong rows)."""
+        dataset = self._object("particles/alive")
+        expected = (len(self), self.n_particles)
+        if not isinstance(dataset, h5py.Dataset) or dataset.dtype != np.bool_ or dataset.shape != expected:
+            found = f"{dataset.dtype} {dataset.shape}" if isinstance(dataset, h5py.Dataset) else "a group"
+            raise EpisodeFormatError(
+                f"{self.path}: /particles/alive must be a bool dataset of shape {expected} (frames, particle rows), "
+                f"found {found}; the file is damaged: regenerate or re-import it (`physgaia validate {self.path}` lists "
+                "every problem)"
+            )
+        return dataset
+
+    def alive(self, frame: int | None = None) -> np.ndarray:
+        """Which rows exist. Frame `frame`: (count[frame],) bool, aligned with ``positions(frame)``;
+        ``None``: (T, N) bool, aligned with ``positions()``.
+
+        Stored for growing point sets (schema 1.4); otherwise a row exists where it lies below
+        ``count[t]`` and its position is finite (every row of a fixed point set). A row may be
+        born late and may die again (a tracer that leaves the domain)."""
+        if frame is None:
+            return self.alive_block(0, len(self))
+        frame = self._frame(frame)
+        if not self.has_alive:
+            return np.isfinite(self.positions(frame)).all(axis=-1)
+        self._alive_dataset()
+        return self._read("particles/alive", (frame, slice(0, int(self.particle_counts[frame]))))
+
+    def alive_block(self, start: int, stop: int) -> np.ndarray:
+        """`alive` of frames [start, stop), every row: (stop - start, N) bool, False for rows >= count[t]."""
+        if not self.has_alive:
+            return np.isfinite(self.positions_block(start, stop)).all(axis=-1)
+        self._alive_dataset()
+        return self._read("particles/alive", slice(start, stop))
+
+    def trajectories(self, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (T', N, 3) float32 m, alive (T', N) bool) of frames [start, stop) (default: all).
+
+        A row's trajectory exists at the frames where `alive` is True; elsewhere its position is
+        its birth position (simulations) or NaN (imports and rows >= count[t]): never score it there."""
+        stop = len(self) if stop is None else stop
+        positions = self.positions_block(start, stop)
+        alive = self.alive_block(start, stop) if self.has_alive else np.isfinite(positions).all(axis=-1)
+        return positions, alive
 
     @cached_property
     def body_id(self) -> np.ndarray:

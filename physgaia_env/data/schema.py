@@ -17,7 +17,10 @@ still read, and reported as having unverified metadata. 1.2 added the optional p
 tracks under ``/tracks``. 1.3 added the point kind of every row (``/particles/kind``: MPM
 particle, cloth vertex or rigid surface point, `physgaia_env.snapshot.POINT_KIND_NAMES`), the
 triangle meshes of cloths and rigid bodies (``/meshes``) and the rigid bodies' poses per frame
-(``/rigid``). A field's `Field.since` is the version that added it: a required field is only
+(``/rigid``). 1.4 added ``/particles/alive`` for growing point sets (liquid emitters, smoke
+tracers; `physgaia_env.snapshot.Snapshot.alive`), written only when some frame has a mask: a
+file without it (every 1.0-1.3 file) has every row below ``count[t]`` with finite positions
+alive. A field's `Field.since` is the version that added it: a required field is only
 required of files of that version or newer, so a 1.2 file reads with every row a particle, no
 meshes and no rigid bodies.
 """
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 from ..snapshot import POINT_KIND_NAMES
 
 FORMAT_NAME = "physgaia-env-episode"
-SCHEMA_VERSION = "1.3"
+SCHEMA_VERSION = "1.4"
 #: First minor version whose files carry ``/@metadata_sha256``; older 1.x files read as unverified.
 METADATA_CHECKSUM_SINCE = (1, 1)
 CAMERA_CONVENTION = "opencv_world_to_camera"
@@ -41,7 +44,7 @@ IMAGE_KINDS = ("rgb", "depth", "mask")
 DIMENSIONS = {
     "T": "recorded frames (frame 0 is the state after reset)",
     "S": "solver steps, T - 1 (step s produced frame s + 1)",
-    "N": "particle rows: every particle that exists at some frame, in order of first appearance",
+    "N": "particle rows: every point that exists at some frame, in birth order (a growing set keeps one row per point it can ever hold)",
     "H": "image height in pixels",
     "W": "image width in pixels",
     "A": "action components",
@@ -135,8 +138,12 @@ FIELDS: tuple[Field, ...] = (
     _data("/particles/count", "int32", ("T",), "1", True,
           "rows that exist at each frame: rows [0, count[t]) have appeared by frame t (non-decreasing; constant for MPM scenes)"),
     _data("/particles/positions", "float32", ("T", "N", 3), "m", True,
-          "particle positions in world coordinates; NaN for rows that do not exist at that frame "
-          "(rows >= count[t], or particles an imported release dropped)"),
+          "particle positions in world coordinates; NaN for rows >= count[t]; a row below count[t] that is not alive "
+          "holds its birth position (simulations) or NaN (imports: the release lists only the points that exist)"),
+    _data("/particles/alive", "bool", ("T", "N"), "1", False,
+          "growing point sets: whether each row exists at each frame (false for rows >= count[t]); a row may be born "
+          "late and may die again (a tracer leaving the domain). Absent: every row below count[t] with finite "
+          "positions exists", since=(1, 4)),
     _data("/particles/velocities", "float32", ("T", "N", 3), "m/s", False, "particle velocities from the solver; NaN where positions are NaN"),
     _data("/particles/body_id", "int32", ("N",), "1", True, "body of each particle row (index into body_names)"),
     _data("/particles/material_id", "int32", ("N",), "1", True, "material of each particle row (index into material_names), -1 when unknown"),
@@ -194,7 +201,8 @@ FIELDS: tuple[Field, ...] = (
 
 #: Attributes every dataset carries.
 DATASET_ATTRIBUTES = {
-    "sha256": "SHA-256 (hex) of the dataset's C-order little-endian bytes, for particle frame datasets of rows [0, count[t]) of each frame",
+    "sha256": "SHA-256 (hex) of the dataset's C-order little-endian bytes; for the particle frame datasets (positions, "
+              "velocities, alive) of rows [0, count[t]) of each frame",
     "unit": "unit of the values (from this table; telemetry from the quantity's name)",
 }
 

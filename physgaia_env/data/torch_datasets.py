@@ -11,6 +11,12 @@ computed after the perturbation, so the first target acceleration is the one tha
 noisy state back onto the true trajectory (the random-walk noise idea of Sanchez-Gonzalez et
 al. 2020, in its simplest i.i.d. form).
 
+Growing point sets (schema 1.4, `Episode.alive`): a window takes the rows that exist at every
+history and input frame (the points a model is given), and its ``alive`` mask says which of them
+still exist at each window frame (a tracer may leave the domain during the targets); statistics
+use only differences between frames where the row exists. Files without masks give exactly the
+windows and statistics they always did, with an all-true ``alive``.
+
 `compute_normalization` measures velocity and acceleration statistics on the training episodes
 only and stores them with `split_hash`, a hash of exactly those episodes' particle data, so a
 model's statistics can be traced to (and checked against) the split they came from.
@@ -138,6 +144,8 @@ def compute_normalization(train_paths: Sequence[str | os.PathLike]) -> Normaliza
             previous_x = previous_v = None
             for frame in range(len(episode)):
                 x = episode.positions(frame).astype(np.float64)
+                if episode.has_alive:
+                    x[~episode.alive(frame)] = np.nan  # rows that do not exist (birth positions) make no samples
                 if previous_x is not None:
                     v = (x[: len(previous_x)] - previous_x) / dt
                     velocity.add(v)
@@ -188,6 +196,9 @@ class TrajectoryWindowDataset(Dataset):
       cloth vertex, rigid surface point; all particles in files before schema 1.3)
     - ``rigid_poses`` (I + O, R, 7): each rigid body's centre of mass xyz (m) and unit quaternion
       wxyz at the window frames, ``rigid_body_id`` (R,) int64 (R = 0 without rigid bodies)
+    - ``alive`` (I + O, P) bool: whether each row exists at each window frame (growing point
+      sets; all true in files without masks). Every row exists at the history and input frames;
+      a target entry that is not alive holds a stale position: leave it out of the loss
 
     Velocities are in m/s and accelerations in m/s^2, or normalised ``(value - mean) / std``
     with `normalization`. `stride` is the step between window starts. With `particles`, rows
@@ -267,8 +278,9 @@ class TrajectoryWindowDataset(Dataset):
             self._features[index] = (table, ids)
         return self._features[index]
 
-    def _rows(self, index: int, block: np.ndarray) -> np.ndarray:
-        candidates = np.flatnonzero(np.isfinite(block).all(axis=(0, 2)))
+    def _rows(self, index: int, block: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        known = HISTORY_FRAMES + self.input_frames  # the frames a model is given: every row must exist there
+        candidates = np.flatnonzero(np.isfinite(block).all(axis=(0, 2)) & alive[:known].all(axis=0))
         if self.particles is None:
             return candidates
         if self.particles > len(candidates):
@@ -282,8 +294,8 @@ class TrajectoryWindowDataset(Dataset):
         episode = self.files[index]
         dt = 1.0 / episode.fps_hz
         first = start - HISTORY_FRAMES
-        block = episode.positions_block(first, start + self.window)
-        rows = self._rows(index, block)
+        block, alive = episode.trajectories(first, start + self.window)
+        rows = self._rows(index, block, alive)
         x = block[:, rows].astype(np.float64)
         n_known = HISTORY_FRAMES + self.input_frames
         if self.noise_std_m > 0.0:
@@ -315,6 +327,7 @@ class TrajectoryWindowDataset(Dataset):
             "point_kind": torch.from_numpy(episode.point_kind[rows].astype(np.int64)),
             "rigid_poses": f32(episode.rigid_poses_block(start, start + self.window)),
             "rigid_body_id": torch.from_numpy(episode.rigid_body_ids.astype(np.int64)),
+            "alive": torch.from_numpy(np.ascontiguousarray(alive[HISTORY_FRAMES:, rows])),
             "time_s": f32(episode.time_s[start : start + self.window]),
             "dt_s": torch.tensor(dt, dtype=torch.float32),
             "episode": torch.tensor(index),

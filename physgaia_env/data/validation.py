@@ -5,10 +5,14 @@ episode of a readable schema version; every attribute and dataset is in `schema.
 every required one is present with the right dtype and shape; the values make sense (no NaN
 where the schema has none, ids in range, counts non-decreasing, rotations orthonormal, masks
 index body_names, point kinds known, rigid quaternions of unit norm, mesh triangles indexing
-their vertices, a cloth's rows being that cloth's vertices); the root ``metadata_sha256`` matches every attribute (schema 1.1 on; a 1.0
+their vertices, a cloth's rows being that cloth's vertices, ``/particles/alive`` (schema 1.4)
+false beyond each frame's count and every alive row's position finite); the root ``metadata_sha256`` matches every attribute (schema 1.1 on; a 1.0
 file gets a note that its metadata is unverified); and every dataset's ``sha256`` attribute
 matches its bytes. All problems
 are collected, so one run lists everything that is wrong with a file.
+
+A growing point set's ``alive`` may turn a row off again after it was born (a tracer that
+leaves the domain): rows are born and die in any order, so no order is checked.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from .checksums import StreamHash
 from .episode import EpisodeFormatError, metadata_status, open_episode_file
 from .writer import QUATERNION_TOLERANCE
 
-PARTICLE_FRAME_DATASETS = ("/particles/positions", "/particles/velocities")
+PARTICLE_FRAME_DATASETS = ("/particles/positions", "/particles/velocities", "/particles/alive")
 ORTHONORMAL_TOLERANCE = 1e-5
 BLOCK_BYTES = 32 * 2**20  # datasets are read, hashed and checked in blocks of about this size
 
@@ -228,12 +232,22 @@ class _Checker:
 
     def check_particle_frames(self, path: str, dataset, digest: StreamHash) -> None:
         simulated = self.source == "simulation"
+        flags = path == "/particles/alive"
+        alive = self.f["particles/alive"] if "particles/alive" in self.f and dataset.dtype != np.bool_ else None
         for frame, count in enumerate(self.counts):
             rows = dataset[frame]
             present, padding = rows[: int(count)], rows[int(count) :]
             digest.update(present)
+            if flags:
+                if padding.any():
+                    self.problem(f"dataset {path}: frame {frame} marks rows >= count ({int(count)}) alive; they do not exist yet")
+                    return
+                continue
             if simulated and not np.isfinite(present).all():
                 self.problem(f"dataset {path}: NaN or inf at frame {frame} in rows that exist")
+                return
+            if alive is not None and not np.isfinite(present[alive[frame, : int(count)]]).all():
+                self.problem(f"dataset {path}: NaN or inf at frame {frame} in rows that /particles/alive marks alive")
                 return
             if not np.isnan(padding).all():
                 self.problem(f"dataset {path}: frame {frame} has values in rows >= count ({int(count)}), which must be NaN")

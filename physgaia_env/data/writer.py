@@ -13,6 +13,12 @@ compressed, particle arrays shuffled and compressed), and every dataset's SHA-25
 from the bytes as they are appended. Particle rows may be added over time (emitted tracers):
 the particle datasets then also grow along their second axis, earlier frames read as NaN there.
 
+Growing point sets of the simulation (schema 1.4: a liquid emitter, smoke tracers) instead keep
+every row they can ever hold from the first frame and say which exist in `FrameData.alive`; a
+row that is not alive holds its birth position. ``/particles/alive`` is created at the first
+frame that brings a mask (the frames before it read as all alive) and written only then, so an
+episode without masks is byte for byte a 1.3 one but for its version.
+
 Cloths and rigid bodies (schema 1.3): their points are rows of the particle datasets like MPM
 particles, told apart by `FrameData.point_kind`; their triangle meshes (`MeshRecord`, fixed for
 the episode) go under ``/meshes`` and the rigid bodies' poses per frame under ``/rigid``.
@@ -145,6 +151,7 @@ class FrameData:
     point_kind: np.ndarray | None = None  # (n,) uint8 physgaia_env.snapshot.POINT_*, default: all particles
     rigid_body_ids: np.ndarray | None = None  # (R,) body ids, the same every frame (info["rigid_body_ids"])
     rigid_poses: np.ndarray | None = None  # (R, 7): centre of mass xyz (m), quaternion wxyz (info["rigid_poses"])
+    alive: np.ndarray | None = None  # (n,) bool: rows that exist now (info["alive"]); None: every row
 
 
 def _json(value: Any) -> str:
@@ -178,6 +185,7 @@ class EpisodeWriter:
         self._hashes: dict[str, StreamHash] = {}
         self._frames = 0
         self._rows = 0
+        self._counts: list[int] = []  # rows of every frame written, for the all-alive frames before a first mask
         self._row_labels = {
             "body_id": np.zeros(0, np.int32), "material_id": np.zeros(0, np.int32), "id": np.zeros(0, np.int64), "kind": np.zeros(0, np.uint8),
         }
@@ -457,6 +465,7 @@ class EpisodeWriter:
                     self._append(f"images/{kind}/{name}", np.asarray(frame.images[kind][name])[None])
             self._append("particles/count", np.array([n]))
             self._append("particles/positions", positions[None])
+            self._append_alive(frame, n)
             if frame.velocities is not None:
                 self._append("particles/velocities", np.asarray(frame.velocities, np.float32)[None])
             for name, ids in self._layout["tracks"].items():
@@ -477,7 +486,25 @@ class EpisodeWriter:
             raise
         self._row_labels = labels if n > self._rows else self._row_labels
         self._rows = max(self._rows, n)
+        self._counts.append(n)
         self._frames += 1
+
+    def _append_alive(self, frame: FrameData, n: int) -> None:
+        """The frame's alive row of ``/particles/alive``, created (earlier frames all alive) at the first mask."""
+        path = "particles/alive"
+        if frame.alive is None and path not in self._file:
+            return
+        alive = np.ones(n, np.bool_) if frame.alive is None else np.asarray(frame.alive)
+        if alive.shape != (n,) or alive.dtype != np.bool_:
+            raise ValueError(
+                f"frame {frame.index}: alive must be a boolean array of shape ({n},), one entry per row (True where the "
+                f"row exists, as Snapshot.alive), got {alive.dtype} {alive.shape}"
+            )
+        if path not in self._file:
+            self._growing(path, (n,), np.bool_, chunk_rows=1, compress=True, fill=False, grow_axis1=True)
+            for count in self._counts:
+                self._append(path, np.ones((1, count), np.bool_))
+        self._append(path, alive[None])
 
     # ------------------------------------------------------------------ finish
     def close(self, end_reason: str = "stopped") -> Path:
