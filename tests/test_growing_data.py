@@ -8,18 +8,22 @@ the blob's rows come after liquid rows that are not born yet at frame 0.
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import h5py
 import numpy as np
 import pytest
 
-from physgaia_env.data import Episode, EpisodeFormatError, validate
+from physgaia_env.data import Episode, EpisodeFormatError, export_release, import_release, validate
+from physgaia_env.data.release import ReleaseFormatError
 from physgaia_env.data.checksums import metadata_digest
 from physgaia_env.data.torch_datasets import TrajectoryWindowDataset, compute_normalization
 from physgaia_env.data.writer import BodyRecord, EpisodeHeader, EpisodeWriter, FrameData
 from physgaia_env.render.camera import Camera
 from physgaia_env.snapshot import POINT_LIQUID, POINT_PARTICLE
+
+from test_data_release import _ply, _write_release
 
 T = 6
 N_LIQUID, N_BLOB = 6, 3
@@ -204,3 +208,49 @@ def test_normalization_ignores_rows_that_are_not_alive(growing):
     vy = [(positions_at(t)[row, 1] - positions_at(t - 1)[row, 1]) / dt for t, row in pairs]
     assert stats.samples == len(pairs)
     assert stats.velocity_mean_m_s[1] == pytest.approx(np.mean(vy), rel=1e-5)
+
+
+# ------------------------------------------------------------------------------ release layout
+def test_release_export_lists_the_alive_points_with_persistent_ids_and_import_restores_them(growing, tmp_path):
+    release = export_release(growing, tmp_path / "fountainette")
+    for t in range(T):
+        entries = json.loads((release / f"particles/water/particles_frame_{t + 1:04d}.json").read_text())
+        alive_rows = np.flatnonzero(alive_at(t)[:N_LIQUID])
+        assert [e["id"] for e in entries] == alive_rows.tolist()  # the list grows as points are born, ids stay theirs
+        np.testing.assert_array_equal(np.array([e["position"] for e in entries], np.float32), positions_at(t)[alive_rows])
+    assert len(json.loads((release / "particles/blob/particles_frame_0001.json").read_text())) == N_BLOB
+    _, cloud = _ply(release / "point_cloud.ply")
+    assert len(cloud) == int(alive_at(0).sum())  # only points that exist at frame 0 seed the Gaussians
+
+    imported = Episode(import_release(release, tmp_path / "imported.h5"), verify="data")
+    assert validate(imported.path).ok, validate(imported.path).summary()
+    assert imported.has_alive and imported.n_particles == N
+    np.testing.assert_array_equal(imported.particle_counts, [5, 7, 9, 9, 9, 9])  # rows in order of first appearance
+    original = Episode(growing)
+    body = np.array(imported.body_names)[imported.body_id]
+    for t in range(T):
+        alive = imported.alive(t)
+        keys = {(b, int(i)) for b, i in zip(body[: len(alive)][alive], imported.particle_ids[: len(alive)][alive])}
+        expected = {(original.body_names[original.body_id[row]], row) for row in np.flatnonzero(alive_at(t))}
+        assert keys == expected, t
+        rows = np.flatnonzero(alive)
+        ids = imported.particle_ids[rows]
+        np.testing.assert_array_equal(imported.positions(t)[rows], positions_at(t)[ids])
+        np.testing.assert_array_equal(imported.velocities(t)[rows], velocities_at(t)[ids])
+        assert np.isnan(imported.positions(t)[~alive]).all()  # the release lists no position for them
+    np.testing.assert_array_equal(imported.point_kind, KINDS[imported.particle_ids])  # liquids come back as liquids
+
+
+def test_import_follows_ids_when_a_tracer_leaves_the_list(tmp_path):
+    folder = tmp_path / "smoke_box"
+    _write_release(folder, {"smoke": (2, 4, 4)})
+    listing = [{"id": i, "position": [float(i), 3.0, 0.0]} for i in (0, 2, 3, 4)]  # id 1 left, id 4 was born
+    (folder / "particles/smoke/particles_frame_0003.json").write_text(json.dumps(listing))
+    episode = Episode(import_release(folder, tmp_path / "smoke.h5"))
+    assert validate(episode.path).ok, validate(episode.path).summary()
+    np.testing.assert_array_equal(episode.particle_ids, [0, 1, 2, 3, 4])
+    np.testing.assert_array_equal(episode.alive(), [[1, 1, 0, 0, 0], [1, 1, 1, 1, 0], [1, 0, 1, 1, 1]])
+    np.testing.assert_array_equal(episode.positions(2)[[0, 2, 3, 4], 0], [0, 2, 3, 4])  # each id in its own row
+    (folder / "particles/smoke/particles_frame_0002.json").write_text(json.dumps([listing[0], listing[0]]))
+    with pytest.raises(ReleaseFormatError, match=r"particles_frame_0002.json: id 0 is listed more than once"):
+        import_release(folder, tmp_path / "twice.h5")

@@ -10,7 +10,8 @@ repository read unchanged::
     camera_info_train_multi.json           every training camera
     camera_info_test.json                  cameras 1 and 2
     particles/<body>/particles_frame_{frame:04d}.json   [{"id": int, "position": [x, y, z]}, ...]
-                                           (MPM particles, cloth vertices and rigid surface points alike)
+                                           (MPM particles, cloth vertices, rigid surface points and liquid
+                                           particles alike; only the points alive at the frame)
     meshes/<body>.obj, meshes/<body>_poses.json   cloth and rigid meshes, rigid poses (`release_meshes`)
     point_cloud.ply                        frame-0 points with colours, for Gaussian initialisation
     physgaia_env.json                      what the release lacks (scene, seed, parameters, colliders, ...) and
@@ -21,12 +22,16 @@ Release quirks kept on purpose: ``camera_angle_x`` holds the *vertical* field of
 loaders compute fx = fy = 0.5 H / tan(angle / 2)); ``transform_matrix`` is camera-to-world in
 OpenGL axes; ``file_path`` has no extension and is relative to ``render/``; ``time`` is the
 frame's position in the episode, in [0, 1]. Release frame numbers start at 1: episode frame t
-is release frame t + 1. Particle ids are our canonical particle indices.
+is release frame t + 1. Particle ids are our canonical particle indices (rows), persistent: a
+growing point set (a liquid emitter, smoke tracers) is written as the release writes smoke, a
+list per frame of the points alive then, growing as points are born, each keeping its id
+(unlike the release's liquids, whose ids are per-frame Houdini point numbers).
 
 `import_release` reads such a folder (one of ours or a real PhysGaia scene) into an episode
 file, so every reader and metric works on real PhysGaia data: cameras ``train_<k>`` /
-``test_<k>``, particles grouped per object folder in order of first appearance (smoke tracers
-that appear later get later rows), point kinds, cloth and rigid meshes and rigid poses from
+``test_<k>``, particles grouped per object folder in order of first appearance, one row per
+(object, id) (smoke tracers that appear later get later rows; a point missing from a frame after
+its first is not alive there: ``/particles/alive``), point kinds, cloth and rigid meshes and rigid poses from
 ``meshes/`` where it exists. A folder we exported comes back whole: everything the two
 ``physgaia_env`` files hold is restored. For a real release folder, what it cannot hold is
 listed in the episode's ``metadata_json["release"]["absent"]`` (velocities, masks, material
@@ -176,24 +181,26 @@ def _camera_json(episode: Episode, split: str, names: list[str]) -> dict:
 
 
 def _export_particles(episode: Episode, folder: Path) -> None:
+    """Per object and frame, the points that exist then (`Episode.alive`), with their persistent ids: a growing
+    point set (liquid emitter, smoke tracers) gives growing lists whose ids stay with their points."""
     body_id, ids = episode.body_id, episode.particle_ids
-    for index, body in enumerate(episode.body_names):
-        rows = np.flatnonzero(body_id == index)
-        if rows.size == 0:
-            continue  # colliders have no particles
+    objects = {body: np.flatnonzero(body_id == index) for index, body in enumerate(episode.body_names)}
+    objects = {body: rows for body, rows in objects.items() if rows.size}  # colliders have no particles
+    for body in objects:
         (folder / body).mkdir(parents=True)
-        for frame in range(len(episode)):
-            positions = episode.positions(frame)
+    for frame in range(len(episode)):
+        positions, alive = episode.positions(frame), episode.alive(frame)
+        for body, rows in objects.items():
             present = rows[rows < len(positions)]
-            present = present[np.isfinite(positions[present]).all(axis=1)]
+            present = present[alive[present]]
             points = [{"id": int(i), "position": p} for i, p in zip(ids[present].tolist(), positions[present].astype(np.float64).tolist())]
             (folder / body / _PARTICLE_FILE.format(frame=frame + 1)).write_text(json.dumps(points), encoding="utf-8")
 
 
 def _initial_point_cloud(episode: Episode, max_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Frame-0 particles (at most `max_points`) and their colours as uint8 RGB."""
+    """Frame-0 particles that exist (at most `max_points`) and their colours as uint8 RGB."""
     positions = episode.positions(0)
-    rows = np.flatnonzero(np.isfinite(positions).all(axis=1))
+    rows = np.flatnonzero(episode.alive(0))
     if len(rows) > max_points:
         rows = np.sort(np.random.default_rng(0).choice(rows, max_points, replace=False))
     colors = episode.particle_color
@@ -273,12 +280,12 @@ def import_release(folder: str | os.PathLike, out_path: str | os.PathLike, *, sc
                 images = {name: _read_png(folder / "render" / split / f"{pose.number}_{number:03d}.png") for name, (split, pose) in poses.items()}
                 height, width = next(iter(images.values())).shape[:2]
                 cameras = {name: pose.camera(name, number, width, height) for name, (split, pose) in poses.items()}
-                positions, body_id, ids = objects.frame(t)
+                positions, body_id, ids, alive = objects.frame(t)
                 n = len(positions)
                 frame = FrameData(
                     index=number - 1, time_s=(number - 1) / fps_hz, cameras=cameras, images={"rgb": images}, positions=positions,
                     body_id=body_id, material_id=np.full(n, -1, np.int32), particle_id=ids, point_kind=meshes.kinds[body_id],
-                    rigid_body_ids=rigid_body_ids, rigid_poses=meshes.rigid_poses[t],
+                    rigid_body_ids=rigid_body_ids, rigid_poses=meshes.rigid_poses[t], alive=alive,
                 )
                 writer.add_frame(ours.restore(frame, t, set(poses)) if ours else frame)
             return writer.close("imported")
@@ -376,38 +383,51 @@ def _read_png(path: Path) -> np.ndarray:
 
 
 class _ReleaseParticles:
-    """Particles of all object folders, with rows in order of first appearance.
+    """Particles of all object folders: one row per (object, id), in order of first appearance.
 
-    Row key: (first frame the entry exists, object, index in the object's list); entries are
-    identified by their list index, which is stable for smoke tracers and for our exports.
+    Row key: (first frame the id appears, object, its index in that frame's list). An entry is
+    identified by its id, so a point keeps its row when others before it leave the list (our
+    exports list only the points alive at each frame); for the release's smoke, whose ids are
+    list indices, this is the list index. A row exists at the frames whose file lists its id:
+    rows that appear later extend the count, rows missing from a frame after they appeared are
+    not alive there (NaN positions).
     """
 
     def __init__(self, names: list[str], per_object: list[list[tuple[np.ndarray, np.ndarray]]]):
         self.names = names
         self.per_object = per_object  # [object][frame] -> (ids (n,), positions (n, 3))
+        self.known: list[np.ndarray] = []  # [object] -> its distinct ids, sorted
         keys = []
         for o, frames in enumerate(per_object):
-            sizes = np.array([len(ids) for ids, _ in frames])
-            first = np.array([np.argmax(sizes > j) for j in range(sizes.max(initial=0))], np.int64)
-            keys += [(int(f), o, j) for j, f in enumerate(first)]
+            known = np.unique(np.concatenate([ids for ids, _ in frames] or [np.zeros(0, np.int64)]))
+            first, place = np.full(len(known), -1, np.int64), np.zeros(len(known), np.int64)
+            for t, (ids, _) in enumerate(frames):
+                slot = np.searchsorted(known, ids)
+                new = first[slot] < 0
+                first[slot[new]], place[slot[new]] = t, np.flatnonzero(new)
+            self.known.append(known)
+            keys += [(int(f), o, int(j), k) for k, (f, j) in enumerate(zip(first.tolist(), place.tolist()))]
         keys.sort()
         self.first_frame = np.array([k[0] for k in keys], np.int64)
         self.body_id = np.array([k[1] for k in keys], np.int32)
-        self.ids = np.array([per_object[o][f][0][j] for f, o, j in keys], np.int64)
-        self.rows = [np.zeros(0, np.int64) for _ in per_object]  # [object][list index] -> row
-        for o in range(len(per_object)):
-            mine = np.flatnonzero(self.body_id == o)
-            order = np.array([keys[r][2] for r in mine], np.int64)
-            self.rows[o] = mine[np.argsort(order)]
+        self.ids = np.array([self.known[o][k] for _, o, _, k in keys], np.int64)
+        self.row_of = [np.zeros(len(known), np.int64) for known in self.known]  # [object][index into known] -> row
+        for row, (_, o, _, k) in enumerate(keys):
+            self.row_of[o][k] = row
+        self.rows = [np.flatnonzero(self.body_id == o) for o in range(len(per_object))]  # [object] -> rows, list order at first appearance
 
-    def frame(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(positions (n, 3) with NaN for dropped entries, body ids (n,), ids (n,)) of the rows existing at frame t."""
+    def frame(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(positions (n, 3), NaN where not listed; body ids (n,); ids (n,); alive (n,) bool, None when every row
+        is listed) of the rows that have appeared by frame t."""
         n = int(np.searchsorted(self.first_frame, t, side="right"))
         positions = np.full((n, 3), np.nan, np.float32)
+        alive = np.zeros(n, bool)
         for o, frames in enumerate(self.per_object):
-            frame_positions = frames[t][1]
-            positions[self.rows[o][: len(frame_positions)]] = frame_positions
-        return positions, self.body_id[:n], self.ids[:n]
+            ids, frame_positions = frames[t]
+            rows = self.row_of[o][np.searchsorted(self.known[o], ids)]
+            positions[rows] = frame_positions
+            alive[rows] = True
+        return positions, self.body_id[:n], self.ids[:n], None if alive.all() else alive
 
 
 def _read_particles(folder: Path, frame_numbers: list[int]) -> _ReleaseParticles:
@@ -428,6 +448,12 @@ def _read_particles(folder: Path, frame_numbers: list[int]) -> _ReleaseParticles
                 raise ReleaseFormatError(
                     f"{file}: must be a list of {{\"id\": int, \"position\": [x, y, z]}} entries ({type(error).__name__}: {error})"
                 ) from None
+            repeated = np.unique(ids, return_counts=True)
+            if (repeated[1] > 1).any():
+                raise ReleaseFormatError(
+                    f"{file}: id {int(repeated[0][repeated[1] > 1][0])} is listed more than once; each point of a frame needs "
+                    "its own id"
+                )
             frames.append((ids, positions))
         loaded.append((path.name, frames))
     # objects in order of their smallest id at first appearance (our exports: canonical body order), then name

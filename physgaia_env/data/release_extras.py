@@ -7,7 +7,7 @@ reads back, so that export then import loses nothing:
 - ``physgaia_env.json``: scene, seed, quality, frame rate, physical parameters, body and collider
   names and attributes, material names and kinds, action labels, solver settings, description,
   the episode's metadata, and ``files``: the manifest of every file the export wrote.
-- ``physgaia_env_arrays.npz``: particle ids, body and material ids, colours, velocities, depth and
+- ``physgaia_env_arrays.npz``: particle ids, body and material ids, point kinds, colours, velocities, depth and
   mask images, body and collider meshes, telemetry and actions (written one array at a time).
 
 The manifest is also what makes ``--overwrite`` safe: `check_replaceable` lets only a folder of
@@ -111,6 +111,7 @@ def episode_arrays(episode: Episode):
     """(name, array) of everything the release layout has no place for, one array at a time."""
     yield "particle_id", episode.particle_ids
     yield "body_id", episode.body_id
+    yield "point_kind", episode.point_kind  # the release has no liquid kind: its liquids are plain particles
     yield "material_id", episode.material_id
     if episode.particle_color is not None:
         yield "particle_color", episode.particle_color
@@ -220,11 +221,14 @@ class Restored:
                 images[kind] = {camera: values[t] for camera, values in stack.items() if camera in cameras}
         rows = self.rows[:n]
         material_id = self.arrays["material_id"][rows] if "material_id" in self.arrays else frame.material_id
+        point_kind = self.arrays["point_kind"][rows] if "point_kind" in self.arrays else frame.point_kind
         velocities = self.arrays["velocities"][t][rows] if "velocities" in self.arrays else None
+        if velocities is not None and frame.alive is not None:
+            velocities = np.where(frame.alive[:, None], velocities, np.nan).astype(np.float32)  # NaN where positions are
         telemetry = {name[len("telemetry/") :]: values[t - 1] for name, values in self.arrays.items() if name.startswith("telemetry/")}
         action = self.arrays["actions"][t - 1] if "actions" in self.arrays and t > 0 else None
         return dataclasses.replace(
-            frame, images=images, body_id=self.body_of_object[frame.body_id], material_id=material_id,
+            frame, images=images, body_id=self.body_of_object[frame.body_id], material_id=material_id, point_kind=point_kind,
             velocities=velocities, telemetry=(telemetry or None) if t > 0 else None, action=action,
         )
 
