@@ -7,7 +7,9 @@ protocol's ``H`` scored frames, for any ``M`` points of its choosing (under ``st
 natural choice is the given particles, in their order). :meth:`ForecastTask.score` scores them
 with :func:`physgaia_env.tasks.metrics.score_trajectories` against the ground truth of the scored
 frames only: the match of each point to a ground-truth trajectory is made at the first scored
-frame, and context frames are never scored.
+frame, and context frames are never scored. In a growing point set (an ``alive`` mask) only the
+ground-truth points alive at the first scored frame are scored, each on the frames where it is
+alive (`ForecastProtocol.scored_points`); the context says which rows exist (``alive``).
 
 The oracle (:func:`forecast_oracle`) is the same scene simulated with another particle sampling
 (another seed, same parameters and preset), scored like a model: the paper's GT-vs-GT bound.
@@ -28,7 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .metrics import DEFAULT_THRESHOLDS, TrajectoryScore, score_trajectories
+from .metrics import DEFAULT_THRESHOLDS, TrajectoryScore, oracle_score, score_trajectories
 from .protocols import ForecastProtocol, forecast_protocol
 from .results import result_record
 from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
@@ -44,7 +46,9 @@ class ForecastContext:
     particles. ``images`` maps each training camera to its RGB frames (k, H, W, 3) uint8 and
     ``cameras`` every camera to its per-frame `physgaia_env.render.camera.Camera` list; both are
     empty when the ground truth has no recorded images. ``scored_cameras`` holds the cameras of
-    the scored frames, so an image model can render the test views it is scored on.
+    the scored frames, so an image model can render the test views it is scored on. ``alive``
+    (k, N) bool says which rows exist at each context frame in a growing point set (a row that
+    does not holds its birth position); None when every row exists (and under image protocols).
     """
 
     scene: str
@@ -61,6 +65,7 @@ class ForecastContext:
     images: dict[str, np.ndarray] = field(default_factory=dict)
     cameras: dict[str, list] = field(default_factory=dict)
     scored_cameras: dict[str, list] = field(default_factory=dict)
+    alive: np.ndarray | None = None
 
     @property
     def dt_s(self) -> float:
@@ -157,11 +162,16 @@ class ForecastTask:
             images=images,
             cameras=cameras,
             scored_cameras=scored_cameras,
+            alive=given.alive.copy() if particles and given.alive is not None else None,
         )
 
     def ground_truth(self) -> np.ndarray:
-        """Ground-truth positions of the scored frames, (H, N, 3) float32 m."""
+        """Ground-truth positions of the scored frames, (H, N, 3) float32 m (see `ground_truth_alive`)."""
         return self.truth.frames(self.protocol.scored).positions_m
+
+    def ground_truth_alive(self) -> np.ndarray | None:
+        """(H, N) bool: which ground-truth rows exist at the scored frames (None: all of them)."""
+        return self.truth.frames(self.protocol.scored).alive
 
     def episode_record(self) -> dict:
         """Identifies the ground truth in a result."""
@@ -185,7 +195,7 @@ class ForecastTask:
     def score(self, prediction, *, model: str = "unnamed", relative_thresholds=DEFAULT_THRESHOLDS) -> ForecastResult:
         """Score predicted positions (H, M, 3) of the scored frames; raises ValueError if malformed."""
         pred = self._check_prediction(prediction)
-        score = score_trajectories(pred, self.ground_truth(), relative_thresholds=relative_thresholds)
+        score = score_trajectories(pred, self.ground_truth(), relative_thresholds=relative_thresholds, gt_alive=self.ground_truth_alive())
         return ForecastResult(self.scene, self.protocol, model, self.episode_record(), score)
 
     def evaluate(self, forecaster: Forecaster) -> ForecastResult:
@@ -207,5 +217,9 @@ def forecast_oracle(task: ForecastTask, *, seed: int | None = None, simulator: S
     if other == truth.seed:
         raise ValueError(f"the oracle needs another particle sampling than the ground truth's seed {truth.seed}")
     simulator = simulator or Simulator(truth.scene, truth.quality)
-    rerun = simulator.run(task.protocol.frames_needed, seed=other, params=truth.parameters)
-    return task.score(rerun.frames(task.protocol.scored).positions_m, model="oracle")
+    rerun = simulator.run(task.protocol.frames_needed, seed=other, params=truth.parameters).frames(task.protocol.scored)
+    if rerun.alive is None:
+        return task.score(rerun.positions_m, model="oracle")
+    # a growing point set: the rerun's points alive at the first scored frame, scored where they and their match exist
+    score = oracle_score(rerun.positions_m, task.ground_truth(), alive_a=rerun.alive, alive_b=task.ground_truth_alive())
+    return ForecastResult(task.scene, task.protocol, "oracle", task.episode_record(), score)

@@ -31,6 +31,23 @@ a subsample, a re-simulation): ``M`` need not equal ``N``.
   Relative thresholds keep scenes of different size comparable; doubling gives every scale the
   same weight in ``auop_mean``, the mean over thresholds.
 
+Growing point sets
+------------------
+Where the ground truth's point set grows (a liquid emitter, smoke tracers), ``gt_alive`` (T, N)
+bool says which ground-truth rows exist at each scored frame (`physgaia_env.snapshot.Snapshot.alive`);
+rows that do not exist may hold anything (a birth position, NaN). Then:
+
+* only the ground-truth points alive at the first scored frame are scored: the match ``j(i)`` is
+  the nearest among them, and the extent is their bounding-box diagonal; points born later are
+  matched by no prediction and not scored (a prediction may still hold points for them: they are
+  matched to the nearest point alive at frame 0, like any other predicted point);
+* ``d_i^t`` is scored only on the frames where ``j(i)`` is alive: TD is the mean of ``d_i^t``
+  over those (point, frame) entries, and the outlier flag can only turn on
+  there; after ``j(i)`` dies (a tracer leaving the domain) the point keeps the flag it had, so
+  the outlier curve keeps the denominator ``M`` and AUOP its definition.
+
+With every row alive (``gt_alive`` None or all true) these are exactly the definitions above.
+
 Images
 ------
 PSNR and SSIM follow the PhysGaia repository's evaluation (``eval.py``, shape-of-motion metrics):
@@ -133,6 +150,41 @@ def _trajectories(x, name: str) -> np.ndarray:
         raise ValueError(f"{name} is empty: shape {a.shape} (need at least 1 frame and 1 point)")
     _check_finite_frames(a, name)
     return a
+
+
+def _alive_mask(alive, gt: np.ndarray, name: str = "gt_alive") -> np.ndarray | None:
+    """Validate a ground truth's alive mask: (T, N) bool with some point alive at frame 0; None when all alive."""
+    if alive is None:
+        return None
+    mask = np.asarray(alive)
+    if mask.dtype != np.bool_ or mask.shape != gt.shape[:2]:
+        raise ValueError(
+            f"{name} must be a boolean array of shape {gt.shape[:2]} (frames, points: True where the point exists), "
+            f"got {mask.dtype} {mask.shape}"
+        )
+    if not mask[0].any():
+        raise ValueError(f"{name}: no point is alive at the first scored frame, so no point can be scored")
+    return None if mask.all() else mask
+
+
+def _masked_trajectories(x, alive, name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """A trajectory set with its alive mask: finite where alive (elsewhere any value)."""
+    a = _float_array(x, name)
+    if a.ndim != 3 or a.shape[-1] != 3 or a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"{name} must have shape (frames, points, 3) with at least 1 frame and 1 point, got {a.shape}")
+    mask = _alive_mask(alive, a, f"{name}_alive")
+    if mask is None:
+        _check_finite_frames(a, name)
+        return a, None
+    bad = [np.count_nonzero(~np.isfinite(a[s : s + _FRAME_CHUNK]).any(axis=2) & mask[s : s + _FRAME_CHUNK], axis=1)
+           for s in range(0, len(a), _FRAME_CHUNK)]
+    bad = np.concatenate(bad)
+    if bad.any():
+        raise ValueError(
+            f"{name} has {int(bad.sum())} non-finite positions (NaN or inf) of points marked alive; "
+            f"the first is in frame {int(np.flatnonzero(bad)[0])} of {len(a)}"
+        )
+    return a, mask
 
 
 def _trajectory_pair(pred, gt) -> tuple[np.ndarray, np.ndarray]:
@@ -252,7 +304,7 @@ class TrajectoryScore:
     extent_m: float
     extent_source: str
     n_pred: int
-    n_gt: int
+    n_gt: int  # ground-truth points scored: every row, or those alive at the first scored frame
     n_frames: int
     metric_version: str = METRIC_VERSION
 
@@ -289,45 +341,85 @@ def _frame_distances(pred: np.ndarray, gt: np.ndarray, match: np.ndarray) -> Ite
         yield np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
-def _accumulate(pred, gt, match, deltas_m) -> tuple[float, np.ndarray]:
-    """TD and the outlier curves (one row per delta, percent per frame) in a single pass."""
+def _accumulate(pred, gt, match, deltas_m, scored=None) -> tuple[float, np.ndarray]:
+    """TD and the outlier curves (one row per delta, percent per frame) in a single pass.
+
+    ``scored`` (T, M) bool marks the (frame, point) entries whose matched point is alive (None: all)."""
     deltas = np.asarray(deltas_m, dtype=np.float64)
     worst = np.zeros(pred.shape[1])
     curves = np.empty((len(deltas), len(pred)))
-    total = 0.0
+    total, entries = 0.0, 0
     for t, d in enumerate(_frame_distances(pred, gt, match)):
+        if scored is not None:
+            d = np.where(scored[t], d, 0.0)  # not scored: no distance, the outlier flag stays as it was
+            entries += int(np.count_nonzero(scored[t]))
         total += float(d.sum())
         np.maximum(worst, d, out=worst)
         curves[:, t] = 100.0 * np.count_nonzero(worst[None, :] > deltas[:, None], axis=1) / len(d)
-    return total / (pred.shape[0] * pred.shape[1]), curves
+    if scored is None:
+        entries = pred.shape[0] * pred.shape[1]
+    return total / entries, curves
 
 
-def _resolve_match(pred: np.ndarray, gt: np.ndarray, match) -> np.ndarray:
+def _resolve_match(pred: np.ndarray, gt: np.ndarray, match, alive: np.ndarray | None = None) -> np.ndarray:
+    """The given match (checked) or the nearest ground-truth point at frame 0, among those alive there."""
     if match is None:
-        return _nearest(pred[0].astype(np.float64), gt[0].astype(np.float64))
-    return _checked_match(match, pred.shape[1], gt.shape[1])
+        if alive is None:
+            return _nearest(pred[0].astype(np.float64), gt[0].astype(np.float64))
+        rows = np.flatnonzero(alive[0])
+        return rows[_nearest(pred[0].astype(np.float64), gt[0][rows].astype(np.float64))]
+    match = _checked_match(match, pred.shape[1], gt.shape[1])
+    if alive is not None and not alive[0][match].all():
+        raise ValueError("match must index ground-truth points alive at the first scored frame (gt_alive[0]); only those are scored")
+    return match
 
 
-def trajectory_distance(pred, gt, match=None) -> float:
+def _masked_pair(pred, gt, gt_alive) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """`_trajectory_pair` for a ground truth with an alive mask (None: every point alive)."""
+    if gt_alive is None:
+        return (*_trajectory_pair(pred, gt), None)
+    gt, alive = _masked_trajectories(gt, gt_alive, "gt")
+    pred = _float_array(pred, "pred")
+    if pred.ndim == 3 and pred.shape[-1] == 3 and pred.shape[0] != gt.shape[0]:
+        raise ValueError(
+            f"pred has {pred.shape[0]} frames but gt has {gt.shape[0]}: "
+            f"expected {gt.shape[0]} frames, one per scored frame"
+        )
+    return _trajectories(pred, "pred"), gt, alive
+
+
+def _scored(alive: np.ndarray | None, match: np.ndarray, pred_alive: np.ndarray | None = None) -> np.ndarray | None:
+    """(T, M) entries scored: the matched ground-truth point alive (and the predicted one, for an oracle)."""
+    if alive is None:
+        return pred_alive
+    return alive[:, match] if pred_alive is None else alive[:, match] & pred_alive
+
+
+def trajectory_distance(pred, gt, match=None, *, gt_alive=None) -> float:
     """Trajectory Distance ``TD = 1/(M T) sum_i sum_t ||X_i^{t,pred} - X_{j(i)}^{t,gt}||`` (m).
 
     ``pred`` (T, M, 3) and ``gt`` (T, N, 3) cover the same scored frames. ``match`` (M,) gives
-    ``j(i)``; by default it is :func:`match_to_ground_truth` of frame 0.
+    ``j(i)``; by default it is :func:`match_to_ground_truth` of frame 0. ``gt_alive`` (T, N) bool
+    scores a growing ground truth (module docstring: only points alive at frame 0, on the frames
+    where they are alive).
     """
-    pred, gt = _trajectory_pair(pred, gt)
-    td, _ = _accumulate(pred, gt, _resolve_match(pred, gt, match), ())
+    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    match = _resolve_match(pred, gt, match, alive)
+    td, _ = _accumulate(pred, gt, match, (), _scored(alive, match))
     return td
 
 
-def outlier_curve(pred, gt, delta_m: float, match=None) -> np.ndarray:
+def outlier_curve(pred, gt, delta_m: float, match=None, *, gt_alive=None) -> np.ndarray:
     """Percentage of predicted points that are outliers at each scored frame, shape (T,).
 
     A point becomes an outlier at the first frame where its distance to its matched ground-truth
-    particle exceeds ``delta_m`` (metres, strict) and stays one for every later frame.
+    particle exceeds ``delta_m`` (metres, strict) and stays one for every later frame (with
+    ``gt_alive``: only frames where that particle is alive count).
     """
     delta = _positive(delta_m, "delta_m")
-    pred, gt = _trajectory_pair(pred, gt)
-    _, curves = _accumulate(pred, gt, _resolve_match(pred, gt, match), (delta,))
+    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    match = _resolve_match(pred, gt, match, alive)
+    _, curves = _accumulate(pred, gt, match, (delta,), _scored(alive, match))
     return curves[0]
 
 
@@ -362,20 +454,31 @@ def _extent(gt_first: np.ndarray, extent_m) -> tuple[float, str]:
 
 
 def score_trajectories(
-    pred, gt, *, relative_thresholds=DEFAULT_THRESHOLDS, extent_m: float | None = None
+    pred, gt, *, relative_thresholds=DEFAULT_THRESHOLDS, extent_m: float | None = None, gt_alive=None
 ) -> TrajectoryScore:
     """TD, outlier curves and AUOP of ``pred`` (T, M, 3) against ``gt`` (T, N, 3), in metres.
 
     Frame 0 is the first scored frame: it defines the match and, unless ``extent_m`` is given,
     the extent (gt bounding-box diagonal). ``delta = r * extent`` for each relative threshold
-    ``r``; AUOP is the mean outlier percentage over the scored frames. See the module docstring
-    for the exact definitions.
+    ``r``; AUOP is the mean outlier percentage over the scored frames. ``gt_alive`` (T, N) bool
+    scores a growing ground truth: only the points alive at frame 0, on the frames where they are
+    alive. See the module docstring for the exact definitions.
     """
+    return _score(pred, gt, relative_thresholds, extent_m, gt_alive, None)
+
+
+def _score(pred, gt, relative_thresholds, extent_m, gt_alive, pred_alive) -> TrajectoryScore:
+    """`score_trajectories`, with an optional (T, M) mask of the predicted points that exist (an oracle's)."""
     rel = _relative_thresholds(relative_thresholds)
-    pred, gt = _trajectory_pair(pred, gt)
-    extent, source = _extent(gt[0], extent_m)
+    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    if pred_alive is not None:
+        pred_alive = np.asarray(pred_alive)
+        if pred_alive.dtype != np.bool_ or pred_alive.shape != pred.shape[:2]:
+            raise ValueError(f"the prediction's alive mask must be boolean of shape {pred.shape[:2]}, got {pred_alive.dtype} {pred_alive.shape}")
+    extent, source = _extent(gt[0] if alive is None else gt[0][alive[0]], extent_m)
     deltas = {r: r * extent for r in rel}
-    td, curves = _accumulate(pred, gt, _resolve_match(pred, gt, None), tuple(deltas.values()))
+    match = _resolve_match(pred, gt, None, alive)
+    td, curves = _accumulate(pred, gt, match, tuple(deltas.values()), _scored(alive, match, pred_alive))
     auop = {r: float(c.mean()) for r, c in zip(rel, curves)}
     return TrajectoryScore(
         td_m=td,
@@ -386,13 +489,13 @@ def score_trajectories(
         extent_m=extent,
         extent_source=source,
         n_pred=pred.shape[1],
-        n_gt=gt.shape[1],
+        n_gt=gt.shape[1] if alive is None else int(alive[0].sum()),
         n_frames=gt.shape[0],
     )
 
 
 def oracle_score(
-    gt_a, gt_b, *, relative_thresholds=DEFAULT_THRESHOLDS, extent_m: float | None = None
+    gt_a, gt_b, *, relative_thresholds=DEFAULT_THRESHOLDS, extent_m: float | None = None, alive_a=None, alive_b=None
 ) -> TrajectoryScore:
     """Score one ground truth against a second, independent ground truth of the same scene.
 
@@ -401,10 +504,23 @@ def oracle_score(
     score a model can expect given the simulator's own variability; pass the ``extent_m`` used for
     the model scores so that the thresholds agree (the default, gt_b's extent, agrees when the
     models are scored against gt_b).
+
+    Growing point sets: ``alive_b`` is gt_b's mask (``gt_alive``); with ``alive_a`` (gt_a's) the
+    prediction is gt_a's points alive at frame 0, and an entry is scored only where both the
+    predicted point and its match are alive.
     """
-    return score_trajectories(
-        gt_a, gt_b, relative_thresholds=relative_thresholds, extent_m=extent_m
-    )
+    if alive_a is None:
+        return _score(gt_a, gt_b, relative_thresholds, extent_m, alive_b, None)
+    a = _float_array(gt_a, "gt_a")
+    mask = np.asarray(alive_a)
+    if a.ndim != 3 or mask.dtype != np.bool_ or mask.shape != a.shape[:2] or not mask[0].any():
+        raise ValueError(
+            f"alive_a must be a boolean mask of gt_a's (frames, points) {a.shape[:2]} with points alive at frame 0, "
+            f"got {mask.dtype} {mask.shape}"
+        )
+    rows = np.flatnonzero(mask[0])
+    points = np.where(mask[:, rows, None], a[:, rows], 0.0).astype(a.dtype)  # dead points: never scored
+    return _score(points, gt_b, relative_thresholds, extent_m, alive_b, mask[:, rows])
 
 
 # --------------------------------------------------------------------------------------------

@@ -16,6 +16,13 @@ Forecasting protocols (:class:`ForecastProtocol`)
       extrinsics for the context frames; no particles. The model predicts its own point set
       (Gaussian centres, a reconstruction) for the scored frames. Same frames as state-context/1.
 
+    Which points are scored (`ForecastProtocol.scored_points`): every ground-truth point, where
+    the point set is fixed. Where it grows (a liquid emitter, smoke tracers: an ``alive`` mask),
+    only the ground-truth points alive at the first scored frame are scored, and each only on
+    the scored frames where it is alive (`physgaia_env.tasks.metrics`, "Growing point sets");
+    points born later are not scored. ``state-context`` also gives the context frames' mask. Both
+    versions 1 are defined so: with every point alive the scores are those of a fixed set.
+
 Parameter-inference protocols (:class:`InferenceProtocol`)
     The first ``observed_frames`` frames of an episode whose parameters were drawn from the
     scene's declared prior (:mod:`physgaia_env.tasks.inference`) are given; the model predicts
@@ -28,6 +35,13 @@ Parameter-inference protocols (:class:`InferenceProtocol`)
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+
+#: Which ground-truth points a forecast is scored on (every forecasting protocol).
+SCORED_POINTS = (
+    "every ground-truth point; in a growing point set (alive mask) those alive at the first scored frame, "
+    "each on the scored frames where it is alive"
+)
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,11 @@ class ForecastProtocol(_Protocol):
     @property
     def frames_needed(self) -> int:
         return self.scored.stop
+
+    @property
+    def scored_points(self) -> str:
+        """Which ground-truth points are scored (see the module docstring)."""
+        return SCORED_POINTS
 
     def as_dict(self) -> dict:
         return {

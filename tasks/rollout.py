@@ -1,7 +1,9 @@
 """Particle trajectories for the tasks: read from an episode file, or simulated without rendering.
 
 :class:`Trajectory` is the ground truth every task scores against: positions (and velocities)
-of a fixed particle set over consecutive frames, with ids, names and the physical parameters.
+of a particle set over consecutive frames, with ids, names and the physical parameters. A
+growing point set (a liquid emitter, smoke tracers, a release import whose lists grow) has one
+row per point it ever holds and ``alive`` (T, N) saying which exist per frame.
 :class:`Simulator` produces one from the package's own solvers, without the renderer, so that
 ground truth, oracles and simulation-based baselines cost only the simulation. It reproduces
 the env exactly: ``Simulator(scene, quality).run(frames, seed=s)`` equals the ``info["positions"]``
@@ -36,11 +38,14 @@ class Trajectory:
     frame_indices: np.ndarray
     source: str = "simulation"
     metadata: dict = field(default_factory=dict)
+    alive: np.ndarray | None = None  # (T, N) bool: rows that exist per frame (growing point sets); None: all
 
     def __post_init__(self):
         t, n = self.positions_m.shape[:2]
         if self.positions_m.shape != (t, n, 3) or len(self.frame_indices) != t:
             raise ValueError(f"positions must be (T, N, 3) with T frame indices, got {self.positions_m.shape}")
+        if self.alive is not None and (self.alive.dtype != np.bool_ or self.alive.shape != (t, n)):
+            raise ValueError(f"alive must be a (T, N) = {(t, n)} boolean mask, got {self.alive.dtype} {self.alive.shape}")
         if self.velocities_m_s is not None and self.velocities_m_s.shape != self.positions_m.shape:
             raise ValueError("velocities must have the shape of positions")
         if np.any(np.diff(self.frame_indices) != 1):
@@ -71,6 +76,7 @@ class Trajectory:
             positions_m=self.positions_m[rows],
             velocities_m_s=None if self.velocities_m_s is None else self.velocities_m_s[rows],
             frame_indices=self.frame_indices[rows],
+            alive=None if self.alive is None else self.alive[rows],
         )
 
     @classmethod
@@ -86,16 +92,13 @@ class Trajectory:
             episode = Episode(episode, verify="data")
         read = ["frames/index", "particles/count", "particles/positions", "particles/body_id", "particles/material_id"]
         read += ["particles/velocities"] if episode.has_velocities else []
+        read += ["particles/alive"] if episode.has_alive else []
         digests = {name: episode.verify_dataset(name) for name in read}
-        counts = episode.particle_counts
-        if counts.min() != counts.max():
-            raise ValueError(
-                f"{episode.path}: the particle count changes over the episode ({counts.min()}..{counts.max()}); "
-                "trajectory tasks need a fixed particle set (MPM scenes have one)"
-            )
-        positions = episode.positions()
-        if not np.isfinite(positions).all():
+        positions, alive = episode.trajectories()  # a growing point set: rows that do not exist yet are not alive
+        if not np.isfinite(positions[alive]).all():
             raise ValueError(f"{episode.path}: particle positions contain non-finite values; run `physgaia validate` on it")
+        if not alive[0].any():
+            raise ValueError(f"{episode.path}: no particle exists at frame 0, so no trajectory can be scored")
         return cls(
             scene=episode.scene,
             seed=episode.seed,
@@ -112,6 +115,7 @@ class Trajectory:
             source=f"episode:{episode.source}",
             metadata={"path": str(episode.path), "positions_sha256": digests["particles/positions"], "sha256": digests,
                       "metadata_verified": episode.metadata_verified},
+            alive=None if alive.all() else alive,
         )
 
 
@@ -190,11 +194,12 @@ class Simulator:
         snap = world.snapshot()
         positions = np.empty((frames, world.n_particles, 3), np.float32)
         velocities = np.empty_like(positions)
-        positions[0], velocities[0] = snap.positions_m, snap.velocities_m_s
+        alive = np.ones((frames, world.n_particles), bool)  # growing point sets fill it in (Snapshot.alive)
+        positions[0], velocities[0], alive[0] = snap.positions_m, snap.velocities_m_s, snap.alive_rows
         for t in range(1, frames):
             world.advance(action)
             snap = world.snapshot()
-            positions[t], velocities[t] = snap.positions_m, snap.velocities_m_s
+            positions[t], velocities[t], alive[t] = snap.positions_m, snap.velocities_m_s, snap.alive_rows
         return Trajectory(
             scene=scene.name,
             seed=seed,
@@ -208,4 +213,5 @@ class Simulator:
             body_names=tuple(b.name for b in scene.bodies) + tuple(c.name for c in scene.colliders),
             material_names=tuple(sorted(scene.materials)),
             frame_indices=np.arange(frames),
+            alive=None if alive.all() else alive,
         )

@@ -11,6 +11,10 @@ order, by a polynomial through the last context frames (Newton's backward differ
 
 Constant acceleration is exact for free fall and wrong at the first contact: the gap between
 these rows and a learned simulator is what the contact and material physics is worth.
+
+In a growing point set (``context.alive``) they predict the points alive at the last context
+frame, each with the highest order its own history allows (a point born in the last context
+frame is extrapolated statically, one born a frame earlier with constant velocity).
 """
 
 from __future__ import annotations
@@ -41,13 +45,26 @@ class KinematicForecaster:
 
     def predict(self, context: ForecastContext) -> np.ndarray:
         x = _context_positions(context, self.order + 1, self.name)
+        alive = None
+        if context.alive is not None:
+            rows = np.flatnonzero(context.alive[-1])
+            if not len(rows):
+                raise ValueError(f"the {self.name} baseline extrapolates particles, and none exists at the last context frame")
+            x, alive = x[:, rows], context.alive[:, rows]
         h = np.arange(1, context.horizon_frames + 1, dtype=np.float64)[:, None, None]
         pred = np.broadcast_to(x[-1], (len(h),) + x.shape[1:]).copy()
         if self.order >= 1:
-            pred += h * (x[-1] - x[-2])
+            pred += h * _where_born(alive, 2, x[-1] - x[-2])
         if self.order >= 2:
-            pred += h * (h + 1) / 2 * (x[-1] - 2 * x[-2] + x[-3])
+            pred += h * (h + 1) / 2 * _where_born(alive, 3, x[-1] - 2 * x[-2] + x[-3])
         return pred.astype(np.float32)
+
+
+def _where_born(alive: np.ndarray | None, frames: int, term: np.ndarray) -> np.ndarray:
+    """`term` (P, 3) for the points alive over the last `frames` context frames, 0 for younger ones."""
+    if alive is None:
+        return term
+    return np.where(alive[-frames:].all(axis=0)[:, None], term, 0.0)
 
 
 def static() -> KinematicForecaster:
