@@ -20,7 +20,10 @@ and each point's query frame q_n:
   thresholds.
 
 Metrics are computed per video, then averaged over videos (here: cameras and episodes), as in
-TAP-Vid. The thresholds are in pixels of the images scored: TAP-Vid resizes videos to 256 x 256
+TAP-Vid. In a growing point set (liquid emitters, smoke tracers) a track's row that is not alive
+is occluded in the ground truth (`physgaia_env.render.tracks`): such a point is queried at its
+first visible frame after its birth, and a prediction that calls it visible where it does not
+exist is a false positive. The thresholds are in pixels of the images scored: TAP-Vid resizes videos to 256 x 256
 first, and `score_point_tracks` rescales both tracks the same way (``resize_to``).
 """
 
