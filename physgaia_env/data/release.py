@@ -189,18 +189,17 @@ def _export_particles(episode: Episode, folder: Path) -> None:
     for body in objects:
         (folder / body).mkdir(parents=True)
     for frame in range(len(episode)):
-        positions, alive = episode.positions(frame), episode.alive(frame)
+        positions, alive = (values[0] for values in episode.trajectories(frame, frame + 1))  # every row; rows >= count not alive
         for body, rows in objects.items():
-            present = rows[rows < len(positions)]
-            present = present[alive[present]]
+            present = rows[alive[rows]]
             points = [{"id": int(i), "position": p} for i, p in zip(ids[present].tolist(), positions[present].astype(np.float64).tolist())]
             (folder / body / _PARTICLE_FILE.format(frame=frame + 1)).write_text(json.dumps(points), encoding="utf-8")
 
 
 def _initial_point_cloud(episode: Episode, max_points: int) -> tuple[np.ndarray, np.ndarray]:
     """Frame-0 particles that exist (at most `max_points`) and their colours as uint8 RGB."""
-    positions = episode.positions(0)
-    rows = np.flatnonzero(episode.alive(0))
+    positions, alive = (values[0] for values in episode.trajectories(0, 1))
+    rows = np.flatnonzero(alive)
     if len(rows) > max_points:
         rows = np.sort(np.random.default_rng(0).choice(rows, max_points, replace=False))
     colors = episode.particle_color

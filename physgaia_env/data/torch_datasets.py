@@ -285,7 +285,8 @@ class TrajectoryWindowDataset(Dataset):
             return candidates
         if self.particles > len(candidates):
             raise ValueError(
-                f"{self.files.paths[index].name}: {len(candidates)} particles exist over the whole window, fewer than particles={self.particles}"
+                f"{self.files.paths[index].name}: {len(candidates)} particles exist over the whole window (alive at every history "
+                f"and input frame), fewer than particles={self.particles}"
             )
         return np.sort(_rng(self.seed, index).choice(candidates, self.particles, replace=False))
 

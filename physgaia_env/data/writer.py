@@ -140,7 +140,7 @@ class FrameData:
     time_s: float
     cameras: Mapping[str, Camera]
     images: Mapping[str, Mapping[str, np.ndarray]]  # {kind: {camera: image}}
-    positions: np.ndarray  # (n, 3), n = rows existing at this frame
+    positions: np.ndarray  # (n, 3), n = rows at this frame (count[t]; a growing simulated set: every row, see `alive`)
     body_id: np.ndarray  # (n,)
     material_id: np.ndarray  # (n,)
     particle_id: np.ndarray | None = None  # (n,), default: the row index
