@@ -141,44 +141,22 @@ def _check_finite_frames(a: np.ndarray, name: str) -> None:
         )
 
 
-def _trajectories(x, name: str) -> np.ndarray:
-    """Validate one trajectory set: finite floats of shape (T, P, 3) with T, P > 0."""
+def _trajectories(x, name: str, alive=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Validate one trajectory set: floats of shape (T, P, 3) with T, P > 0, finite (with an alive
+    mask: finite where alive, anything elsewhere). Returns it and the mask (None when all alive)."""
     a = _float_array(x, name)
     if a.ndim != 3 or a.shape[-1] != 3:
         raise ValueError(f"{name} must have shape (frames, points, 3), got {a.shape}")
     if a.shape[0] == 0 or a.shape[1] == 0:
         raise ValueError(f"{name} is empty: shape {a.shape} (need at least 1 frame and 1 point)")
-    _check_finite_frames(a, name)
-    return a
-
-
-def _alive_mask(alive, gt: np.ndarray, name: str = "gt_alive") -> np.ndarray | None:
-    """Validate a ground truth's alive mask: (T, N) bool with some point alive at frame 0; None when all alive."""
-    if alive is None:
-        return None
-    mask = np.asarray(alive)
-    if mask.dtype != np.bool_ or mask.shape != gt.shape[:2]:
-        raise ValueError(
-            f"{name} must be a boolean array of shape {gt.shape[:2]} (frames, points: True where the point exists), "
-            f"got {mask.dtype} {mask.shape}"
-        )
-    if not mask[0].any():
-        raise ValueError(f"{name}: no point is alive at the first scored frame, so no point can be scored")
-    return None if mask.all() else mask
-
-
-def _masked_trajectories(x, alive, name: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """A trajectory set with its alive mask: finite where alive (elsewhere any value)."""
-    a = _float_array(x, name)
-    if a.ndim != 3 or a.shape[-1] != 3 or a.shape[0] == 0 or a.shape[1] == 0:
-        raise ValueError(f"{name} must have shape (frames, points, 3) with at least 1 frame and 1 point, got {a.shape}")
     mask = _alive_mask(alive, a, f"{name}_alive")
     if mask is None:
         _check_finite_frames(a, name)
         return a, None
-    bad = [np.count_nonzero(~np.isfinite(a[s : s + _FRAME_CHUNK]).any(axis=2) & mask[s : s + _FRAME_CHUNK], axis=1)
-           for s in range(0, len(a), _FRAME_CHUNK)]
-    bad = np.concatenate(bad)
+    bad = np.concatenate([
+        np.count_nonzero(~np.isfinite(a[s : s + _FRAME_CHUNK]).all(axis=2) & mask[s : s + _FRAME_CHUNK], axis=1)
+        for s in range(0, len(a), _FRAME_CHUNK)
+    ])
     if bad.any():
         raise ValueError(
             f"{name} has {int(bad.sum())} non-finite positions (NaN or inf) of points marked alive; "
@@ -187,16 +165,32 @@ def _masked_trajectories(x, alive, name: str) -> tuple[np.ndarray, np.ndarray | 
     return a, mask
 
 
-def _trajectory_pair(pred, gt) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a prediction and its ground truth; they must cover the same scored frames."""
-    gt = _trajectories(gt, "gt")
+def _alive_mask(alive, trajectories: np.ndarray, name: str) -> np.ndarray | None:
+    """Validate an alive mask: (T, N) bool with some point alive at frame 0; None when every point is alive."""
+    if alive is None:
+        return None
+    mask = np.asarray(alive)
+    if mask.dtype != np.bool_ or mask.shape != trajectories.shape[:2]:
+        raise ValueError(
+            f"{name} must be a boolean array of shape {trajectories.shape[:2]} (frames, points: True where the point "
+            f"exists), got {mask.dtype} {mask.shape}"
+        )
+    if not mask[0].any():
+        raise ValueError(f"{name}: no point is alive at the first scored frame, so no point can be scored")
+    return None if mask.all() else mask
+
+
+def _trajectory_pair(pred, gt, gt_alive=None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Validate a prediction and its ground truth (and the ground truth's alive mask, None when all
+    alive); they must cover the same scored frames."""
+    gt, alive = _trajectories(gt, "gt", gt_alive)
     pred = _float_array(pred, "pred")
     if pred.ndim == 3 and pred.shape[-1] == 3 and pred.shape[0] != gt.shape[0]:
         raise ValueError(
             f"pred has {pred.shape[0]} frames but gt has {gt.shape[0]}: "
             f"expected {gt.shape[0]} frames, one per scored frame"
         )
-    return _trajectories(pred, "pred"), gt
+    return _trajectories(pred, "pred")[0], gt, alive
 
 
 def _points(x, name: str) -> np.ndarray:
@@ -374,20 +368,6 @@ def _resolve_match(pred: np.ndarray, gt: np.ndarray, match, alive: np.ndarray | 
     return match
 
 
-def _masked_pair(pred, gt, gt_alive) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """`_trajectory_pair` for a ground truth with an alive mask (None: every point alive)."""
-    if gt_alive is None:
-        return (*_trajectory_pair(pred, gt), None)
-    gt, alive = _masked_trajectories(gt, gt_alive, "gt")
-    pred = _float_array(pred, "pred")
-    if pred.ndim == 3 and pred.shape[-1] == 3 and pred.shape[0] != gt.shape[0]:
-        raise ValueError(
-            f"pred has {pred.shape[0]} frames but gt has {gt.shape[0]}: "
-            f"expected {gt.shape[0]} frames, one per scored frame"
-        )
-    return _trajectories(pred, "pred"), gt, alive
-
-
 def _scored(alive: np.ndarray | None, match: np.ndarray, pred_alive: np.ndarray | None = None) -> np.ndarray | None:
     """(T, M) entries scored: the matched ground-truth point alive (and the predicted one, for an oracle)."""
     if alive is None:
@@ -403,7 +383,7 @@ def trajectory_distance(pred, gt, match=None, *, gt_alive=None) -> float:
     scores a growing ground truth (module docstring: only points alive at frame 0, on the frames
     where they are alive).
     """
-    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    pred, gt, alive = _trajectory_pair(pred, gt, gt_alive)
     match = _resolve_match(pred, gt, match, alive)
     td, _ = _accumulate(pred, gt, match, (), _scored(alive, match))
     return td
@@ -417,7 +397,7 @@ def outlier_curve(pred, gt, delta_m: float, match=None, *, gt_alive=None) -> np.
     ``gt_alive``: only frames where that particle is alive count).
     """
     delta = _positive(delta_m, "delta_m")
-    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    pred, gt, alive = _trajectory_pair(pred, gt, gt_alive)
     match = _resolve_match(pred, gt, match, alive)
     _, curves = _accumulate(pred, gt, match, (delta,), _scored(alive, match))
     return curves[0]
@@ -470,7 +450,7 @@ def score_trajectories(
 def _score(pred, gt, relative_thresholds, extent_m, gt_alive, pred_alive) -> TrajectoryScore:
     """`score_trajectories`, with an optional (T, M) mask of the predicted points that exist (an oracle's)."""
     rel = _relative_thresholds(relative_thresholds)
-    pred, gt, alive = _masked_pair(pred, gt, gt_alive)
+    pred, gt, alive = _trajectory_pair(pred, gt, gt_alive)
     if pred_alive is not None:
         pred_alive = np.asarray(pred_alive)
         if pred_alive.dtype != np.bool_ or pred_alive.shape != pred.shape[:2]:
