@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
+from physgaia_env.data import Episode, validate
 from physgaia_env.env import PhysGaiaEnv
 from physgaia_env.render.tracks import query_points, track_points
 from physgaia_env.snapshot import POINT_LIQUID, Snapshot
+from physgaia_env.wrappers.recording import RecordEpisode
 
 from test_point_tracks import camera
 
@@ -29,6 +33,9 @@ class FakeWorld:
 
     def telemetry(self):
         return {}
+
+    def family(self, name):  # what the recorder reads of the MPM solver
+        return SimpleNamespace(solver=SimpleNamespace(dx=0.05))
 
     def snapshot(self) -> Snapshot:
         positions = np.zeros((N_ROWS, 3), np.float32)
@@ -99,3 +106,16 @@ def test_a_row_that_is_not_alive_is_not_visible():
     assert tracks.visible.tolist() == [True, False] and np.isnan(tracks.uv_px[1]).all() and np.isfinite(tracks.uv_px[0]).all()
     with pytest.raises(ValueError, match="alive must be a boolean array"):
         track_points(points, camera(), np.zeros((48, 64)), 0.02, alive=np.array([1, 0]))
+
+
+def test_the_recorder_stores_the_mask_and_the_tracks_of_a_growing_set(tmp_path):
+    recorder = RecordEpisode(fake_env(point_tracks="all"), tmp_path)
+    recorder.reset(seed=0)
+    for _ in BIRTHS[1:]:
+        recorder.step(np.zeros(recorder.action_space.shape))
+    episode = Episode(recorder.finish(), verify="data")
+    assert validate(episode.path).ok, validate(episode.path).summary()
+    expected = np.arange(N_ROWS)[None, :] < np.array(BIRTHS)[:, None]
+    np.testing.assert_array_equal(episode.alive(), expected)
+    np.testing.assert_array_equal(episode.tracks("test_1")["visible"], expected)
+    np.testing.assert_array_equal(episode.point_kind, [POINT_LIQUID] * N_ROWS)
