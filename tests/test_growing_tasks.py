@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from physgaia_env.tasks.baselines.kinematic import constant_acceleration, constant_velocity, static
-from physgaia_env.tasks.forecasting import ForecastTask
+from physgaia_env.tasks.forecasting import ForecastTask, forecast_oracle
 from physgaia_env.tasks.metrics import oracle_score, outlier_curve, score_trajectories, trajectory_distance
 from physgaia_env.tasks.protocols import FORECAST_PROTOCOLS, ForecastProtocol
 from physgaia_env.tasks.rollout import Trajectory
@@ -135,3 +137,18 @@ def test_a_recorded_growing_episode_is_a_forecasting_ground_truth(tmp_path):
     exact = task.score(task.ground_truth(), model="truth")  # every point, including the unborn and the departed
     assert exact.score.td_m == 0.0 and exact.score.n_gt == int(growing_data.alive_at(2).sum())
     assert "particles/alive" in task.truth.metadata["sha256"]
+
+
+def test_the_forecast_oracle_scores_a_rerun_only_where_its_points_and_their_matches_exist():
+    class Rerun:  # another sampling of the tracers: 10 cm higher; its row 1 leaves a frame earlier and is left anywhere
+        def run(self, frames, *, seed, params):
+            truth = tracer_trajectory()
+            alive = truth.alive.copy()
+            alive[4:, 1] = False
+            x = truth.positions_m + np.float32([0.0, 0.1, 0.0])
+            x[~alive] = 9.0
+            return dataclasses.replace(truth, positions_m=x, seed=seed, alive=alive)
+
+    result = forecast_oracle(ForecastTask(tracer_trajectory(), PROTOCOL), simulator=Rerun())
+    assert result.model == "oracle" and result.score.n_pred == 3  # the rerun's points alive at the first scored frame
+    assert result.score.td_m == pytest.approx(0.1, rel=1e-5)
