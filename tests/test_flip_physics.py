@@ -86,7 +86,7 @@ def test_a_tank_at_rest_stays_at_rest_with_hydrostatic_pressure(tank):
     assert max(s.max_speed_m_s for s in stats) < 0.1 * np.sqrt(G * flip.dx)
     assert speeds.mean() < 0.005
     dt = stats[-1].dt_s
-    p = -flip.pressure.p.to_numpy() * 1000.0 * flip.dx / dt  # P = -dt p / (rho dx)
+    p = flip.pressure.p.to_numpy() * 1000.0 * flip.dx / dt  # P = dt p / (rho dx)
     bottom = p[4:-4, 0, 4:-4].mean()
     depth = LEVEL_M - 0.5 * flip.dx  # the bottom cells' centres
     assert abs(bottom - 1000.0 * G * depth) < 1000.0 * G * flip.dx

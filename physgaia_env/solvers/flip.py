@@ -26,7 +26,7 @@ One substep of length dt
    neighbour (ghost-fluid Dirichlet p = 0 there, Gibou et al. 2002).
 5. Implicit viscosity when nu > 0 (`solvers.viscosity`).
 6. Pressure, variational (Batty, Bertails & Bridson 2007), one solve per substep: with
-   P = -dt p / (rho dx), the fluid face update u_f = u*_f + (P_L - P_R) and each rigid body's
+   P = dt p / (rho dx), the fluid face update u_f = u*_f + (P_L - P_R) and each rigid body's
    update V = V* + rho dx^3 M^-1 J^T P, incompressibility sum_f s_f (w_f u_f + (1 - w_f) u_s,f) = 0
    in every liquid cell gives the SPD system (A + rho dx^3 sum_b J_b M_b^-1 J_b^T) P = -(div* + J V*),
    solved by the shared MGPCG (`solvers.pressure`) to the preset's relative residual. J_b maps
