@@ -33,6 +33,7 @@ SCENES: dict[str, SceneEntry] = {
     "Lucy": SceneEntry("physgaia_env.scenes.lucy", "cloth_falling_onto_statue", ("cloth",), ("xpbd",), "360"),
     "SingleFlag": SceneEntry("physgaia_env.scenes.pinned_flag", "pinned_flag", ("cloth",), ("xpbd",), "180"),
     "Tube": SceneEntry("physgaia_env.scenes.tube_flag", "tube_flag", ("cloth",), ("xpbd",), "180"),
+    "Cereal": SceneEntry("physgaia_env.scenes.cereal", "torus_falling_into_water", ("liquid", "rigid"), ("flip", "rigid"), "360"),
     "Ship": SceneEntry("physgaia_env.scenes.ship", "ship", ("liquid", "rigid"), ("flip", "rigid"), "360"),
 }
 

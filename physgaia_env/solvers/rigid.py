@@ -36,8 +36,9 @@ its tube radius (`torus_capsule_count`: 13 for a cereal loop, chord error 5 % of
 so its hole stays open, and weighs exactly as the solid torus through a non-colliding box of the
 same mass and inertia. (MuJoCo's bundled `mujoco.sdf.torus` plugin was measured against this ring
 on 12 tori dropped onto a peg, mujoco 4.0.1: 1.9 ms against 0.33 ms per step, and a mass 45 %
-off, from its coarse marching-cubes mesh.) Any other shape (rounded boxes and
-cylinders, the bowl, a statue) becomes a mesh geom from `shape.mesh()`, which MuJoCo collides as
+off, from its coarse marching-cubes mesh.) A BowlShell (static) becomes rings of overlapping boxes
+tangent to its wall (`_bowl_geoms`), so a body can rest inside it. Any other shape (rounded boxes and
+cylinders, a statue) becomes a mesh geom from `shape.mesh()`, which MuJoCo collides as
 its convex hull and, here, weighs as its convex hull (`inertia="convex"`): a concave collider (a
 bowl) acts as its filled hull for rigid bodies. Mass = density x volume of the geoms.
 
@@ -75,7 +76,7 @@ from typing import Mapping, Sequence
 import mujoco
 import numpy as np
 
-from ..geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Torus, Transformed, Union, grid_sdf
+from ..geometry import BowlShell, Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Torus, Transformed, Union, grid_sdf
 from ..geometry.rotation import quaternion_matrices
 from .mpm import DivergenceError, SubstepLimitError
 
@@ -157,6 +158,34 @@ def _torus_geoms(torus: Torus, rotation: np.ndarray, translation: np.ndarray) ->
     return geoms
 
 
+#: Tile edge of a bowl's MuJoCo shell, as a fraction of its radius.
+BOWL_TILE_FRACTION = 0.15
+
+
+def _bowl_geoms(bowl: BowlShell, rotation: np.ndarray, translation: np.ndarray) -> list[_Geom]:
+    """A bowl as overlapping boxes tangent to its wall's mid-surface, in rings from the bottom up to
+    its rim (MuJoCo would collide its mesh as the convex hull: a lid over the opening). Each tile
+    is the wall's thickness thick and overlaps its neighbours by 15 %, so nothing slips between."""
+    mid = bowl.radius - bowl.thickness / 2
+    top = math.acos(float(np.clip(-bowl.opening_height / mid, -1.0, 1.0)))  # polar angle of the rim from the bottom
+    tile = BOWL_TILE_FRACTION * bowl.radius
+    rings = max(2, math.ceil(top * mid / tile))
+    step = top / rings
+    geoms = [_Geom("box", (0.6 * step * mid, bowl.thickness / 2, 0.6 * step * mid),
+                   rotation @ np.array([0.0, -mid, 0.0]) + translation, rotation)]  # the bottom cap
+    for i in range(1, rings):
+        theta = (i + 0.5) * step if i < rings - 1 else top - 0.5 * step
+        count = max(6, math.ceil(2.0 * math.pi * mid * math.sin(theta) / tile))
+        for j in range(count):
+            phi = 2.0 * math.pi * j / count
+            normal = np.array([math.sin(theta) * math.cos(phi), -math.cos(theta), math.sin(theta) * math.sin(phi)])
+            e_phi = np.array([-math.sin(phi), 0.0, math.cos(phi)])
+            frame = np.stack([e_phi, np.cross(normal, e_phi), normal], axis=1)
+            half = (1.15 * math.pi * mid * math.sin(theta + 0.5 * step) / count, 0.6 * step * mid, bowl.thickness / 2)
+            geoms.append(_Geom("box", half, rotation @ (mid * normal) + translation, rotation @ frame))
+    return geoms
+
+
 def _geoms(shape: Shape, rotation: np.ndarray, translation: np.ndarray, mesh_resolution: int) -> list[_Geom]:
     """MuJoCo geoms for `shape` placed by world = rotation @ local + translation."""
     if isinstance(shape, Transformed):
@@ -180,6 +209,8 @@ def _geoms(shape: Shape, rotation: np.ndarray, translation: np.ndarray, mesh_res
         return [_Geom("capsule", (shape.radius,), 0.5 * (a + b), rotation, fromto=np.concatenate([a, b]))]
     if isinstance(shape, Torus):
         return _torus_geoms(shape, rotation, translation)
+    if isinstance(shape, BowlShell):
+        return _bowl_geoms(shape, rotation, translation)
     if isinstance(shape, HalfSpace):
         normal = rotation @ np.asarray(shape.normal)
         frame = np.eye(3)
