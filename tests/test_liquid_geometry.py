@@ -244,3 +244,120 @@ def test_mujoco_weighs_the_ship_as_its_volume():
                              (0.0, -9.81, 0.0), timestep_s=0.002)
     assert model.mass_kg[0] == pytest.approx(300.0 * boat.volume_m3, rel=0.01)
     assert model.com_rest_m[0, 1] == pytest.approx(-0.060, abs=2e-3)
+
+
+# --------------------------------------------------------------------------- hanok
+
+
+@pytest.fixture(scope="module")
+def house():
+    from physgaia_env.geometry.hanok import hanok
+
+    return hanok()
+
+
+def test_hanok_inside_outside_points(house):
+    roof = house.roof
+    eave = roof._height(np.array([0.0]), np.array([0.62]))[0]
+    inside = [[0.0, 0.1, 0.0], [0.0, 0.05, 0.66],  # platform, step
+              [0.7, 0.5, 0.4], [0.0, 0.5, -0.4], [-0.7, 0.5, 0.1], [0.0, 0.5, 0.4],  # column, walls, door
+              [0.0, 0.84, 0.4], [0.0, eave - 0.06, 0.62], [0.0, 1.1, 0.0], [0.0, 1.5, 0.0]]  # beam, eave, attic, ridge
+    outside = [[0.0, 0.5, 0.0],  # the room inside the walls is empty
+               [0.0, 0.5, 0.6], [0.95, 0.5, 0.0],  # under the eaves, outside the walls
+               [0.0, 0.1, 0.8], [0.0, 1.7, 0.0], [0.0, eave + 0.02, 0.62], [1.1, 0.9, 0.0], [0.0, 0.75, 0.72]]
+    assert np.all(house.sdf(inside) < 0) and np.all(house.sdf(outside) > 0)
+    lo, hi = house.bounds()
+    # the eaves span 2 x 1.4 m; the hip ridges' capsules (3.5 cm) reach past the corner tips, the step to 0.74
+    assert np.allclose(lo[[0, 2]], [-1.035, -0.735]) and np.allclose(hi[[0, 2]], [1.035, 0.74]) and lo[1] == 0.0
+    assert 1.45 < hi[1] < 1.75  # the ridge and its raised ends
+    assert set(house.parts) == {"platform", "columns", "walls", "doors", "beams", "roof", "ridges"}
+
+
+def test_hanok_sdf_is_the_plain_union_minimum(house):
+    from physgaia_env.geometry import Union
+
+    def leaves(shape):
+        return [leaf for child in shape.shapes for leaf in (leaves(child) if isinstance(child, Union) else [child])]
+
+    points = RNG.uniform([-1.6, -0.3, -1.3], [1.6, 2.2, 1.3], size=(30000, 3))
+    assert np.array_equal(house.sdf(points), Union(*leaves(house)).sdf(points))
+
+
+def _surface_points(vertices, faces, n):
+    """About ``n`` points spread over the mesh's triangles by area (a brute-force surface)."""
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    counts = np.ceil(n * area / area.sum()).astype(int)
+    u, w = RNG.random((2, counts.sum()))
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    t = np.repeat(tri, counts, axis=0)
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + w[:, None] * (t[:, 2] - t[:, 0])
+
+
+def test_hanok_roof_sdf_is_a_conservative_distance(house):
+    """Against the distance to its mesh's surface: never larger (a 1-Lipschitz lower bound), at
+    least 0.55 of it within 20 cm of the roof, zero on its (watertight, outward) mesh."""
+    roof = house.roof
+    vertices, faces = _check_mesh(roof, 64, 1e-6)
+    surface = _surface_points(vertices, faces, 100_000)
+    lo, hi = roof.bounds()
+    points = RNG.uniform(lo - 0.2, hi + 0.2, size=(8000, 3))
+    d = roof.sdf(points)
+    true, _ = cKDTree(surface).query(points)
+    slack = 0.012  # the mesh's chords and the sample's spacing
+    assert np.all(np.abs(d) <= true + slack)
+    near = (true > 3 * slack) & (true < 0.2) & (d > 0)
+    assert near.sum() > 500 and np.all(d[near] >= 0.55 * (true[near] - slack))
+    step = RNG.normal(size=points.shape)
+    step *= 0.01 / np.linalg.norm(step, axis=1, keepdims=True)
+    assert np.max(np.abs(roof.sdf(points + step) - d)) <= 0.01 * (1 + 1e-6)
+
+
+def test_hanok_roof_drains_and_is_thick_enough(house):
+    """The tile-free roof surface has no hollow (no local minimum: poured liquid runs off the eaves),
+    and 10 cm below every point of the roof along its normal is still inside the roof (two 5 cm
+    liquid cells), up to 10 cm from the eaves' edges and from the convex crests (ridge, hips)."""
+    import dataclasses
+
+    roof = house.roof
+    bare = dataclasses.replace(roof, tile_amplitude=0.0)
+    x, z = np.meshgrid(np.linspace(-1.0, 1.0, 401), np.linspace(-0.7, 0.7, 281), indexing="ij")
+    h = bare._height(x, z)
+    centre = h[1:-1, 1:-1]
+    around = [h[1 + i : h.shape[0] - 1 + i, 1 + j : h.shape[1] - 1 + j] for i in (-1, 0, 1) for j in (-1, 0, 1)
+              if (i, j) != (0, 0)]
+    assert not np.any(np.all([centre < n for n in around], axis=0))
+    crest = np.minimum(np.abs(z), np.abs((0.7 - np.abs(z)) - (1.0 - np.abs(x))) / np.sqrt(2))  # ridge or a hip
+    keep = (np.abs(x) < 0.9) & (np.abs(z) < 0.6) & (crest > 0.1)
+    top = np.stack([x[keep], roof._height(x[keep], z[keep]), z[keep]], 1)
+    normal = roof.sdf_gradient(top + [0.0, 1e-4, 0.0], step=1e-5)
+    assert np.all(normal[:, 1] > 0.5)
+    assert np.all(roof.sdf(top - 0.1 * normal) < 0)
+
+
+def test_hanok_walls_columns_and_determinism(house):
+    from physgaia_env.geometry.hanok import HANOK_COLORS, hanok
+
+    def leaves(shape):
+        children = getattr(shape, "shapes", None)
+        return [shape] if children is None else [leaf for child in children for leaf in leaves(child)]
+
+    for name in ("walls", "doors", "beams", "platform"):
+        for part in leaves(house.parts[name]):
+            assert min(part.shape.half_extents) >= 0.05 - 1e-12  # at least 10 cm thick
+    shafts = [p.shape for p in leaves(house.parts["columns"]) if p.shape.half_height > 0.1]
+    assert len(shafts) == 10 and all(c.radius >= 0.05 for c in shafts)
+    assert set(HANOK_COLORS) == set(house.parts)
+    vertices, faces = house.mesh(48)
+    v = vertices.astype(np.float64)
+    lo, hi = house.bounds()
+    assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
+    d = house.sdf(v)
+    assert np.all(d < 1e-6) and np.mean(np.abs(d) < 1e-6) > 0.6  # on the surface, or hidden inside a part
+    assert len(faces) < 100_000
+    again = hanok()
+    assert again == house and np.array_equal(again.mesh(16)[0], house.mesh(16)[0])
+    assert hanok(4.0).bounds()[1][1] == pytest.approx(2 * house.bounds()[1][1])
+    with pytest.raises(ValueError, match="width_m must be > 0"):
+        hanok(-2.0)

@@ -5,7 +5,8 @@ at y = 0.
 
 * ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
   ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``HalfSpace``, ``BowlShell``)
-  and their combinations (``Union``, smooth with ``blend``; ``Intersection``;
+  and their combinations (``Union``, smooth with ``blend``, and ``CulledUnion``
+  for many parts; ``Intersection``;
   ``Difference``; ``Transformed`` to place a shape in the world), each with
   ``sdf``, ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching
   cubes.
@@ -18,6 +19,8 @@ at y = 0.
   ``ShipHull`` and its superstructure) with its volume and Archimedes
   waterline. (The builders keep their modules' names, so they are imported
   from their modules, not from this package.)
+* ``hanok``: ``hanok.hanok()`` builds a Korean house (a ``Hanok`` of named
+  parts, with a curved, tiled ``HanokRoof``), a static collider.
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -29,6 +32,7 @@ from physgaia_env.geometry.shapes import (
     BowlShell,
     Box,
     Capsule,
+    CulledUnion,
     Cylinder,
     Difference,
     Ellipsoid,
@@ -39,9 +43,9 @@ from physgaia_env.geometry.shapes import (
     Torus,
     Transformed,
     Union,
-    culled_min_sdf,
     sdf_mesh,
 )
+from physgaia_env.geometry.hanok import Hanok, HanokRoof
 from physgaia_env.geometry.ship import Ship, ShipHull
 from physgaia_env.geometry.statue import Statue
 
@@ -50,10 +54,13 @@ __all__ = [
     "Box",
     "Capsule",
     "Cow",
+    "CulledUnion",
     "Cylinder",
     "Difference",
     "Ellipsoid",
     "HalfSpace",
+    "Hanok",
+    "HanokRoof",
     "Intersection",
     "Shape",
     "Ship",
@@ -63,7 +70,6 @@ __all__ = [
     "Torus",
     "Transformed",
     "Union",
-    "culled_min_sdf",
     "grid_sdf",
     "make_cow",
     "rotation_between",

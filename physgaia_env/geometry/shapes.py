@@ -21,6 +21,7 @@ world (right-handed, y up, metres, ground at y = 0).
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -33,6 +34,8 @@ from physgaia_env.geometry.rotation import as_rotation_matrix, rotation_between
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _MIN_RESOLUTION = 4
 _SDF_MESH_CHUNK = 1 << 18  # grid nodes per sdf call when meshing by marching cubes (bounds the work arrays)
+CULL_CELLS = 24  # CulledUnion: culling cubes along the union's longest side
+CULL_PAD = 0.5  # CulledUnion: the culling grid reaches this fraction of the longest side beyond the box
 
 
 # --------------------------------------------------------------------------- validation
@@ -641,35 +644,6 @@ def _checked_shapes(owner: str, shapes) -> tuple:
     return tuple(shapes)
 
 
-def culled_min_sdf(shapes, points, boxes=None) -> np.ndarray:
-    """``min`` of the ``shapes``' sdfs at ``points``, skipping a shape wherever it cannot be the minimum.
-
-    The first shape is evaluated everywhere; every other one only at the
-    points whose distance to its box (``boxes[i]`` or its ``bounds()``) is below
-    the running minimum, since its distance there is at least that. With exact
-    child sdfs (primitives, ``Transformed``) the result equals ``Union``'s plain
-    minimum, bit for bit; the saving is large when many small parts make up a
-    big shape (a house of columns, walls and a roof).
-    """
-    points = _as_points(points)
-    shapes = tuple(shapes)
-    boxes = [shape.bounds() for shape in shapes] if boxes is None else boxes
-    result = shapes[0].sdf(points)
-    columns = [np.ascontiguousarray(points[:, axis]) for axis in range(3)]
-    gap2, step = np.empty(len(points)), np.empty(len(points))
-    for shape, (lo, hi) in zip(shapes[1:], boxes[1:]):
-        gap2[:] = 0.0
-        for axis, column in enumerate(columns):  # squared distance to the box, one contiguous column at a time
-            np.subtract(lo[axis], column, out=step)
-            np.maximum(step, column - hi[axis], out=step)
-            np.maximum(step, 0.0, out=step)
-            gap2 += step * step
-        rows = np.flatnonzero(np.where(result > 0.0, gap2 < result * result, gap2 == 0.0))
-        if len(rows):
-            result[rows] = np.minimum(result[rows], shape.sdf(points[rows]))
-    return result
-
-
 @dataclass(frozen=True, init=False)
 class Union(Shape):
     """Union of shapes; with ``blend > 0`` (metres) a smooth union that fillets the joins.
@@ -794,6 +768,55 @@ class Difference(Shape):
         return sdf_mesh(self, resolution)
 
 
+@dataclass(frozen=True, init=False)
+class CulledUnion(Union):
+    """A ``Union`` (no blend) of many parts whose sdf evaluates, at each point, only the parts that
+    can be nearest there.
+
+    The same solid, bounds, mesh and MuJoCo geoms as ``Union(*shapes)``. A culling grid of
+    ``CULL_CELLS`` cubes along the union's longest side, reaching ``CULL_PAD`` of that side beyond
+    its box, lists per cube the children whose sdf at the cube's centre is within twice the cube's
+    half-diagonal of the smallest there: for 1-Lipschitz child sdfs (exact ones and the
+    conservative bounds of ``Intersection``, ``Difference``, ``Union``) no other child can be the
+    minimum anywhere in the cube, so the result is ``Union``'s minimum, bit for bit. Points
+    beyond the grid evaluate every child. Nest them (a house of columns, walls and a roof) so
+    that whole groups are skipped at once. The grid is built on the first ``sdf`` call.
+    """
+
+    @functools.cached_property
+    def _culling(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """(grid origin (3,), cube side, cubes per axis (3,), candidates (cubes, children) bool)."""
+        lo, hi = self.bounds()
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("CulledUnion needs bounded children (a HalfSpace is not): use Union for it")
+        side = float(np.max(hi - lo)) / CULL_CELLS
+        lo = lo - CULL_PAD * CULL_CELLS * side
+        counts = np.ceil((hi + CULL_PAD * CULL_CELLS * side - lo) / side).astype(np.int64)
+        axes = [lo[i] + side * (np.arange(counts[i]) + 0.5) for i in range(3)]
+        centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        distances = np.stack([shape.sdf(centres) for shape in self.shapes], axis=1)
+        reach = 2.0 * (0.5 * math.sqrt(3.0) * side) * (1.0 + 1e-9) + 1e-12
+        candidates = distances <= distances.min(axis=1, keepdims=True) + reach
+        return lo, side, counts, candidates
+
+    def sdf(self, points) -> np.ndarray:
+        points = _as_points(points)
+        lo, side, counts, candidates = self._culling
+        cell = np.floor((points - lo) / side).astype(np.int64)
+        on_grid = np.all((cell >= 0) & (cell < counts), axis=1)
+        rows = np.flatnonzero(on_grid)
+        flat = np.ravel_multi_index(tuple(cell[rows].T), tuple(counts))
+        result = np.full(len(points), np.inf)
+        for k, shape in enumerate(self.shapes):
+            mine = rows[candidates[flat, k]]
+            if len(mine):
+                result[mine] = np.minimum(result[mine], shape.sdf(points[mine]))
+        off_grid = np.flatnonzero(~on_grid)
+        if len(off_grid):
+            result[off_grid] = Union.sdf(self, points[off_grid])
+        return result
+
+
 @dataclass(frozen=True)
 class Transformed(Shape):
     """``shape`` rigidly placed in the world: ``world = rotation @ local + translation``.
@@ -821,7 +844,9 @@ class Transformed(Shape):
         return np.asarray(self.rotation)
 
     def sdf(self, points) -> np.ndarray:
-        local = (_as_points(points) - np.asarray(self.translation)) @ self.matrix
+        local = _as_points(points) - np.asarray(self.translation)
+        if self.rotation != _IDENTITY:  # a pure translation skips the (N,3) x (3,3) product, often slow in BLAS
+            local = local @ self.matrix
         return self.shape.sdf(local)
 
     def bounds(self):

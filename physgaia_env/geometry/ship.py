@@ -2,7 +2,7 @@
 
 ``ship(length_m)`` builds a little steamboat: a round-bilged hull with a curved clipper stem and a
 flat transom stern, a deckhouse (cabin) under an overhanging roof, a funnel on the roof and a mast
-forward. It is one rigid body: a ``Ship``, i.e. a ``Union`` of the hull (a ``ShipHull``, convex,
+forward. It is one rigid body: a ``Ship``, i.e. a union of the hull (a ``ShipHull``, convex,
 so MuJoCo's convex mesh geom is exact for it), three unrounded boxes / cylinders and a capsule
 (MuJoCo primitives). The parts only touch, so the ship's volume is the sum of theirs.
 
@@ -30,7 +30,7 @@ the keel), at least 15 cm across, more than the two cells of a 2.5-5 cm liquid g
 needs not to leak; above the water the stem narrows to the sharp bow.
 
 Speed: ``Ship.sdf`` takes about 0.5 s per million points (2 shared cores, under load): the hull is
-evaluated directly and the superstructure only near it (``culled_min_sdf``).
+evaluated directly and the superstructure only near it (``CulledUnion``).
 """
 
 from __future__ import annotations
@@ -44,15 +44,14 @@ from scipy.optimize import brentq
 from physgaia_env.geometry.shapes import (
     Box,
     Capsule,
+    CulledUnion,
     Cylinder,
     Shape,
     Transformed,
-    Union,
     _as_points,
     _check_resolution,
     _number,
     _set,
-    culled_min_sdf,
     sdf_mesh,
 )
 
@@ -161,23 +160,18 @@ class ShipHull(Shape):
 
 
 @dataclass(frozen=True, init=False)
-class Ship(Union):
-    """A ``Union`` of a ``ShipHull`` and superstructure parts that only touch each other and the hull
-    (so volumes add); built by ``ship``. Uniform density is assumed for the flotation numbers."""
+class Ship(CulledUnion):
+    """A union of a ``ShipHull`` and superstructure parts that only touch each other and the hull
+    (so volumes add); built by ``ship``. Uniform density is assumed for the flotation numbers. The
+    sdf evaluates each superstructure part only near it (``CulledUnion``)."""
 
     hull: ShipHull = field(default=None, compare=False)
-    _boxes: tuple = field(default=(), repr=False, compare=False)
 
     def __init__(self, hull: ShipHull, *superstructure: Shape):
         if not isinstance(hull, ShipHull):
             raise ValueError(f"Ship.hull must be a ShipHull, got {type(hull).__name__}")
-        Union.__init__(self, hull, *superstructure)
+        CulledUnion.__init__(self, hull, *superstructure)
         _set(self, "hull", hull)
-        _set(self, "_boxes", tuple(part.bounds() for part in self.shapes))
-
-    def sdf(self, points) -> np.ndarray:
-        """``Union``'s minimum, evaluating each superstructure part only near it (``culled_min_sdf``)."""
-        return culled_min_sdf(self.shapes, points, self._boxes)
 
     @property
     def volume_m3(self) -> float:
