@@ -361,3 +361,106 @@ def test_hanok_walls_columns_and_determinism(house):
     assert hanok(4.0).bounds()[1][1] == pytest.approx(2 * house.bounds()[1][1])
     with pytest.raises(ValueError, match="width_m must be > 0"):
         hanok(-2.0)
+
+
+# --------------------------------------------------------------------------- lathe and fountain
+
+
+def test_lathe_is_exact_and_validates_its_profile():
+    from physgaia_env.geometry import Lathe
+
+    # a ring of rectangular section (r in [0.2, 0.3], |y| <= 0.1) joined to the axis by a thin floor
+    profile = ((0.0, -0.1), (0.3, -0.1), (0.3, 0.1), (0.2, 0.1), (0.2, -0.05), (0.0, -0.05))
+    cup = Lathe(profile)
+    points = RNG.uniform(-0.5, 0.5, size=(20000, 3))
+    r, y = np.hypot(points[:, 0], points[:, 2]), points[:, 1]
+    ring = np.stack([np.abs(r - 0.25) - 0.05, np.abs(y) - 0.1], 1)
+    floor = np.stack([r - 0.3, np.abs(y + 0.075) - 0.025], 1)
+    box2 = lambda q: np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)  # noqa: E731
+    exact = np.minimum(box2(ring), box2(floor))  # exact outside; inside, the union's distance is checked by sign
+    d = cup.sdf(points)
+    assert np.array_equal(d < 0, exact < 0)
+    assert np.allclose(d[exact > 0], exact[exact > 0])
+    assert cup.sdf([[0.0, 0.0, 0.0]])[0] == pytest.approx(0.05)  # above the floor, on the axis
+    assert cup.sdf([[0.0, -0.08, 0.0]])[0] == pytest.approx(-0.02)  # inside the floor, on the axis
+    _check_mesh(cup, 32, 1e-7)  # float32 vertices
+    with pytest.raises(ValueError, match="reverse the points"):
+        Lathe(profile[::-1])
+    with pytest.raises(ValueError, match="crosses itself"):
+        Lathe(((0.0, 0.0), (0.4, 0.0), (0.4, 0.3), (0.1, 0.3), (0.3, -0.1), (0.0, 0.4)))
+    with pytest.raises(ValueError, match="start and end on the axis"):
+        Lathe(((0.1, 0.0), (0.3, 0.0), (0.0, 0.3)))
+
+
+@pytest.fixture(scope="module")
+def tiers():
+    from physgaia_env.geometry.fountain import fountain
+
+    return fountain()
+
+
+def test_fountain_inside_outside_and_info(tiers):
+    shape, info = tiers
+    inside = [[0.0, 0.05, 0.0], [0.84, 0.2, 0.0], [0.0, 0.4, 0.0], [0.0, 0.75, 0.0], [0.2, 0.76, 0.0],
+              [0.0, 1.1, 0.0], [0.43, 1.0, 0.0]]  # floor, wall, shaft, bowl's bottom, its shell, finial, rim
+    outside = [[0.5, 0.2, 0.0], [0.0, 0.2, 0.7], [0.95, 0.2, 0.0], [0.3, 0.95, 0.0], [0.0, 1.4, 0.0],
+               [0.6, 0.8, 0.0]]  # basin water, beyond the wall, upper bowl's water, above, under the bowl's rim
+    assert np.all(shape.sdf(inside) < 0) and np.all(shape.sdf(outside) > 0)
+    nozzle = np.asarray(info["nozzle_m"])
+    assert shape.sdf(nozzle[None])[0] == pytest.approx(0.01)  # just above the finial, on the axis
+    assert info["nozzle_direction"] == (0.0, 1.0, 0.0) and info["nozzle_radius_m"] == pytest.approx(0.02)
+    floor, radius = info["basin_floor_m"], info["basin_inner_radius_m"]
+    assert shape.sdf([[radius - 1e-3, floor + 0.05, 0.0], [radius + 1e-3, floor + 0.05, 0.0]]).tolist() == \
+        pytest.approx([1e-3, -1e-3])  # the basin's inner wall
+    assert shape.sdf([[0.5, floor + 1e-3, 0.0]])[0] == pytest.approx(1e-3)
+    rim = info["upper_bowl_rim_m"]
+    top = np.array([[info["upper_bowl_inner_radius_m"] + 0.05, rim + 1e-3, 0.0]])
+    assert shape.sdf(top)[0] == pytest.approx(1e-3, abs=1e-9)  # on the bowl's rim: the overflow level
+    assert info["upper_bowl_inner_radius_m"] + 0.1 < radius  # it overflows into the basin
+    assert info["upper_bowl_floor_m"] < rim < info["nozzle_m"][1]
+
+
+def test_fountain_meshes_walls_and_determinism(tiers):
+    from physgaia_env.geometry.fountain import fountain
+
+    shape, info = tiers
+    for part in shape.shapes:
+        _check_mesh(part, 48, 1e-6)  # each part watertight, outward, on its surface
+    vertices, _ = shape.mesh(48)
+    d = shape.sdf(vertices.astype(np.float64))
+    assert np.all(d < 1e-6) and np.mean(np.abs(d) < 1e-6) > 0.9  # on the surface, or where parts join
+    lo, hi = shape.bounds()
+    assert np.all(vertices >= lo - 1e-6) and np.all(vertices <= hi + 1e-6)
+    # wall thicknesses: the basin's wall and floor, the upper bowl's shell, the finial, the shaft
+    assert -shape.sdf([[0.84, 0.25, 0.0]])[0] == pytest.approx(0.06)  # 12 cm wall
+    assert -shape.sdf([[0.4, 0.05, 0.0]])[0] == pytest.approx(0.05)  # 10 cm floor
+    assert shape.shapes[2].shape.thickness == pytest.approx(0.1)
+    assert -shape.sdf([[0.0, 1.0, 0.0]])[0] == pytest.approx(0.05)  # 10 cm finial
+    assert -shape.sdf([[0.0, 0.45, 0.0]])[0] == pytest.approx(0.1)  # 20 cm shaft
+    again, info_again = fountain()
+    assert again == shape and info_again == info
+    assert np.array_equal(again.mesh(16)[0], shape.mesh(16)[0])
+    big, big_info = fountain(1.8)
+    assert big_info["nozzle_m"][1] == pytest.approx(2 * info["nozzle_m"][1])
+    assert big.sdf([[0.0, 2.0, 0.0]])[0] == pytest.approx(2 * shape.sdf([[0.0, 1.0, 0.0]])[0])
+    with pytest.raises(ValueError, match="basin_radius_m must be > 0"):
+        fountain(0.0)
+
+
+def test_builders_sdf_speed():
+    """Each builder's sdf takes about a second or less per million points within its box padded by
+    30 cm (measured on 2 shared cores under load); the bound here, 4 s per million on a quarter
+    million, is generous for loaded machines but fails without the culling (the hanok: 9 s)."""
+    import time
+
+    from physgaia_env.geometry.fountain import fountain
+    from physgaia_env.geometry.hanok import hanok
+    from physgaia_env.geometry.ship import ship
+
+    for shape in (ship(), hanok(), fountain()[0]):
+        lo, hi = shape.bounds()
+        points = RNG.uniform(lo - 0.3, hi + 0.3, size=(250_000, 3))
+        shape.sdf(points[:10])  # builds the culling grids
+        start = time.perf_counter()
+        shape.sdf(points)
+        assert time.perf_counter() - start < 1.0, type(shape).__name__

@@ -4,12 +4,11 @@ Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
 at y = 0.
 
 * ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
-  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``HalfSpace``, ``BowlShell``)
-  and their combinations (``Union``, smooth with ``blend``, and ``CulledUnion``
-  for many parts; ``Intersection``;
-  ``Difference``; ``Transformed`` to place a shape in the world), each with
-  ``sdf``, ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching
-  cubes.
+  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``Lathe``, ``HalfSpace``,
+  ``BowlShell``) and their combinations (``Union``, smooth with ``blend``,
+  and ``CulledUnion`` for many parts; ``Intersection``; ``Difference``;
+  ``Transformed`` to place a shape in the world), each with ``sdf``,
+  ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching cubes.
 * ``rotation``: rotation matrices from Euler angles, quaternions, directions.
 * ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
   per-point part labels (for per-part muscle actuation) and Holstein colours.
@@ -21,6 +20,8 @@ at y = 0.
   from their modules, not from this package.)
 * ``hanok``: ``hanok.hanok()`` builds a Korean house (a ``Hanok`` of named
   parts, with a curved, tiled ``HanokRoof``), a static collider.
+* ``fountain``: ``fountain.fountain()`` builds a tiered fountain (basin,
+  pedestal, overflowing upper bowl, finial) and its nozzle's place.
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -38,6 +39,7 @@ from physgaia_env.geometry.shapes import (
     Ellipsoid,
     HalfSpace,
     Intersection,
+    Lathe,
     Shape,
     Sphere,
     Torus,
@@ -62,6 +64,7 @@ __all__ = [
     "Hanok",
     "HanokRoof",
     "Intersection",
+    "Lathe",
     "Shape",
     "Ship",
     "ShipHull",

@@ -501,6 +501,92 @@ class Torus(Shape):
 
 
 @dataclass(frozen=True)
+class Lathe(Shape):
+    """A solid of revolution about the local y axis: a polygon in the (r, y) half-plane, turned.
+
+    ``profile`` is the polygon's boundary away from the axis as (r, y) points (metres), from a
+    point on the axis (r = 0) to another, every point between with r > 0, walked with the solid
+    on the left (counter-clockwise with r to the right and y up; e.g. a basin goes out along its
+    underside, up its outer wall, over the rim, down the inner wall and in along its floor); the
+    axis closes it. Arcs are given as runs of points. Exact sdf: the distance in the meridian
+    half-plane to the polygon, signed by a crossing count. Mesh: the profile revolved
+    (``meshing.revolve``), watertight, vertices on the surface.
+    """
+
+    profile: tuple[tuple[float, float], ...]
+
+    def __post_init__(self):
+        try:
+            points = np.asarray(self.profile, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"Lathe.profile must be (r, y) pairs, got {self.profile!r}") from None
+        if points.ndim != 2 or points.shape[1] != 2 or len(points) < 3 or not np.all(np.isfinite(points)):
+            raise ValueError(f"Lathe.profile must be 3 or more finite (r, y) pairs, got shape {points.shape}")
+        if points[0, 0] != 0.0 or points[-1, 0] != 0.0 or np.any(points[1:-1, 0] <= 0.0):
+            raise ValueError("Lathe.profile must start and end on the axis (r = 0) with r > 0 in between")
+        closed = np.vstack([points, points[:1]])
+        area = 0.5 * np.sum(closed[:-1, 0] * closed[1:, 1] - closed[1:, 0] * closed[:-1, 1])
+        if area <= 0.0:
+            raise ValueError("Lathe.profile must have the solid on its left (counter-clockwise in (r, y)); "
+                             "reverse the points")
+        edges = np.stack([closed[:-1], closed[1:]], axis=1)
+        if np.any(np.all(edges[:, 0] == edges[:, 1], axis=1)):
+            raise ValueError("Lathe.profile has repeated consecutive points; remove them")
+        n = len(edges)
+        for i in range(n):
+            for j in range(i + 2, n):
+                if (i == 0 and j == n - 1) or not _segments_cross(edges[i], edges[j]):
+                    continue
+                raise ValueError(f"Lathe.profile crosses itself (edges {i} and {j}); untangle the points")
+        _set(self, "profile", tuple((float(r), float(y)) for r, y in points))
+
+    def _edges(self) -> np.ndarray:
+        """(E, 2, 2) edges of the profile (without the closing axis edge, which is no surface)."""
+        points = np.asarray(self.profile)
+        return np.stack([points[:-1], points[1:]], axis=1)
+
+    def sdf(self, points) -> np.ndarray:
+        p = _as_points(points)
+        r, y = np.hypot(p[:, 0], p[:, 2]), p[:, 1]
+        best = np.full(len(p), np.inf)
+        inside = np.zeros(len(p), dtype=bool)
+        for (r0, y0), (r1, y1) in self._edges():
+            er, ey = r1 - r0, y1 - y0
+            wr, wy = r - r0, y - y0
+            t = np.clip((wr * er + wy * ey) / (er * er + ey * ey), 0.0, 1.0)
+            np.minimum(best, (wr - t * er) ** 2 + (wy - t * ey) ** 2, out=best)
+            if y0 != y1:  # a ray towards +r crosses this edge
+                crossing = (y0 > y) != (y1 > y)
+                inside ^= crossing & (r < r0 + (y - y0) * er / ey)
+        distance = np.sqrt(best)
+        return np.where(inside, -distance, distance)
+
+    def bounds(self):
+        points = np.asarray(self.profile)
+        radius = points[:, 0].max()
+        return (np.array([-radius, points[:, 1].min(), -radius]), np.array([radius, points[:, 1].max(), radius]))
+
+    def mesh(self, resolution: int = 32):
+        """The profile revolved in ``resolution`` segments."""
+        resolution = _check_resolution(resolution)
+        return meshing.finish(*meshing.revolve(np.asarray(self.profile), resolution))
+
+
+def _segments_cross(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the closed 2D segments a and b (each (2, 2)) share a point."""
+    def side(p, q, x):
+        return np.sign((q[0] - p[0]) * (x[1] - p[1]) - (q[1] - p[1]) * (x[0] - p[0]))
+
+    d1, d2, d3, d4 = side(*a, b[0]), side(*a, b[1]), side(*b, a[0]), side(*b, a[1])
+    if d1 * d2 < 0 and d3 * d4 < 0:
+        return True
+    def on(p, q, x):
+        return bool(side(p, q, x) == 0 and min(p[0], q[0]) <= x[0] <= max(p[0], q[0])
+                    and min(p[1], q[1]) <= x[1] <= max(p[1], q[1]))
+    return on(*a, b[0]) or on(*a, b[1]) or on(*b, a[0]) or on(*b, a[1])
+
+
+@dataclass(frozen=True)
 class HalfSpace(Shape):
     """The solid ``normal . x <= offset`` (the ground is ``HalfSpace((0, 1, 0), 0.0)``).
 
