@@ -244,3 +244,223 @@ def test_mujoco_weighs_the_ship_as_its_volume():
                              (0.0, -9.81, 0.0), timestep_s=0.002)
     assert model.mass_kg[0] == pytest.approx(300.0 * boat.volume_m3, rel=0.01)
     assert model.com_rest_m[0, 1] == pytest.approx(-0.060, abs=2e-3)
+
+
+# --------------------------------------------------------------------------- hanok
+
+
+@pytest.fixture(scope="module")
+def house():
+    from physgaia_env.geometry.hanok import hanok
+
+    return hanok()
+
+
+def test_hanok_inside_outside_points(house):
+    roof = house.roof
+    eave = roof._height(np.array([0.0]), np.array([0.62]))[0]
+    inside = [[0.0, 0.1, 0.0], [0.0, 0.05, 0.66],  # platform, step
+              [0.7, 0.5, 0.4], [0.0, 0.5, -0.4], [-0.7, 0.5, 0.1], [0.0, 0.5, 0.4],  # column, walls, door
+              [0.0, 0.84, 0.4], [0.0, eave - 0.06, 0.62], [0.0, 1.1, 0.0], [0.0, 1.5, 0.0]]  # beam, eave, attic, ridge
+    outside = [[0.0, 0.5, 0.0],  # the room inside the walls is empty
+               [0.0, 0.5, 0.6], [0.95, 0.5, 0.0],  # under the eaves, outside the walls
+               [0.0, 0.1, 0.8], [0.0, 1.7, 0.0], [0.0, eave + 0.02, 0.62], [1.1, 0.9, 0.0], [0.0, 0.75, 0.72]]
+    assert np.all(house.sdf(inside) < 0) and np.all(house.sdf(outside) > 0)
+    lo, hi = house.bounds()
+    # the eaves span 2 x 1.4 m; the hip ridges' capsules (3.5 cm) reach past the corner tips, the step to 0.74
+    assert np.allclose(lo[[0, 2]], [-1.035, -0.735]) and np.allclose(hi[[0, 2]], [1.035, 0.74]) and lo[1] == 0.0
+    assert 1.45 < hi[1] < 1.75  # the ridge and its raised ends
+    assert set(house.parts) == {"platform", "columns", "walls", "doors", "beams", "roof", "ridges"}
+
+
+def test_hanok_sdf_is_the_plain_union_minimum(house):
+    from physgaia_env.geometry import Union
+
+    def leaves(shape):
+        return [leaf for child in shape.shapes for leaf in (leaves(child) if isinstance(child, Union) else [child])]
+
+    points = RNG.uniform([-1.6, -0.3, -1.3], [1.6, 2.2, 1.3], size=(30000, 3))
+    assert np.array_equal(house.sdf(points), Union(*leaves(house)).sdf(points))
+
+
+def _surface_points(vertices, faces, n):
+    """About ``n`` points spread over the mesh's triangles by area (a brute-force surface)."""
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    counts = np.ceil(n * area / area.sum()).astype(int)
+    u, w = RNG.random((2, counts.sum()))
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    t = np.repeat(tri, counts, axis=0)
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + w[:, None] * (t[:, 2] - t[:, 0])
+
+
+def test_hanok_roof_sdf_is_a_conservative_distance(house):
+    """Against the distance to its mesh's surface: never larger (a 1-Lipschitz lower bound), at
+    least 0.55 of it within 20 cm of the roof, zero on its (watertight, outward) mesh."""
+    roof = house.roof
+    vertices, faces = _check_mesh(roof, 64, 1e-6)
+    surface = _surface_points(vertices, faces, 100_000)
+    lo, hi = roof.bounds()
+    points = RNG.uniform(lo - 0.2, hi + 0.2, size=(8000, 3))
+    d = roof.sdf(points)
+    true, _ = cKDTree(surface).query(points)
+    slack = 0.012  # the mesh's chords and the sample's spacing
+    assert np.all(np.abs(d) <= true + slack)
+    near = (true > 3 * slack) & (true < 0.2) & (d > 0)
+    assert near.sum() > 500 and np.all(d[near] >= 0.55 * (true[near] - slack))
+    step = RNG.normal(size=points.shape)
+    step *= 0.01 / np.linalg.norm(step, axis=1, keepdims=True)
+    assert np.max(np.abs(roof.sdf(points + step) - d)) <= 0.01 * (1 + 1e-6)
+
+
+def test_hanok_roof_drains_and_is_thick_enough(house):
+    """The tile-free roof surface has no hollow (no local minimum: poured liquid runs off the eaves),
+    and 10 cm below every point of the roof along its normal is still inside the roof (two 5 cm
+    liquid cells), up to 10 cm from the eaves' edges and from the convex crests (ridge, hips)."""
+    import dataclasses
+
+    roof = house.roof
+    bare = dataclasses.replace(roof, tile_amplitude=0.0)
+    x, z = np.meshgrid(np.linspace(-1.0, 1.0, 401), np.linspace(-0.7, 0.7, 281), indexing="ij")
+    h = bare._height(x, z)
+    centre = h[1:-1, 1:-1]
+    around = [h[1 + i : h.shape[0] - 1 + i, 1 + j : h.shape[1] - 1 + j] for i in (-1, 0, 1) for j in (-1, 0, 1)
+              if (i, j) != (0, 0)]
+    assert not np.any(np.all([centre < n for n in around], axis=0))
+    crest = np.minimum(np.abs(z), np.abs((0.7 - np.abs(z)) - (1.0 - np.abs(x))) / np.sqrt(2))  # ridge or a hip
+    keep = (np.abs(x) < 0.9) & (np.abs(z) < 0.6) & (crest > 0.1)
+    top = np.stack([x[keep], roof._height(x[keep], z[keep]), z[keep]], 1)
+    normal = roof.sdf_gradient(top + [0.0, 1e-4, 0.0], step=1e-5)
+    assert np.all(normal[:, 1] > 0.5)
+    assert np.all(roof.sdf(top - 0.1 * normal) < 0)
+
+
+def test_hanok_walls_columns_and_determinism(house):
+    from physgaia_env.geometry.hanok import HANOK_COLORS, hanok
+
+    def leaves(shape):
+        children = getattr(shape, "shapes", None)
+        return [shape] if children is None else [leaf for child in children for leaf in leaves(child)]
+
+    for name in ("walls", "doors", "beams", "platform"):
+        for part in leaves(house.parts[name]):
+            assert min(part.shape.half_extents) >= 0.05 - 1e-12  # at least 10 cm thick
+    shafts = [p.shape for p in leaves(house.parts["columns"]) if p.shape.half_height > 0.1]
+    assert len(shafts) == 10 and all(c.radius >= 0.05 for c in shafts)
+    assert set(HANOK_COLORS) == set(house.parts)
+    vertices, faces = house.mesh(48)
+    v = vertices.astype(np.float64)
+    lo, hi = house.bounds()
+    assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
+    d = house.sdf(v)
+    assert np.all(d < 1e-6) and np.mean(np.abs(d) < 1e-6) > 0.6  # on the surface, or hidden inside a part
+    assert len(faces) < 100_000
+    again = hanok()
+    assert again == house and np.array_equal(again.mesh(16)[0], house.mesh(16)[0])
+    assert hanok(4.0).bounds()[1][1] == pytest.approx(2 * house.bounds()[1][1])
+    with pytest.raises(ValueError, match="width_m must be > 0"):
+        hanok(-2.0)
+
+
+# --------------------------------------------------------------------------- lathe and fountain
+
+
+def test_lathe_is_exact_and_validates_its_profile():
+    from physgaia_env.geometry import Lathe
+
+    # a ring of rectangular section (r in [0.2, 0.3], |y| <= 0.1) joined to the axis by a thin floor
+    profile = ((0.0, -0.1), (0.3, -0.1), (0.3, 0.1), (0.2, 0.1), (0.2, -0.05), (0.0, -0.05))
+    cup = Lathe(profile)
+    points = RNG.uniform(-0.5, 0.5, size=(20000, 3))
+    r, y = np.hypot(points[:, 0], points[:, 2]), points[:, 1]
+    ring = np.stack([np.abs(r - 0.25) - 0.05, np.abs(y) - 0.1], 1)
+    floor = np.stack([r - 0.3, np.abs(y + 0.075) - 0.025], 1)
+    box2 = lambda q: np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)  # noqa: E731
+    exact = np.minimum(box2(ring), box2(floor))  # exact outside; inside, the union's distance is checked by sign
+    d = cup.sdf(points)
+    assert np.array_equal(d < 0, exact < 0)
+    assert np.allclose(d[exact > 0], exact[exact > 0])
+    assert cup.sdf([[0.0, 0.0, 0.0]])[0] == pytest.approx(0.05)  # above the floor, on the axis
+    assert cup.sdf([[0.0, -0.08, 0.0]])[0] == pytest.approx(-0.02)  # inside the floor, on the axis
+    _check_mesh(cup, 32, 1e-7)  # float32 vertices
+    with pytest.raises(ValueError, match="reverse the points"):
+        Lathe(profile[::-1])
+    with pytest.raises(ValueError, match="crosses itself"):
+        Lathe(((0.0, 0.0), (0.4, 0.0), (0.4, 0.3), (0.1, 0.3), (0.3, -0.1), (0.0, 0.4)))
+    with pytest.raises(ValueError, match="start and end on the axis"):
+        Lathe(((0.1, 0.0), (0.3, 0.0), (0.0, 0.3)))
+
+
+@pytest.fixture(scope="module")
+def tiers():
+    from physgaia_env.geometry.fountain import fountain
+
+    return fountain()
+
+
+def test_fountain_inside_outside_and_info(tiers):
+    shape, info = tiers
+    inside = [[0.0, 0.05, 0.0], [0.84, 0.2, 0.0], [0.0, 0.4, 0.0], [0.0, 0.75, 0.0], [0.2, 0.76, 0.0],
+              [0.0, 1.1, 0.0], [0.43, 1.0, 0.0]]  # floor, wall, shaft, bowl's bottom, its shell, finial, rim
+    outside = [[0.5, 0.2, 0.0], [0.0, 0.2, 0.7], [0.95, 0.2, 0.0], [0.3, 0.95, 0.0], [0.0, 1.4, 0.0],
+               [0.6, 0.8, 0.0]]  # basin water, beyond the wall, upper bowl's water, above, under the bowl's rim
+    assert np.all(shape.sdf(inside) < 0) and np.all(shape.sdf(outside) > 0)
+    nozzle = np.asarray(info["nozzle_m"])
+    assert shape.sdf(nozzle[None])[0] == pytest.approx(0.01)  # just above the finial, on the axis
+    assert info["nozzle_direction"] == (0.0, 1.0, 0.0) and info["nozzle_radius_m"] == pytest.approx(0.02)
+    floor, radius = info["basin_floor_m"], info["basin_inner_radius_m"]
+    assert shape.sdf([[radius - 1e-3, floor + 0.05, 0.0], [radius + 1e-3, floor + 0.05, 0.0]]).tolist() == \
+        pytest.approx([1e-3, -1e-3])  # the basin's inner wall
+    assert shape.sdf([[0.5, floor + 1e-3, 0.0]])[0] == pytest.approx(1e-3)
+    rim = info["upper_bowl_rim_m"]
+    top = np.array([[info["upper_bowl_inner_radius_m"] + 0.05, rim + 1e-3, 0.0]])
+    assert shape.sdf(top)[0] == pytest.approx(1e-3, abs=1e-9)  # on the bowl's rim: the overflow level
+    assert info["upper_bowl_inner_radius_m"] + 0.1 < radius  # it overflows into the basin
+    assert info["upper_bowl_floor_m"] < rim < info["nozzle_m"][1]
+
+
+def test_fountain_meshes_walls_and_determinism(tiers):
+    from physgaia_env.geometry.fountain import fountain
+
+    shape, info = tiers
+    for part in shape.shapes:
+        _check_mesh(part, 48, 1e-6)  # each part watertight, outward, on its surface
+    vertices, _ = shape.mesh(48)
+    d = shape.sdf(vertices.astype(np.float64))
+    assert np.all(d < 1e-6) and np.mean(np.abs(d) < 1e-6) > 0.9  # on the surface, or where parts join
+    lo, hi = shape.bounds()
+    assert np.all(vertices >= lo - 1e-6) and np.all(vertices <= hi + 1e-6)
+    # wall thicknesses: the basin's wall and floor, the upper bowl's shell, the finial, the shaft
+    assert -shape.sdf([[0.84, 0.25, 0.0]])[0] == pytest.approx(0.06)  # 12 cm wall
+    assert -shape.sdf([[0.4, 0.05, 0.0]])[0] == pytest.approx(0.05)  # 10 cm floor
+    assert shape.shapes[2].shape.thickness == pytest.approx(0.1)
+    assert -shape.sdf([[0.0, 1.0, 0.0]])[0] == pytest.approx(0.05)  # 10 cm finial
+    assert -shape.sdf([[0.0, 0.45, 0.0]])[0] == pytest.approx(0.1)  # 20 cm shaft
+    again, info_again = fountain()
+    assert again == shape and info_again == info
+    assert np.array_equal(again.mesh(16)[0], shape.mesh(16)[0])
+    big, big_info = fountain(1.8)
+    assert big_info["nozzle_m"][1] == pytest.approx(2 * info["nozzle_m"][1])
+    assert big.sdf([[0.0, 2.0, 0.0]])[0] == pytest.approx(2 * shape.sdf([[0.0, 1.0, 0.0]])[0])
+    with pytest.raises(ValueError, match="basin_radius_m must be > 0"):
+        fountain(0.0)
+
+
+def test_builders_sdf_speed():
+    """Each builder's sdf takes about a second or less per million points within its box padded by
+    30 cm (measured on 2 shared cores under load); the bound here, 4 s per million on a quarter
+    million, is generous for loaded machines but fails without the culling (the hanok: 9 s)."""
+    import time
+
+    from physgaia_env.geometry.fountain import fountain
+    from physgaia_env.geometry.hanok import hanok
+    from physgaia_env.geometry.ship import ship
+
+    for shape in (ship(), hanok(), fountain()[0]):
+        lo, hi = shape.bounds()
+        points = RNG.uniform(lo - 0.3, hi + 0.3, size=(250_000, 3))
+        shape.sdf(points[:10])  # builds the culling grids
+        start = time.perf_counter()
+        shape.sdf(points)
+        assert time.perf_counter() - start < 1.0, type(shape).__name__

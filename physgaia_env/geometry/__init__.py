@@ -4,11 +4,11 @@ Pure numpy (no taichi). World convention: right-handed, y up, metres, ground
 at y = 0.
 
 * ``shapes``: analytic signed-distance primitives (``Sphere``, ``Ellipsoid``,
-  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``HalfSpace``, ``BowlShell``)
-  and their combinations (``Union``, smooth with ``blend``; ``Intersection``;
-  ``Difference``; ``Transformed`` to place a shape in the world), each with
-  ``sdf``, ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching
-  cubes.
+  ``Box``, ``Cylinder``, ``Capsule``, ``Torus``, ``Lathe``, ``HalfSpace``,
+  ``BowlShell``) and their combinations (``Union``, smooth with ``blend``,
+  and ``CulledUnion`` for many parts; ``Intersection``; ``Difference``;
+  ``Transformed`` to place a shape in the world), each with ``sdf``,
+  ``bounds`` and ``mesh``; ``sdf_mesh`` meshes any shape by marching cubes.
 * ``rotation``: rotation matrices from Euler angles, quaternions, directions.
 * ``cow``: ``make_cow``, a recognisable procedural cow with named parts,
   per-point part labels (for per-part muscle actuation) and Holstein colours.
@@ -18,6 +18,10 @@ at y = 0.
   ``ShipHull`` and its superstructure) with its volume and Archimedes
   waterline. (The builders keep their modules' names, so they are imported
   from their modules, not from this package.)
+* ``hanok``: ``hanok.hanok()`` builds a Korean house (a ``Hanok`` of named
+  parts, with a curved, tiled ``HanokRoof``), a static collider.
+* ``fountain``: ``fountain.fountain()`` builds a tiered fountain (basin,
+  pedestal, overflowing upper bowl, finial) and its nozzle's place.
 * ``sampling``: ``sample_volume`` (jittered-lattice particles inside a shape)
   and ``grid_sdf`` (a collider's sdf and normals on the MPM grid).
 """
@@ -29,19 +33,21 @@ from physgaia_env.geometry.shapes import (
     BowlShell,
     Box,
     Capsule,
+    CulledUnion,
     Cylinder,
     Difference,
     Ellipsoid,
     HalfSpace,
     Intersection,
+    Lathe,
     Shape,
     Sphere,
     Torus,
     Transformed,
     Union,
-    culled_min_sdf,
     sdf_mesh,
 )
+from physgaia_env.geometry.hanok import Hanok, HanokRoof
 from physgaia_env.geometry.ship import Ship, ShipHull
 from physgaia_env.geometry.statue import Statue
 
@@ -50,11 +56,15 @@ __all__ = [
     "Box",
     "Capsule",
     "Cow",
+    "CulledUnion",
     "Cylinder",
     "Difference",
     "Ellipsoid",
     "HalfSpace",
+    "Hanok",
+    "HanokRoof",
     "Intersection",
+    "Lathe",
     "Shape",
     "Ship",
     "ShipHull",
@@ -63,7 +73,6 @@ __all__ = [
     "Torus",
     "Transformed",
     "Union",
-    "culled_min_sdf",
     "grid_sdf",
     "make_cow",
     "rotation_between",
