@@ -34,6 +34,8 @@ SCENES: dict[str, SceneEntry] = {
     "SingleFlag": SceneEntry("physgaia_env.scenes.pinned_flag", "pinned_flag", ("cloth",), ("xpbd",), "180"),
     "Tube": SceneEntry("physgaia_env.scenes.tube_flag", "tube_flag", ("cloth",), ("xpbd",), "180"),
     "Cereal": SceneEntry("physgaia_env.scenes.cereal", "torus_falling_into_water", ("liquid", "rigid"), ("flip", "rigid"), "360"),
+    "Hanok": SceneEntry("physgaia_env.scenes.hanok", "hanok", ("liquid",), ("flip",), "360"),
+    "Ice": SceneEntry("physgaia_env.scenes.fountain", "fountain", ("liquid",), ("flip",), "360"),
     "Ship": SceneEntry("physgaia_env.scenes.ship", "ship", ("liquid", "rigid"), ("flip", "rigid"), "360"),
 }
 
