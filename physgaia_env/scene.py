@@ -281,9 +281,12 @@ class Liquid:
     jets: tuple[Jet, ...] = ()
     color: tuple[float, float, float] = (0.35, 0.55, 0.8)
     initial_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbidity_per_m: float = 0.0  # for rendering: extinction by scattering (1/m), 0 = clear water, ~50 = milky
 
     def __post_init__(self) -> None:
         owner = f"Liquid({self.name!r})"
+        if not (math.isfinite(self.turbidity_per_m) and 0.0 <= self.turbidity_per_m <= 1e4):
+            raise SceneError(f"{owner}.turbidity_per_m = {self.turbidity_per_m!r} must be in [0, 1e4] 1/m")
         object.__setattr__(self, "name", _name("Liquid", self.name))
         if self.shape is not None and not isinstance(self.shape, Shape):
             raise SceneError(f"{owner}.shape must be a geometry Shape or None, got {type(self.shape).__name__}")

@@ -52,7 +52,7 @@ def build(config: SceneConfig) -> Scene:
     return Scene(
         name="Hanok",
         materials={"snow": LiquidMaterial(config.density_kg_m3, config.kinematic_viscosity_m2_s)},
-        bodies=(Liquid("snow", "snow", jets=jets, color=(0.93, 0.95, 0.98)),),
+        bodies=(Liquid("snow", "snow", jets=jets, color=(0.93, 0.95, 0.98), turbidity_per_m=80.0),),
         colliders=(ground(), *parts),
         actuators=(JetControl("pour", "snow"), BodyForce("push", "snow", config.push_max_m_s2)),
         camera_rig=CameraRig(target=target, radius_m=4.2 * k, height_m=2.0 * k, fov_y_deg=40.0, coverage="360"),
