@@ -15,13 +15,15 @@ to damp, and PIC alone dissipates rotation): with trilinear weights w on the MAC
 One substep of length dt
 ------------------------
 1. Jets add particles (seeded lattice discs, persistent rows); particles are counting-sorted by cell.
-2. P2G; body forces: u* = u + dt (g + a_push) on faces that received particles.
-3. Solids: the colliders' signed distance (cached on the nodes) and each rigid body's body-frame
+2. Solids: the colliders' signed distance (cached on the nodes) and each rigid body's body-frame
    signed distance at its pose give node phi; a face is open by the fraction w_f of its area
    outside every solid (from its 4 corners, Batty et al. 2007) and a covered face moves with
    its solid (static: 0; rigid: U + Omega x (x_f - X)).
-4. Liquid cells and ghost fluid: the particle density rho_c = s_c sum_p w(x_c - x_p) (8 in the
-   bulk; s_c restores the kernel mass a domain wall or static collider cuts off) marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
+3. P2G; body forces: u* = u + dt (g + a_push) on faces that received particles.
+4. Liquid cells and ghost fluid: the particle density rho_c = sum_p w(x_c - x_p) / K_c (8 in the
+   bulk; K_c is the part of the kernel outside solids and inside the domain, from the cells' open
+   fractions, so a cell against a wall, a collider or a rigid body is not read as half empty)
+   marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
    where rho crosses 4, at theta = (rho_c - 4) / (rho_c - rho_n) of the way to an air
    neighbour (ghost-fluid Dirichlet p = 0 there, Gibou et al. 2002).
 5. Implicit viscosity when nu > 0 (`solvers.viscosity`).
@@ -82,6 +84,8 @@ MIN_THETA = 0.2
 MAX_PRESSURE_ITERATIONS = 300
 #: A particle moving more than this many cells in a substep means the step failed.
 MAX_REALISED_CFL = 2.0
+#: Least kernel open fraction a cell's density is divided by (a cell nearly inside a solid).
+MIN_KERNEL_OPEN = 0.25
 #: Node sdf value standing for "far outside every solid".
 FAR = 1e6
 
@@ -105,7 +109,6 @@ class FlipModel:
     jet_window_s: np.ndarray  # (J, 2) start, stop
     static_sdf_nodes: np.ndarray  # (nx+1, ny+1, nz+1) float32 colliders' signed distance (FAR without colliders)
     n_initial: int  # rows alive at t = 0
-    density_scale: np.ndarray  # (nx, ny, nz) float32: rest density / what a full lattice gives (walls cut the kernel)
     rigid: object = None  # `solvers.rigid.RigidModel` of the rigid bodies in the liquid, or None
 
     @property
@@ -222,7 +225,7 @@ class FlipSolver:
         self.solid_vel = [ti.field(ti.f32, shape=s) for s in face_shapes]
         self.owner = [ti.field(ti.i8, shape=s) for s in face_shapes]  # -1 static / none, else rigid body
         self.density = ti.field(ti.f32, shape=self.shape)
-        self.density_scale = ti.field(ti.f32, shape=self.shape)
+        self.cell_open = ti.field(ti.f32, shape=self.shape)  # fraction of each cell outside solids
         self.static_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
         self.node_sdf = ti.field(ti.f32, shape=(nx + 1, ny + 1, nz + 1))
         self.node_owner = ti.field(ti.i8, shape=(nx + 1, ny + 1, nz + 1))
@@ -253,7 +256,6 @@ class FlipSolver:
         m = self.model
         self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
         self.static_sdf.from_numpy(np.asarray(m.static_sdf_nodes, np.float32))
-        self.density_scale.from_numpy(np.asarray(m.density_scale, np.float32))
         if self.n > 0:
             self.birth.from_numpy(np.asarray(m.birth_position_m, np.float32))
         if self.n_bodies:
@@ -376,11 +378,11 @@ class FlipSolver:
             self._sort()
             g = self.gravity + self.accel
             self.g[None] = ti.Vector(g.astype(np.float32).tolist())
-            self._p2g(dt)
             predicted = None
             if rigid is not None:
                 predicted = self._prepare_bodies(rigid, dt, g, wrench)
             self._solids(self.n_bodies if rigid is not None else 0)
+            self._p2g(dt)
             self._liquid_cells()
             if self.viscosity is not None and self.model.kinematic_viscosity_m2_s > 0.0:
                 visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
@@ -521,7 +523,7 @@ class FlipSolver:
                                     row = ti.Vector([self.Cs[s][a, 0], self.Cs[s][a, 1], self.Cs[s][a, 2]])
                                     wsum[a] += w
                                     msum[a] += w * (self.vs[s][a] - self.dx * row.dot(da))
-            self.density[I] = rho * self.density_scale[I]
+            self.density[I] = rho / ti.max(self._kernel_open(I), MIN_KERNEL_OPEN)
             for a in ti.static(range(3)):
                 u = 0.0
                 valid = 0
@@ -535,6 +537,22 @@ class FlipSolver:
                 if I[a] == ti.static((nx, ny, nz)[a]):
                     self.vel[a][I] = 0.0
                     self.valid[a][I] = ti.i8(0)
+
+    @ti.func
+    def _kernel_open(self, I):
+        """The part of cell I's density kernel outside solids and inside the domain: the hat's mass
+        per axis is 1/8, 3/4, 1/8 over the cell and its two neighbours, each neighbour counted by
+        its open fraction (0 beyond the domain's walls)."""
+        nx, ny, nz = ti.static(self.shape)
+        total = 0.0
+        for o in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+            J = I + o - 1
+            if 0 <= J[0] < nx and 0 <= J[1] < ny and 0 <= J[2] < nz:
+                w = 1.0
+                for d in ti.static(range(3)):
+                    w *= 0.75 if o[d] == 1 else 0.125
+                total += w * self.cell_open[J]
+        return total
 
     @ti.func
     def _body_sdf(self, b, xw):
@@ -570,6 +588,11 @@ class FlipSolver:
                             owner = b
             self.node_sdf[I] = phi
             self.node_owner[I] = ti.cast(owner, ti.i8)
+        for I in ti.grouped(self.cell_open):
+            mean = 0.0
+            for o in ti.static(ti.grouped(ti.ndrange(2, 2, 2))):
+                mean += 0.125 * self.node_sdf[I + o]
+            self.cell_open[I] = ti.min(ti.max(0.5 + mean / self.dx, 0.0), 1.0)
         nx, ny, nz = ti.static(self.shape)
         dims = ti.Vector([nx, ny, nz])
         for a in ti.static(range(3)):

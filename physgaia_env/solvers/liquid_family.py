@@ -24,7 +24,7 @@ from ..quality import QualityPreset
 from ..scene import BodyForce, JetControl, Liquid, RigidBody, Scene
 from ..snapshot import POINT_LIQUID, POINT_RIGID_SURFACE, MeshPart, Snapshot, concatenate
 from .family import Forcing
-from .flip import FAR, PARTICLES_PER_CELL, FlipModel, FlipSolver, LiquidFrameStats
+from .flip import FAR, FlipModel, FlipSolver, LiquidFrameStats
 from .layout_cache import collider_fields
 
 #: Initial particles and jet samples are jittered by up to this fraction of their spacing.
@@ -150,7 +150,6 @@ class LiquidFamily:
             raise ValueError(f"scene {scene.name!r}: liquid {liquid.name!r} has no particle at this resolution "
                              f"(dx {dx:.3g} m): its shape lies inside colliders or is thinner than a cell")
         return FlipModel(
-            density_scale=self._density_scale(sdf, origin, dx, shape),
             origin_m=np.asarray(origin, np.float64), dx_m=dx, shape=shape, density_kg_m3=material.density_kg_m3,
             kinematic_viscosity_m2_s=material.kinematic_viscosity_m2_s, gravity_m_s2=np.asarray(scene.gravity_m_s2),
             birth_position_m=birth, jet_rows=np.asarray(jet_rows, np.int64).reshape(-1, 2), jet_disc=disc_size or 1,
@@ -159,24 +158,6 @@ class LiquidFamily:
             jet_speed_m_s=np.asarray(speeds, np.float64), jet_window_s=np.asarray(windows, np.float64).reshape(-1, 2),
             static_sdf_nodes=sdf, n_initial=len(initial), rigid=self.rigid_model,
         )
-
-    @staticmethod
-    def _density_scale(sdf: np.ndarray, origin, dx: float, shape: tuple) -> np.ndarray:
-        """Per cell, the rest density over the density a full lattice outside the static solids and
-        inside the domain gives there: the hat kernel loses the mass behind a wall, so cells next
-        to walls and colliders would read as half empty (and their surface as air) without it."""
-        from scipy.ndimage import correlate1d, map_coordinates
-
-        n = tuple(2 * s for s in shape)
-        axes = [origin[d] + (np.arange(n[d]) + 0.5) * dx / 2 for d in range(3)]
-        points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        occupied = map_coordinates(sdf, ((points - origin) / dx).T, order=1, mode="nearest") >= dx / 8
-        lattice = occupied.reshape(n).astype(np.float32)
-        for d in range(3):  # half-grid points at -0.75, -0.25, 0.25, 0.75 cells from a centre: hats 0.25, 0.75, 0.75, 0.25
-            lattice = correlate1d(lattice, np.array([0.25, 0.75, 0.75, 0.25], np.float32), axis=d, mode="constant",
-                                  origin=-1)
-        full = lattice[::2, ::2, ::2]
-        return np.clip(PARTICLES_PER_CELL / np.maximum(full, 1e-6), 1.0, 4.0).astype(np.float32)
 
     def _outside_solids(self, points: np.ndarray, sdf: np.ndarray, origin, dx: float, h: float) -> np.ndarray:
         """Points at least a quarter of a particle spacing outside every collider and rigid body
