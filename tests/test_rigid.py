@@ -10,7 +10,19 @@ import mujoco
 import numpy as np
 import pytest
 
-from physgaia_env.geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Sphere, Torus, Transformed, Union
+from physgaia_env.geometry import (
+    BowlShell,
+    Box,
+    Capsule,
+    Cylinder,
+    Ellipsoid,
+    HalfSpace,
+    Lathe,
+    Sphere,
+    Torus,
+    Transformed,
+    Union,
+)
 from physgaia_env.geometry.rotation import rotation_from_euler_deg
 from physgaia_env.materials import RigidMaterial
 from physgaia_env.scene import Collider, RigidBody
@@ -149,6 +161,47 @@ def test_static_torus_collider_holds_a_ball_in_its_hole():
         solver.step(DT)
     height = solver.poses()[0, 1] - 0.1
     assert height == pytest.approx(math.sqrt((s + 0.012) ** 2 - 0.04**2), abs=1.5e-3)
+
+
+BOWL = Collider("bowl", Transformed(BowlShell(0.2, 0.02, 0.1), translation=(0.0, 0.2, 0.0)), friction=0.3)
+BASIN_PROFILE = ((0.0, 0.0), (0.3, 0.0), (0.3, 0.15), (0.25, 0.15), (0.25, 0.02), (0.0, 0.02))
+
+
+def test_ball_falls_into_a_static_bowl():
+    """A bowl collides as convex tiles of its wall, not as its filled hull: a ball dropped into it
+    rests on the bottom inside (centre 0.2 - 0.18 + 0.05 m up), not on a lid at the rim (0.36 m)."""
+    ball = RigidBody("ball", Transformed(Sphere(0.05), (0.01, 0.5, 0.0)), "wood")
+    solver = RigidSolver(_model([ball], colliders=(GROUND, BOWL)))
+    for _ in range(int(1.5 / DT)):
+        solver.step(DT)
+    pose = solver.poses()[0]
+    assert pose[1] == pytest.approx(0.2 - 0.18 + 0.05, abs=4e-3)  # within the tiles' sag
+    assert np.hypot(pose[0], pose[2]) < 5e-3 and solver.stats().max_speed_m_s < 1e-2
+
+
+def test_cereal_tori_sink_into_a_bowl():
+    bodies = [RigidBody(f"loop{i}", Transformed(CEREAL, (0.02 * i - 0.02, 0.45 + 0.05 * i, 0.01 * i),
+                                                rotation_from_euler_deg(30.0 * i, 0.0, 20.0)), "wood")
+              for i in range(3)]
+    solver = RigidSolver(_model(bodies, colliders=(GROUND, BOWL), density=1000.0))
+    for _ in range(int(1.5 / DT)):
+        solver.step(DT)
+    pose = solver.poses()
+    assert np.all(pose[:, 1] < 0.2 - 0.05)  # down in the bowl, well below its rim (0.31 m)
+    assert np.all(np.hypot(pose[:, 0], pose[:, 2]) < 0.18)
+
+
+def test_box_falls_into_a_lathe_basin_and_lathe_mass():
+    """A basin turned from an L-shaped profile (floor and wall) holds a box on its floor; as a body,
+    its mass is density x its Pappus volume 2 pi sum(A r_centroid) within the tiles' chords (2 %)."""
+    basin = Collider("basin", Lathe(BASIN_PROFILE), friction=0.3)
+    solver = RigidSolver(_model([_box(half=0.05, at=(0.02, 0.4, 0.0))], colliders=(basin,)))
+    for _ in range(int(1.0 / DT)):
+        solver.step(DT)
+    assert solver.poses()[0, 1] == pytest.approx(0.02 + 0.05, abs=2e-3)
+    volume = 2 * math.pi * (0.3 * 0.02 * 0.15 + 0.05 * 0.13 * 0.275)  # floor disc and wall ring
+    model = _model([RigidBody("cup", Transformed(Lathe(BASIN_PROFILE), (0.0, 0.5, 0.0)), "wood")], colliders=())
+    assert model.mass_kg[0] == pytest.approx(200.0 * volume, rel=0.02)
 
 
 def test_rest_mesh_and_surface_points_move_with_the_pose():

@@ -36,10 +36,14 @@ its tube radius (`torus_capsule_count`: 13 for a cereal loop, chord error 5 % of
 so its hole stays open, and weighs exactly as the solid torus through a non-colliding box of the
 same mass and inertia. (MuJoCo's bundled `mujoco.sdf.torus` plugin was measured against this ring
 on 12 tori dropped onto a peg, mujoco 4.0.1: 1.9 ms against 0.33 ms per step, and a mass 45 %
-off, from its coarse marching-cubes mesh.) Any other shape (rounded boxes and
-cylinders, the bowl, a statue) becomes a mesh geom from `shape.mesh()`, which MuJoCo collides as
-its convex hull and, here, weighs as its convex hull (`inertia="convex"`): a concave collider (a
-bowl) acts as its filled hull for rigid bodies. Mass = density x volume of the geoms.
+off, from its coarse marching-cubes mesh.) A BowlShell or a Lathe (solids of revolution, often
+hollow: a bowl, a basin) becomes convex tiles, each a piece of its profile (spherical bands of the
+bowl; the Lathe's polygon cut into convex parts) turned through one of `REVOLVED_SECTORS` sectors,
+so it keeps its hollow (a tile bulges past a concave surface by under 0.9 % of its radius). Any
+other shape (rounded boxes and cylinders, an Intersection such as a ship's hull, a statue) becomes
+a mesh geom from `shape.mesh()`, which MuJoCo collides as its convex hull and, here, weighs as its
+convex hull (`inertia="convex"`): a concave one (a Difference, a house) acts as its filled hull for
+rigid bodies. Mass = density x volume of the geoms.
 
 Time-step rule
 --------------
@@ -75,7 +79,21 @@ from typing import Mapping, Sequence
 import mujoco
 import numpy as np
 
-from ..geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Shape, Sphere, Torus, Transformed, Union, grid_sdf
+from ..geometry import (
+    BowlShell,
+    Box,
+    Capsule,
+    Cylinder,
+    Ellipsoid,
+    HalfSpace,
+    Lathe,
+    Shape,
+    Sphere,
+    Torus,
+    Transformed,
+    Union,
+    grid_sdf,
+)
 from ..geometry.rotation import quaternion_matrices
 from .mpm import DivergenceError, SubstepLimitError
 
@@ -92,6 +110,11 @@ MAX_SDF_NODES = 8_000_000
 #: A torus collides as a ring of capsules whose centre line strays at most this fraction of the tube radius
 #: from the centre circle (the chord error; see `torus_capsule_count`).
 TORUS_CHORD_FRACTION = 0.05
+#: Solids of revolution (BowlShell, Lathe) collide as convex tiles: this many sectors around the axis, and
+#: spherical bands no wider than this angle (rad); each tile's hull bulges past a concave surface by at most
+#: 1 - cos(pi / 24) = 0.86 % of its radius.
+REVOLVED_SECTORS = 24
+BOWL_BAND_RAD = 2.0 * math.acos(0.99)
 # cylinder: MuJoCo's axis is local z, ours local y: rotation by -90 degrees about x maps z to y
 _Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
@@ -157,6 +180,93 @@ def _torus_geoms(torus: Torus, rotation: np.ndarray, translation: np.ndarray) ->
     return geoms
 
 
+def _revolved_geoms(pieces: list[np.ndarray], rotation: np.ndarray, translation: np.ndarray) -> list[_Geom]:
+    """Convex mesh geoms (vertices only: MuJoCo takes their hull) for a solid of revolution about the
+    local y axis whose (r, y) profile is the union of the convex polygons `pieces`: each piece turned
+    through each of `REVOLVED_SECTORS` sectors. A concave collider (a bowl, a basin) so keeps its hollow,
+    where one convex hull would fill it."""
+    edges = np.linspace(0.0, 2.0 * np.pi, REVOLVED_SECTORS + 1)
+    geoms = []
+    for piece in pieces:
+        on_axis = piece[:, 0] <= 1e-12 * max(1.0, float(np.abs(piece).max()))
+        for start, stop in zip(edges[:-1], edges[1:]):
+            ring = [np.stack([piece[~on_axis, 0] * math.cos(a), piece[~on_axis, 1], piece[~on_axis, 0] * math.sin(a)], 1)
+                    for a in (start, stop)]
+            axis = np.stack([np.zeros(int(on_axis.sum())), piece[on_axis, 1], np.zeros(int(on_axis.sum()))], 1)
+            local = np.concatenate(ring + [axis])
+            geoms.append(_Geom("mesh", (), np.zeros(3), np.eye(3), mesh_vertices=local @ rotation.T + translation))
+    return geoms
+
+
+def _bowl_pieces(bowl: BowlShell) -> list[np.ndarray]:
+    """Convex (r, y) pieces of a BowlShell's wall: spherical bands at most `BOWL_BAND_RAD` wide, and the rim."""
+    rim_angle = math.atan2(bowl.opening_height, bowl.rim_radius)
+    bands = max(1, math.ceil((rim_angle + 0.5 * np.pi) / BOWL_BAND_RAD))
+    theta = np.linspace(-0.5 * np.pi, rim_angle, bands + 1)
+    inner, outer = bowl.radius - bowl.thickness, bowl.radius
+    arc = np.stack([np.cos(theta), np.sin(theta)], 1)
+    pieces = [np.concatenate([inner * arc[j : j + 2], outer * arc[j : j + 2][::-1]]) for j in range(bands)]
+    half = 0.5 * bowl.thickness
+    cap = np.linspace(rim_angle, rim_angle + np.pi, 7)
+    pieces.append(np.stack([bowl.rim_radius + half * np.cos(cap), bowl.opening_height + half * np.sin(cap)], 1))
+    for piece in pieces:
+        piece[:, 0] = np.maximum(piece[:, 0], 0.0)  # cos(-pi/2) is 6e-17, not 0
+    return pieces
+
+
+def _convex_pieces(polygon: np.ndarray) -> list[np.ndarray]:
+    """Convex polygons covering the simple counter-clockwise `polygon` (k, 2): ear-clipping triangles, then
+    greedily merged across their shared diagonals while the merge stays convex (Hertel-Mehlhorn)."""
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    index = [i for i in range(len(polygon))
+             if abs(cross(polygon[i - 1], polygon[i], polygon[(i + 1) % len(polygon)])) > 1e-15]
+    triangles = []
+    while len(index) > 3:
+        for k in range(len(index)):
+            a, b, c = index[k - 1], index[k], index[(k + 1) % len(index)]
+            if cross(polygon[a], polygon[b], polygon[c]) <= 0.0:
+                continue  # reflex corner
+            others = [i for i in index if i not in (a, b, c)]
+            if any(cross(polygon[a], polygon[b], polygon[i]) >= 0 and cross(polygon[b], polygon[c], polygon[i]) >= 0
+                   and cross(polygon[c], polygon[a], polygon[i]) >= 0 for i in others):
+                continue  # another vertex inside: not an ear
+            triangles.append([a, b, c])
+            index.pop(k)
+            break
+        else:
+            raise ValueError("could not split the profile into convex pieces: is it a simple polygon?")
+    triangles.append(index)
+    pieces = [list(t) for t in triangles]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(pieces)):
+            for j in range(i + 1, len(pieces)):
+                joined = _join(pieces[i], pieces[j])
+                if joined is not None and all(cross(polygon[joined[k - 1]], polygon[joined[k]],
+                                                    polygon[joined[(k + 1) % len(joined)]]) > -1e-15
+                                              for k in range(len(joined))):
+                    pieces[i] = joined
+                    pieces.pop(j)
+                    merged = True
+                    break
+            if merged:
+                break
+    return [polygon[p] for p in pieces]
+
+
+def _join(p: list[int], q: list[int]) -> list[int] | None:
+    """The polygon p + q across an edge they share in opposite directions (counter-clockwise both), or None."""
+    for k in range(len(p)):
+        a, b = p[k], p[(k + 1) % len(p)]
+        for m in range(len(q)):
+            if q[m] == b and q[(m + 1) % len(q)] == a:
+                return p[: k + 1] + [q[(m + 2 + i) % len(q)] for i in range(len(q) - 2)] + p[k + 1 :]
+    return None
+
+
 def _geoms(shape: Shape, rotation: np.ndarray, translation: np.ndarray, mesh_resolution: int) -> list[_Geom]:
     """MuJoCo geoms for `shape` placed by world = rotation @ local + translation."""
     if isinstance(shape, Transformed):
@@ -180,6 +290,10 @@ def _geoms(shape: Shape, rotation: np.ndarray, translation: np.ndarray, mesh_res
         return [_Geom("capsule", (shape.radius,), 0.5 * (a + b), rotation, fromto=np.concatenate([a, b]))]
     if isinstance(shape, Torus):
         return _torus_geoms(shape, rotation, translation)
+    if isinstance(shape, BowlShell):
+        return _revolved_geoms(_bowl_pieces(shape), rotation, translation)
+    if isinstance(shape, Lathe):
+        return _revolved_geoms(_convex_pieces(np.asarray(shape.profile)), rotation, translation)
     if isinstance(shape, HalfSpace):
         normal = rotation @ np.asarray(shape.normal)
         frame = np.eye(3)
@@ -197,8 +311,8 @@ def _geoms(shape: Shape, rotation: np.ndarray, translation: np.ndarray, mesh_res
 def _geom_xml(g: _Geom, name: str, offset: np.ndarray, attributes: str) -> tuple[str, str]:
     """(asset xml, geom xml) of one geom, its world rest position shifted by -offset."""
     if g.kind == "mesh":
-        asset = (f'<mesh name="{name}" vertex="{_fmt(g.mesh_vertices - offset)}" face="{_fmt(g.mesh_faces)}" '
-                 'inertia="convex"/>')
+        faces = "" if g.mesh_faces is None else f'face="{_fmt(g.mesh_faces)}" '  # no faces: MuJoCo's hull
+        asset = f'<mesh name="{name}" vertex="{_fmt(g.mesh_vertices - offset)}" {faces}inertia="convex"/>'
         return asset, f'<geom name="{name}" type="mesh" mesh="{name}" {attributes}/>'
     if g.kind == "capsule":
         ends = g.fromto - np.concatenate([offset, offset])
