@@ -17,6 +17,7 @@ from physgaia_env.geometry import (
     Ellipsoid,
     HalfSpace,
     Intersection,
+    Shape,
     Sphere,
     Torus,
     Transformed,
@@ -448,9 +449,11 @@ def test_fountain_meshes_walls_and_determinism(tiers):
 
 
 def test_builders_sdf_speed():
-    """Each builder's sdf takes about a second or less per million points within its box padded by
-    30 cm (measured on 2 shared cores under load); the bound here, 4 s per million on a quarter
-    million, is generous for loaded machines but fails without the culling (the hanok: 9 s)."""
+    """Each builder's sdf takes under a second of CPU per million points within its box padded by
+    30 cm (about 0.8 s for the hanok, measured with 2 shared cores); the bound here, 3 s per
+    million on a quarter million, leaves room for slower machines but fails without the culling
+    (the hanok took 9 s). Also: the culled unions' gradient is the nearest part's, which agrees
+    with central differences of the whole away from the joins."""
     import time
 
     from physgaia_env.geometry.fountain import fountain
@@ -461,6 +464,9 @@ def test_builders_sdf_speed():
         lo, hi = shape.bounds()
         points = RNG.uniform(lo - 0.3, hi + 0.3, size=(250_000, 3))
         shape.sdf(points[:10])  # builds the culling grids
-        start = time.perf_counter()
+        start = time.process_time()
         shape.sdf(points)
-        assert time.perf_counter() - start < 1.0, type(shape).__name__
+        assert time.process_time() - start < 0.75, type(shape).__name__
+        some = points[:20000]
+        nearest, central = shape.sdf_gradient(some), Shape.sdf_gradient(shape, some)
+        assert np.mean(np.sum(nearest * central, axis=1) > 0.99) > 0.999

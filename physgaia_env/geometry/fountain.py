@@ -12,8 +12,8 @@ Frame: the fountain stands on the ground y = 0, its axis the y axis. Every lengt
 
 Shapes: the basin, the pedestal and the finial are ``Lathe`` solids (polygon profiles turned
 about the axis: exact sdf, parametric watertight meshes), the upper bowl a ``BowlShell`` (exact),
-joined by a ``CulledUnion`` (each point evaluates only the parts near it): about 0.7 s per million
-points (2 shared cores, load 4.8).
+joined by a ``CulledUnion`` (each point evaluates only the parts near it): about 0.3 s of CPU per
+million points (measured on 2 shared, busy cores), and 0.3 s for ``grid_sdf`` on 64^3 nodes.
 
 Thickness (FLIP leaks through walls thinner than two cells of its 2.5-5 cm grid): at the default
 size the basin's wall is 12 cm thick and its floor 10 cm, the upper bowl's shell 10 cm, the

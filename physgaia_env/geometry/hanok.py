@@ -41,7 +41,8 @@ the columns 12 cm across, the beams 12 cm, the platform 20 cm. The minimum thick
 poured liquid runs is therefore 10 cm, except the ornaments lying on the roof (the ridges:
 capsules 7-8 cm across). A smaller ``width_m`` thins everything in proportion.
 
-Speed: about 1.6 s per million points (2 shared cores, load 4.8), by culling (``CulledUnion``).
+Speed: about 0.9 s of CPU per million points (measured on 2 shared, busy cores), 0.6 s for
+``grid_sdf`` on 64^3 nodes, by culling (``CulledUnion``) and the nearest part's gradient.
 """
 
 from __future__ import annotations

@@ -865,13 +865,13 @@ class CulledUnion(Union):
     half-diagonal of the smallest there: for 1-Lipschitz child sdfs (exact ones and the
     conservative bounds of ``Intersection``, ``Difference``, ``Union``) no other child can be the
     minimum anywhere in the cube, so the result is ``Union``'s minimum, bit for bit. Points
-    beyond the grid evaluate every child. Nest them (a house of columns, walls and a roof) so
+    beyond the grid evaluate every child. ``sdf_gradient`` is the nearest child's. Nest them (a house of columns, walls and a roof) so
     that whole groups are skipped at once. The grid is built on the first ``sdf`` call.
     """
 
     @functools.cached_property
     def _culling(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-        """(grid origin (3,), cube side, cubes per axis (3,), candidates (cubes, children) bool)."""
+        """(grid origin (3,), cube side, cubes per axis (3,), candidates (children, cubes) bool)."""
         lo, hi = self.bounds()
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise ValueError("CulledUnion needs bounded children (a HalfSpace is not): use Union for it")
@@ -880,27 +880,48 @@ class CulledUnion(Union):
         counts = np.ceil((hi + CULL_PAD * CULL_CELLS * side - lo) / side).astype(np.int64)
         axes = [lo[i] + side * (np.arange(counts[i]) + 0.5) for i in range(3)]
         centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        distances = np.stack([shape.sdf(centres) for shape in self.shapes], axis=1)
+        distances = np.stack([shape.sdf(centres) for shape in self.shapes])
         reach = 2.0 * (0.5 * math.sqrt(3.0) * side) * (1.0 + 1e-9) + 1e-12
-        candidates = distances <= distances.min(axis=1, keepdims=True) + reach
-        return lo, side, counts, candidates
+        candidates = distances <= distances.min(axis=0, keepdims=True) + reach
+        return lo, side, counts, np.ascontiguousarray(candidates)
+
+    def _nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the minimum of the children's sdfs, the index of the child attaining it) at each point."""
+        lo, side, counts, candidates = self._culling
+        scaled = (points - lo) * (1.0 / side)
+        on_grid = np.all((scaled >= 0.0) & (scaled < counts), axis=1)
+        rows = np.flatnonzero(on_grid)
+        cell = scaled[rows].astype(np.int64)  # truncation is the floor here: scaled >= 0
+        flat = (cell[:, 0] * counts[1] + cell[:, 1]) * counts[2] + cell[:, 2]
+        value = np.full(len(points), np.inf)
+        nearest = np.zeros(len(points), dtype=np.int64)
+        off_grid = np.flatnonzero(~on_grid)
+        for k, shape in enumerate(self.shapes):
+            mine = rows[candidates[k][flat]]
+            if len(off_grid):
+                mine = np.concatenate([mine, off_grid])  # beyond the grid every child is a candidate
+            if len(mine):
+                d = shape.sdf(points[mine])
+                closer = d < value[mine]
+                value[mine[closer]] = d[closer]
+                nearest[mine[closer]] = k
+        return value, nearest
 
     def sdf(self, points) -> np.ndarray:
+        return self._nearest(_as_points(points))[0]
+
+    def sdf_gradient(self, points, step: float = 1e-5) -> np.ndarray:
+        """The nearest child's ``sdf_gradient`` at each point: the union's gradient wherever one child
+        is the nearest (away from the joins, where central differences of the minimum would blend
+        the two), for the cost of one sdf and the nearest child's gradient."""
         points = _as_points(points)
-        lo, side, counts, candidates = self._culling
-        cell = np.floor((points - lo) / side).astype(np.int64)
-        on_grid = np.all((cell >= 0) & (cell < counts), axis=1)
-        rows = np.flatnonzero(on_grid)
-        flat = np.ravel_multi_index(tuple(cell[rows].T), tuple(counts))
-        result = np.full(len(points), np.inf)
+        nearest = self._nearest(points)[1]
+        normal = np.empty_like(points)
         for k, shape in enumerate(self.shapes):
-            mine = rows[candidates[flat, k]]
-            if len(mine):
-                result[mine] = np.minimum(result[mine], shape.sdf(points[mine]))
-        off_grid = np.flatnonzero(~on_grid)
-        if len(off_grid):
-            result[off_grid] = Union.sdf(self, points[off_grid])
-        return result
+            rows = np.flatnonzero(nearest == k)
+            if len(rows):
+                normal[rows] = shape.sdf_gradient(points[rows], step)
+        return normal
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ the waterline. The hull is solid and, wherever it lies below the waterline (down
 the keel), at least 15 cm across, more than the two cells of a 2.5-5 cm liquid grid that FLIP
 needs not to leak; above the water the stem narrows to the sharp bow.
 
-Speed: ``Ship.sdf`` takes about 0.6 s per million points (2 shared cores, load 4.8): the hull is
+Speed: ``Ship.sdf`` takes about 0.3 s of CPU per million points (2 shared, busy cores): the hull is
 evaluated directly and the superstructure only near it (``CulledUnion``).
 """
 
