@@ -90,9 +90,10 @@ class HanokRoof(Shape):
 
     ``half_width`` (a, along x) and ``half_depth`` (b < a, along z): the eaves' rectangle;
     ``eave_height``: the top surface at the middle of the eaves; ``rise``: ridge above eaves (the
-    ridge spans |x| <= a - b); ``lift``: extra height of the corner tips; ``thickness``: the slab's vertical thickness; ``tile_amplitude`` and
-    ``tile_pitch``: the tile channels; ``attic_half_extents`` (x, z) and ``attic_bottom``: the
-    block under the column lines that fills the roof down to the beams.
+    ridge spans |x| <= a - b); ``lift``: extra height of the corner tips; ``thickness``: the
+    slab's vertical thickness; ``tile_amplitude`` and ``tile_pitch``: the tile channels;
+    ``attic_half_extents`` (x, z) and ``attic_bottom``: the block under the column lines that
+    fills the roof down to the beams.
     """
 
     half_width: float
@@ -336,8 +337,9 @@ def hanok(width_m: float = DESIGN_WIDTH_M) -> Hanok:
 
     bay_x = (-0.7, -0.7 / 3, 0.7 / 3, 0.7)
     column_at = [(x, z) for x in bay_x for z in (-0.4, 0.4)] + [(-0.7, 0.0), (0.7, 0.0)]
-    roof = HanokRoof(half_width=k * 1.0, half_depth=k * 0.7, eave_height=k * 0.92, rise=k * 0.55, lift=k * 0.14, thickness=k * 0.13, tile_amplitude=k * 0.012,
-                     tile_pitch=k * 0.1, attic_half_extents=(k * 0.78, k * 0.48), attic_bottom=k * 0.84)
+    roof = HanokRoof(half_width=k * 1.0, half_depth=k * 0.7, eave_height=k * 0.92, rise=k * 0.55, lift=k * 0.14,
+                     thickness=k * 0.13, tile_amplitude=k * 0.012, tile_pitch=k * 0.1,
+                     attic_half_extents=(k * 0.78, k * 0.48), attic_bottom=k * 0.84)
     ridge_y = 0.92 + 0.55
     ridges = [at(box(0.32, 0.07, 0.05), 0.0, ridge_y + 0.01, 0.0)]
     for sx in (-1.0, 1.0):
@@ -345,7 +347,8 @@ def hanok(width_m: float = DESIGN_WIDTH_M) -> Hanok:
                               k * 0.04))  # the ridge's raised ends
         for sz in (-1.0, 1.0):  # the hip ridges, four straight pieces along each curved hip
             s = np.linspace(0.0, 1.0, 5)
-            x, z = sx * (roof.ridge_half_length + s * (roof.half_width - roof.ridge_half_length)), sz * s * roof.half_depth
+            x = sx * (roof.ridge_half_length + s * (roof.half_width - roof.ridge_half_length))
+            z = sz * s * roof.half_depth
             y = roof._height(x, z) + k * 0.015
             ridges += [Capsule((x[i], y[i], z[i]), (x[i + 1], y[i + 1], z[i + 1]), k * 0.035) for i in range(4)]
     parts = {

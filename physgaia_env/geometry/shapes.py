@@ -865,8 +865,9 @@ class CulledUnion(Union):
     half-diagonal of the smallest there: for 1-Lipschitz child sdfs (exact ones and the
     conservative bounds of ``Intersection``, ``Difference``, ``Union``) no other child can be the
     minimum anywhere in the cube, so the result is ``Union``'s minimum, bit for bit. Points
-    beyond the grid evaluate every child. ``sdf_gradient`` is the nearest child's. Nest them (a house of columns, walls and a roof) so
-    that whole groups are skipped at once. The grid is built on the first ``sdf`` call.
+    beyond the grid evaluate every child. ``sdf_gradient`` is the nearest child's. Nest them (a
+    house of columns, walls and a roof) so that whole groups are skipped at once. The grid is
+    built on the first ``sdf`` call.
     """
 
     @functools.cached_property

@@ -190,8 +190,8 @@ def _revolved_geoms(pieces: list[np.ndarray], rotation: np.ndarray, translation:
     for piece in pieces:
         on_axis = piece[:, 0] <= 1e-12 * max(1.0, float(np.abs(piece).max()))
         for start, stop in zip(edges[:-1], edges[1:]):
-            ring = [np.stack([piece[~on_axis, 0] * math.cos(a), piece[~on_axis, 1], piece[~on_axis, 0] * math.sin(a)], 1)
-                    for a in (start, stop)]
+            r, y = piece[~on_axis, 0], piece[~on_axis, 1]
+            ring = [np.stack([r * math.cos(a), y, r * math.sin(a)], 1) for a in (start, stop)]
             axis = np.stack([np.zeros(int(on_axis.sum())), piece[on_axis, 1], np.zeros(int(on_axis.sum()))], 1)
             local = np.concatenate(ring + [axis])
             geoms.append(_Geom("mesh", (), np.zeros(3), np.eye(3), mesh_vertices=local @ rotation.T + translation))
