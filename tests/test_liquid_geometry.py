@@ -149,6 +149,23 @@ def _voxels(shape, dx, lo=None, hi=None):
     return grid[shape.sdf(grid) < 0]
 
 
+def test_culled_union_equals_the_union_on_and_off_its_grid():
+    from physgaia_env.geometry import CulledUnion, Union
+
+    balls = [Transformed(Sphere(0.05 + 0.01 * (i % 3)), tuple(RNG.uniform(-0.5, 0.5, 3))) for i in range(40)]
+    culled, plain = CulledUnion(*balls), Union(*balls)
+    points = RNG.uniform(-3.0, 3.0, size=(20000, 3))  # many beyond the culling grid (0.5 m past the box)
+    assert np.array_equal(culled.sdf(points), plain.sdf(points))
+    lo, hi = culled.bounds()
+    assert np.array_equal(lo, plain.bounds()[0]) and np.array_equal(hi, plain.bounds()[1])
+    normal = culled.sdf_gradient(points)
+    assert np.mean(np.sum(normal * Shape.sdf_gradient(plain, points), axis=1) > 0.999) > 0.999
+    with pytest.raises(TypeError, match="blend"):
+        CulledUnion(*balls, blend=0.1)
+    with pytest.raises(ValueError, match="use Union for it"):
+        CulledUnion(Sphere(0.1), HalfSpace((0.0, 1.0, 0.0))).sdf(points)
+
+
 # --------------------------------------------------------------------------- ship
 
 

@@ -870,6 +870,9 @@ class CulledUnion(Union):
     built on the first ``sdf`` call.
     """
 
+    def __init__(self, *shapes: Shape):
+        Union.__init__(self, *shapes)  # no blend: culling needs the plain minimum
+
     @functools.cached_property
     def _culling(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
         """(grid origin (3,), cube side, cubes per axis (3,), candidates (children, cubes) bool)."""
