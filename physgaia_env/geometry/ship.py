@@ -39,7 +39,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
 
 from physgaia_env.geometry.shapes import (
     Box,
@@ -182,6 +181,8 @@ class Ship(CulledUnion):
         """Height (m, ship frame, upright) of the water surface when the ship, uniformly
         ``density_ratio`` times as dense as the water, floats in equilibrium (Archimedes:
         submerged volume = density_ratio x volume)."""
+        from scipy.optimize import brentq  # here, not at the top: importing scipy.optimize takes 0.5 s
+
         ratio = _number("Ship.waterline_y", "density_ratio", density_ratio, positive=True)
         target = ratio * self.volume_m3
         if target >= self.hull.volume_m3:
