@@ -55,7 +55,8 @@ def fountain(basin_radius_m: float = DESIGN_RADIUS_M) -> tuple[Shape, dict]:
     ``basin_rim_m`` (the top of its wall), ``upper_bowl_inner_radius_m`` and
     ``upper_bowl_rim_m`` (where it overflows) and ``upper_bowl_floor_m``. At the default size: the
     nozzle is at 1.27 m, the basin holds water 0.78 m in radius from 0.1 m to 0.4 m, the upper bowl
-    overflows at 1.05 m at a radius of 0.48 m (inside the basin). Deterministic.
+    holds it from 0.8 m up to its rim (top at 1.05 m, 0.43 m from the axis, its outer edge at
+    0.48 m), over which it overflows into the basin. Deterministic.
     """
     radius = _number("fountain", "basin_radius_m", basin_radius_m, positive=True)
     k = radius / DESIGN_RADIUS_M

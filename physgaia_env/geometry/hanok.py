@@ -323,8 +323,8 @@ def hanok(width_m: float = DESIGN_WIDTH_M) -> Hanok:
 
     Deterministic. At the default 2 m: the roof's eaves span 2.0 x 1.4 m (x, z), its ridge is
     1.47 m high and its corner tips 1.06 m; the platform is 1.76 x 1.16 m and 0.2 m high, so
-    liquid running off the eaves (0.12 m beyond the platform along x, 0.12 m along z) falls past it
-    to the ground.
+    liquid running off the eaves (0.12 m beyond the platform along x and z) falls past it to the
+    ground, except in front of the middle bay, onto the front step.
     """
     width = _number("hanok", "width_m", width_m, positive=True)
     k = width / DESIGN_WIDTH_M
