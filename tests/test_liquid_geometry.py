@@ -17,6 +17,7 @@ from physgaia_env.geometry import (
     Ellipsoid,
     HalfSpace,
     Intersection,
+    Shape,
     Sphere,
     Torus,
     Transformed,
@@ -146,6 +147,23 @@ def _voxels(shape, dx, lo=None, hi=None):
     axes = [np.arange(lo[i], hi[i] - 1e-12, dx) + dx / 2 for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     return grid[shape.sdf(grid) < 0]
+
+
+def test_culled_union_equals_the_union_on_and_off_its_grid():
+    from physgaia_env.geometry import CulledUnion, Union
+
+    balls = [Transformed(Sphere(0.05 + 0.01 * (i % 3)), tuple(RNG.uniform(-0.5, 0.5, 3))) for i in range(40)]
+    culled, plain = CulledUnion(*balls), Union(*balls)
+    points = RNG.uniform(-3.0, 3.0, size=(20000, 3))  # many beyond the culling grid (0.5 m past the box)
+    assert np.array_equal(culled.sdf(points), plain.sdf(points))
+    lo, hi = culled.bounds()
+    assert np.array_equal(lo, plain.bounds()[0]) and np.array_equal(hi, plain.bounds()[1])
+    normal = culled.sdf_gradient(points)
+    assert np.mean(np.sum(normal * Shape.sdf_gradient(plain, points), axis=1) > 0.999) > 0.999
+    with pytest.raises(TypeError, match="blend"):
+        CulledUnion(*balls, blend=0.1)
+    with pytest.raises(ValueError, match="use Union for it"):
+        CulledUnion(Sphere(0.1), HalfSpace((0.0, 1.0, 0.0))).sdf(points)
 
 
 # --------------------------------------------------------------------------- ship
@@ -448,9 +466,11 @@ def test_fountain_meshes_walls_and_determinism(tiers):
 
 
 def test_builders_sdf_speed():
-    """Each builder's sdf takes about a second or less per million points within its box padded by
-    30 cm (measured on 2 shared cores under load); the bound here, 4 s per million on a quarter
-    million, is generous for loaded machines but fails without the culling (the hanok: 9 s)."""
+    """Each builder's sdf takes under a second of CPU per million points within its box padded by
+    30 cm (about 0.8 s for the hanok, measured with 2 shared cores); the bound here, 3 s per
+    million on a quarter million, leaves room for slower machines but fails without the culling
+    (the hanok took 9 s). Also: the culled unions' gradient is the nearest part's, which agrees
+    with central differences of the whole away from the joins."""
     import time
 
     from physgaia_env.geometry.fountain import fountain
@@ -461,6 +481,9 @@ def test_builders_sdf_speed():
         lo, hi = shape.bounds()
         points = RNG.uniform(lo - 0.3, hi + 0.3, size=(250_000, 3))
         shape.sdf(points[:10])  # builds the culling grids
-        start = time.perf_counter()
+        start = time.process_time()
         shape.sdf(points)
-        assert time.perf_counter() - start < 1.0, type(shape).__name__
+        assert time.process_time() - start < 0.75, type(shape).__name__
+        some = points[:20000]
+        nearest, central = shape.sdf_gradient(some), Shape.sdf_gradient(shape, some)
+        assert np.mean(np.sum(nearest * central, axis=1) > 0.99) > 0.999

@@ -12,8 +12,8 @@ Frame: the fountain stands on the ground y = 0, its axis the y axis. Every lengt
 
 Shapes: the basin, the pedestal and the finial are ``Lathe`` solids (polygon profiles turned
 about the axis: exact sdf, parametric watertight meshes), the upper bowl a ``BowlShell`` (exact),
-joined by a ``CulledUnion`` (each point evaluates only the parts near it): about 0.7 s per million
-points (2 shared cores, load 4.8).
+joined by a ``CulledUnion`` (each point evaluates only the parts near it): about 0.3 s of CPU per
+million points (measured on 2 shared, busy cores), and 0.3 s for ``grid_sdf`` on 64^3 nodes.
 
 Thickness (FLIP leaks through walls thinner than two cells of its 2.5-5 cm grid): at the default
 size the basin's wall is 12 cm thick and its floor 10 cm, the upper bowl's shell 10 cm, the
@@ -55,7 +55,8 @@ def fountain(basin_radius_m: float = DESIGN_RADIUS_M) -> tuple[Shape, dict]:
     ``basin_rim_m`` (the top of its wall), ``upper_bowl_inner_radius_m`` and
     ``upper_bowl_rim_m`` (where it overflows) and ``upper_bowl_floor_m``. At the default size: the
     nozzle is at 1.27 m, the basin holds water 0.78 m in radius from 0.1 m to 0.4 m, the upper bowl
-    overflows at 1.05 m at a radius of 0.48 m (inside the basin). Deterministic.
+    holds it from 0.8 m up to its rim (top at 1.05 m, 0.43 m from the axis, its outer edge at
+    0.48 m), over which it overflows into the basin. Deterministic.
     """
     radius = _number("fountain", "basin_radius_m", basin_radius_m, positive=True)
     k = radius / DESIGN_RADIUS_M
