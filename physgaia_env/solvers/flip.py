@@ -35,7 +35,7 @@ One substep of length dt
    the body's 6-velocity to the flux it pushes through the faces it covers; rho dx^3 J_b^T P is
    the impulse the liquid gives the body, applied to MuJoCo as a wrench for the substep. The
    body is inside the solve, so it is stable at any density ratio (no added-mass instability).
-   Volume correction (Kugelstadt et al. 2019): a bulk cell whose density exceeds the rest
+   Volume correction (Kugelstadt et al. 2019): a liquid cell whose density exceeds the rest
    density by e gets the divergence target e dx / dt * `VOLUME_CORRECTION`, pushing clustered
    particles apart, so volume lost to drift comes back.
 7. Velocities are extrapolated `EXTRAPOLATION_LAYERS` faces into the air; G2P; advection;
@@ -671,7 +671,6 @@ class FlipSolver:
         nx, ny, nz = ti.static(self.shape)
         for I in ti.grouped(self.density):
             div = 0.0
-            interior = True
             for a in ti.static(range(3)):
                 e = ti.Vector.unit(3, a, ti.i32)
                 lo = I
@@ -680,10 +679,8 @@ class FlipSolver:
                 wh = self.open[a][hi]
                 div += wh * self.vel[a][hi] + (1.0 - wh) * self.solid_vel[a][hi]
                 div -= wl * self.vel[a][lo] + (1.0 - wl) * self.solid_vel[a][lo]
-                interior = interior and self._is_liquid(I - e) and self._is_liquid(I + e)
-            target = 0.0
-            if interior:
-                target = correction * ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0) * 1.0 / dt
+            # any liquid cell denser than the rest density is compressed (a surface cell reads low, never high)
+            target = correction * ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0) / dt
             # div is in face-velocity units (dx times the divergence): the target too
             self.pressure.rhs[I] = -(div - target * self.dx) if self.pressure.mask[I] else 0.0
 
