@@ -52,6 +52,14 @@ Limits
 - One liquid per scene (one density in the pressure solve); no surface tension.
 - Free-slip solid walls (the variational face weights); particles never leave the domain.
 - Thin walls leak below about 2 cells (the colliders should be at least 2 dx thick).
+- Momentum between a body and the liquid is exchanged equal and opposite on the grid, but the
+  particles' face masses next to a body are not the variational rho dx^3 w_f, and the ghost-fluid
+  surface is not conservative: the liquid gains too much momentum from a pushed body, an error
+  first order in dx (tests/test_flip_physics.py: 53 % at 2.4 cells across a box, 22 % at 4.8).
+- Buoyancy comes from the face fractions: a body a few cells across carries a few per cent of
+  discretisation error in its displaced volume (a neutrally dense 3-cell box drifts at ~3 % of g).
+- A particle in a cell below the surface density (a splash) carries no affine part: it keeps
+  its velocity, not its velocity gradient (APIC's affine part amplified lone particles' jumps).
 - Determinism: no float atomics (gathers in canonical order, integer counts, deterministic
   reductions in the pressure solve): a run is bit-for-bit reproducible on one machine with any
   thread count on the CPU.
