@@ -44,8 +44,9 @@ One substep of length dt
 
 Time-step rule (CFL, Bridson 2015): dt <= cfl dx / (u_max + sqrt(5 dx |g + a|)), u_max the fastest
 particle, jet or rigid surface point; the second term bounds the speed gravity adds in a step.
-The substep count of a frame is fixed at its start; past `max_substeps_per_frame` a
-`SubstepLimitError` says why.
+The frame's rule at its start bounds every substep (rigid contacts included); each substep then
+takes the rule again from the speeds the last one left, so a splash that speeds up within the frame
+gets shorter substeps. Past `max_substeps_per_frame` a `SubstepLimitError` says why.
 
 Limits
 ------
@@ -379,9 +380,21 @@ class FlipSolver:
     def advance(self, frame_dt: float, substeps: int, rigid=None, wrench=None) -> LiquidFrameStats:
         """One frame of `substeps` substeps; with `rigid` (a `RigidSolver`), its bodies are inside
         the pressure solve and stepped by MuJoCo every substep (`wrench`: extra (R, 6) world wrench)."""
-        dt = frame_dt / substeps
+        dt_max = frame_dt / substeps  # the frame's rule at its start (rigid contacts included)
+        gravity_speed = math.sqrt(5.0 * self.dx * float(np.linalg.norm(self.gravity + self.accel)))
         worst_iterations, worst_residual, visc_iterations, worst_cfl = 0, 0.0, 0, 0.0
-        for _ in range(substeps):
+        elapsed, taken = 0.0, 0
+        while frame_dt - elapsed > 1e-9 * frame_dt:
+            # the CFL rule again from this substep's speeds: a splash that speeds up within the
+            # frame gets shorter substeps (deterministic: the speeds are)
+            left = frame_dt - elapsed
+            dt_cfl = min(dt_max, self.cfl * self.dx / max(float(self.vmax[None]) + gravity_speed, 1e-9))
+            dt = left / math.ceil(left / dt_cfl - 1e-9)
+            taken += 1
+            if taken > self.max_substeps_per_frame:
+                raise SubstepLimitError(
+                    f"the liquid sped up within the frame and needs more than max_substeps_per_frame="
+                    f"{self.max_substeps_per_frame} substeps (|u|max {float(self.vmax[None]):.3g} m/s)", "motion")
             self._emit(dt)
             self._sort()
             g = self.gravity + self.accel
@@ -419,11 +432,12 @@ class FlipSolver:
             self._reduce_vmax()
             worst_cfl = max(worst_cfl, float(self.vmax[None]) * dt / self.dx)
             self.time_s += dt
+            elapsed += dt
         self._check_finite()
         if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
             raise DivergenceError(
                 f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})", "motion")
-        return self._stats(substeps, dt, worst_iterations, worst_residual, visc_iterations, worst_cfl)
+        return self._stats(taken, frame_dt / taken, worst_iterations, worst_residual, visc_iterations, worst_cfl)
 
     # ------------------------------------------------------------------ jets
     def _emit(self, dt: float) -> None:
