@@ -300,6 +300,7 @@ class FlipSolver:
         self.capacity_reached = False
         for f in self.vel:
             f.fill(0.0)
+        self.pressure.p.fill(0.0)  # the solves' warm start: part of the state, cleared with it
 
     def _load(self, x, v, C, alive) -> None:
         if self.n == 0:
@@ -328,11 +329,13 @@ class FlipSolver:
     def get_state(self) -> dict:
         return {"x": self.positions(), "v": self.velocities(), "C": self.C.to_numpy()[: self.n],
                 "alive": self.alive.to_numpy()[: self.n], "birth": self._birth_now.copy(),
-                "jets": np.concatenate([self.jet_length, self.jet_layers.astype(np.float64), [self.time_s]])}
+                "jets": np.concatenate([self.jet_length, self.jet_layers.astype(np.float64), [self.time_s]]),
+                "pressure": self.pressure.p.to_numpy()}  # the next solve's warm start
 
     def set_state(self, state: dict) -> None:
         self._birth_now = np.asarray(state["birth"], np.float32)
         self._load(state["x"], state["v"], state["C"], state["alive"])
+        self.pressure.p.from_numpy(np.asarray(state["pressure"], np.float32))
         jets = np.asarray(state["jets"], np.float64)
         count = len(self.model.jet_rows)
         self.jet_length = jets[:count].copy()
