@@ -91,10 +91,13 @@ import taichi as ti
 
 #: Symmetric Gauss-Seidel sweeps (each red-black forward, then as many backward) on the coarsest level.
 BOTTOM_SWEEPS = 12
+#: Red-black Gauss-Seidel sweeps before and after the coarse correction, on the finest level and below it.
+FINE_SWEEPS = 1
+COARSE_SWEEPS = 2
 #: Coarsening stops once a level's smallest extent is at most this.
 COARSEST_EXTENT = 4
 #: Scale of the coarse operator relative to Galerkin's P^T A P (see the module docstring).
-COARSE_SCALE = 0.5
+COARSE_SCALE = 0.65
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,7 @@ class PressureSolver:
 
         self.logical = _level_shapes(shape)
         self.n_levels = len(self.logical)
+        self.sweeps = [FINE_SWEEPS] + [COARSE_SWEEPS] * (self.n_levels - 1)
         # Padded (even) loop extents; arrays have one more ghost layer on each side.
         self.pad = [tuple(n + n % 2 for n in s) for s in self.logical]
 
@@ -167,7 +171,10 @@ class PressureSolver:
         self.invd = [grid(l) for l in range(self.n_levels)]
         self.r = [grid(l) for l in range(self.n_levels)]  # level 0: CG residual; coarser: restricted residual
         self.z = [grid(l) for l in range(self.n_levels)]
-        self.x, self.b, self.d, self.q = grid(0), grid(0), grid(0), grid(0)
+        self.b, self.d, self.q = grid(0), grid(0), grid(0)
+        # The solution accumulates in f64: in f32 its rounding alone (eps |x| per cell, times the stencil)
+        # floors the true relative residual near 1e-5 on 128^3 grids.
+        self.x = ti.field(ti.f64, shape=tuple(n + 2 for n in self.pad[0]), offset=(-1, -1, -1))
 
         p0 = self.pad[0]
         self._row_sum = ti.field(ti.f64, shape=(p0[0], p0[1]))
@@ -273,14 +280,23 @@ class PressureSolver:
         last = self.n_levels - 1
         for level in range(last):
             self._down_black(level)
-            self._restrict(level)
+            for _ in range(self.sweeps[level] - 1):
+                self._smooth(level, 0)
+                self._smooth(level, 1)
+            if self.sweeps[level] == 1:
+                self._restrict(level)
+            else:
+                self._restrict_full(level)
         self._bottom(last)
-        for level in reversed(range(1, last)):
-            self._up_black(level)
-            self._up_red(level)
-        if last > 0:
-            self._up_black(0)
-            self._up_red(0)
+        for level in reversed(range(last)):
+            if self.sweeps[level] == 1:
+                self._up_black(level)
+                self._up_red(level)
+            else:
+                self._prolong(level)
+                for _ in range(self.sweeps[level]):
+                    self._smooth(level, 1)
+                    self._smooth(level, 0)
         if self._singular:
             self._remove_mean(self.z[0])
         return self._dot(self.r[0], self.z[0])
@@ -298,7 +314,7 @@ class PressureSolver:
 
     def _remove_mean(self, f) -> None:
         self._sum_unknown(f)
-        self._shift_unknown(f, float(self._total[None]) / self._n_unknown)
+        self._shift_unknown(f, float(self._total[None]) / self._n_unknown, f.dtype)
 
     def _jt(self, k, src) -> np.ndarray:
         self._box_jt(k, src)
@@ -516,6 +532,39 @@ class PressureSolver:
                     z[i, j, k] = (r[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)) * invd[i, j, k]
 
     @ti.kernel
+    def _smooth(self, l: ti.template(), colour: ti.template()):
+        """One Gauss-Seidel pass over the cells of one colour (0 = red: i + j + k even)."""
+        cx, cy, cz, r, invd, z = ti.static(self.cx[l], self.cy[l], self.cz[l], self.r[l], self.invd[l], self.z[l])
+        px, py, pz = ti.static(self.pad[l])
+        for i, j in ti.ndrange(px, py):
+            k0 = (i + j + colour) & 1
+            for h in range(pz // 2):
+                k = k0 + 2 * h
+                z[i, j, k] = (r[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)) * invd[i, j, k]
+
+    @ti.kernel
+    def _restrict_full(self, l: ti.template()):
+        """Coarse rhs = sum of the 8 children's residuals r - A z."""
+        cx, cy, cz, z, r, dw = ti.static(self.cx[l], self.cy[l], self.cz[l], self.z[l], self.r[l], self.dw[l])
+        nx, ny, nz = ti.static(self.logical[l + 1])
+        for I, J in ti.ndrange(nx, ny):
+            for K in range(nz):
+                s = 0.0
+                for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
+                    i, j, k = 2 * I + a, 2 * J + b, 2 * K + c
+                    s += r[i, j, k] - self._diag(l, i, j, k) * z[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)
+                self.r[l + 1][I, J, K] = s
+
+    @ti.kernel
+    def _prolong(self, l: ti.template()):
+        """z += P z_coarse (piecewise constant)."""
+        z, zc = ti.static(self.z[l], self.z[l + 1])
+        px, py, pz = ti.static(self.pad[l])
+        for i, j in ti.ndrange(px, py):
+            for k in range(pz):
+                z[i, j, k] += zc[i // 2, j // 2, k // 2]
+
+    @ti.kernel
     def _up_black(self, l: ti.template()):
         """Post-smoothing, black pass, on z + P z_coarse (the prolongation folded in: red z = r/diag + z_c)."""
         cx, cy, cz, r, invd, z = ti.static(self.cx[l], self.cy[l], self.cz[l], self.r[l], self.invd[l], self.z[l])
@@ -576,7 +625,7 @@ class PressureSolver:
         for i, j in ti.ndrange(px, py):
             s = ti.f64(0.0)
             for k in range(pz):
-                x[i, j, k] += af * d[i, j, k]
+                x[i, j, k] += alpha * ti.cast(d[i, j, k], ti.f64)
                 rv = r[i, j, k] - af * q[i, j, k]
                 r[i, j, k] = rv
                 s += ti.cast(rv, ti.f64) * ti.cast(rv, ti.f64)
@@ -589,7 +638,7 @@ class PressureSolver:
         px, py, pz = ti.static(self.pad[0])
         for i, j in ti.ndrange(px, py):
             for k in range(pz):
-                self.r[0][i, j, k] = self.b[i, j, k] - self._apply(self.x, i, j, k)
+                self.r[0][i, j, k] = ti.cast(self.b[i, j, k] - self._apply(self.x, i, j, k), ti.f32)  # f64 arithmetic
 
     @ti.kernel
     def _dot_kernel(self, a: ti.template(), b: ti.template()):
@@ -613,18 +662,17 @@ class PressureSolver:
         self._finish_sum()
 
     @ti.kernel
-    def _shift_unknown(self, a: ti.template(), mean: ti.f64):
+    def _shift_unknown(self, a: ti.template(), mean: ti.f64, dtype: ti.template()):
         px, py, pz = ti.static(self.pad[0])
-        m = ti.cast(mean, ti.f32)
         for i, j in ti.ndrange(px, py):
             for k in range(pz):
                 if self.invd[0][i, j, k] > 0.0:
-                    a[i, j, k] -= m
+                    a[i, j, k] = ti.cast(a[i, j, k] - mean, dtype)
 
     @ti.kernel
     def _copy_out(self):
         for I in ti.grouped(self.p):
-            self.p[I] = self.x[I]
+            self.p[I] = ti.cast(self.x[I], ti.f32)
 
     @ti.kernel
     def _box_jt(self, kb: ti.i32, src: ti.template()):
