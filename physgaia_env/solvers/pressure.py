@@ -53,16 +53,21 @@ Multigrid preconditioner
 ------------------------
 A geometric V-cycle on the same operator, levels halving each extent (rounded up) until the
 smallest extent is <= 4. A coarse cell is an unknown if its 2x2x2 children have a positive
-Galerkin diagonal; its couplings and Dirichlet weight are half the Galerkin ones for piecewise
-constant prolongation P and restriction P^T: coarse face coupling = (sum of the 4 child
-couplings across it) / 2, coarse D = (sum of the children's D) / 2. For unit coefficients this is
-the rediscretised operator; the factor 1/2 (instead of Galerkin's 1) is the usual over-correction
-of piecewise-constant aggregation. Dirichlet faces are carried down through D. Smoothing is one
-red-black Gauss-Seidel sweep per level, red then black before the restriction and black then red
-after the prolongation; the coarsest level runs `BOTTOM_SWEEPS` symmetric sweeps. The whole
-sequence is a palindrome, so the preconditioner is symmetric and PCG is valid. Because the
-pre-smoothing starts from zero, its red pass, the residual (non-zero on red cells only) and the
-prolongation are folded into the neighbouring kernels: a level costs four half-grid passes.
+Galerkin diagonal. With piecewise-constant prolongation P and restriction P^T (the coarse
+right-hand side is the sum of the 8 children's residuals), the coarse operator is
+`COARSE_SCALE` (0.65) times Galerkin's P^T A P: coarse face coupling = 0.65 x (sum of the 4 child
+couplings across the face), coarse D = 0.65 x (sum of the 8 children's D), so Dirichlet faces are
+carried down through D and a closed box stays closed. The scale below 1 is the usual
+over-correction of piecewise-constant aggregation (0.5 is the rediscretised operator for unit
+coefficients, as in Taichi's example); measured at 64^3, 0.65 took 9 PCG iterations to 1e-4
+where 0.35, 0.5, 0.8 and 1.0 took 17, 10, 10 and 14. Smoothing is red-black Gauss-Seidel
+(red: i + j + k even): `FINE_SWEEPS` (1) sweep on the finest level and `COARSE_SWEEPS` (2) on the
+coarser ones, red then black before the restriction and black then red after the prolongation;
+the coarsest level runs `BOTTOM_SWEEPS` forward and as many backward sweeps. The sequence is a
+palindrome, so the preconditioner is symmetric and PCG is valid. On a level with one sweep the
+pre-smoothing starts from zero, so its red pass, the residual (non-zero on red cells only) and
+the prolongation are folded into the neighbouring kernels: such a level costs four half-grid
+passes. (2 coarse sweeps instead of 1 cut the 128^3 iterations to 1e-6 from 19 to 14.)
 
 Determinism
 -----------
@@ -73,8 +78,10 @@ count. Integer counters (validation, singularity) use integer atomics, which are
 
 Limits
 ------
-- f32 storage (f64 reductions and CG scalars): tolerances much below ~1e-6 relative may not be
-  reached on large grids; the solver then reports converged=False rather than looping.
+- f32 storage, except the solution accumulator x (f64) and the f64 reductions and CG scalars:
+  with x in f32 its rounding alone floored the true relative residual near 1e-5 on the 128^3
+  Dirichlet box (Taichi's f32 example stops there too, at its recursive residual 1e-6). The
+  returned p is f32. Tolerances much below ~1e-7 may not be reached; converged=False then says so.
 - Loops are written for the CPU (each thread walks grid rows along k); CUDA runs the same kernels
   correctly but with uncoalesced rows, i.e. well below the GPU's bandwidth.
 - Very flat domains (one extent much smaller than the others) stop coarsening at their smallest
@@ -562,7 +569,7 @@ class PressureSolver:
         px, py, pz = ti.static(self.pad[l])
         for i, j in ti.ndrange(px, py):
             for k in range(pz):
-                z[i, j, k] += zc[i // 2, j // 2, k // 2]
+                z[i, j, k] += zc[i >> 1, j >> 1, k >> 1]
 
     @ti.kernel
     def _up_black(self, l: ti.template()):
@@ -575,12 +582,12 @@ class PressureSolver:
             for h in range(pz // 2):
                 k = k0 + 2 * h
                 s = (
-                    cx[i, j, k] * (r[i - 1, j, k] * invd[i - 1, j, k] + zc[(i - 1) // 2, j // 2, k // 2])
-                    + cx[i + 1, j, k] * (r[i + 1, j, k] * invd[i + 1, j, k] + zc[(i + 1) // 2, j // 2, k // 2])
-                    + cy[i, j, k] * (r[i, j - 1, k] * invd[i, j - 1, k] + zc[i // 2, (j - 1) // 2, k // 2])
-                    + cy[i, j + 1, k] * (r[i, j + 1, k] * invd[i, j + 1, k] + zc[i // 2, (j + 1) // 2, k // 2])
-                    + cz[i, j, k] * (r[i, j, k - 1] * invd[i, j, k - 1] + zc[i // 2, j // 2, (k - 1) // 2])
-                    + cz[i, j, k + 1] * (r[i, j, k + 1] * invd[i, j, k + 1] + zc[i // 2, j // 2, (k + 1) // 2])
+                    cx[i, j, k] * (r[i - 1, j, k] * invd[i - 1, j, k] + zc[(i - 1) >> 1, j >> 1, k >> 1])
+                    + cx[i + 1, j, k] * (r[i + 1, j, k] * invd[i + 1, j, k] + zc[(i + 1) >> 1, j >> 1, k >> 1])
+                    + cy[i, j, k] * (r[i, j - 1, k] * invd[i, j - 1, k] + zc[i >> 1, (j - 1) >> 1, k >> 1])
+                    + cy[i, j + 1, k] * (r[i, j + 1, k] * invd[i, j + 1, k] + zc[i >> 1, (j + 1) >> 1, k >> 1])
+                    + cz[i, j, k] * (r[i, j, k - 1] * invd[i, j, k - 1] + zc[i >> 1, j >> 1, (k - 1) >> 1])
+                    + cz[i, j, k + 1] * (r[i, j, k + 1] * invd[i, j, k + 1] + zc[i >> 1, j >> 1, (k + 1) >> 1])
                 )
                 z[i, j, k] = (r[i, j, k] + s) * invd[i, j, k]
 
