@@ -143,11 +143,21 @@ def _rigid_problem(n_bodies):
     return mask, coefs, rhs, origins, jays, np.array(minvs), box
 
 
+@pytest.fixture(scope="module")
+def rigid_solver():
+    return PressureSolver((8, 8, 8), max_rigid_bodies=2, rigid_box=4)
+
+
+@pytest.fixture(scope="module")
+def pool16_solver():
+    return PressureSolver((16, 16, 16))
+
+
 @pytest.mark.parametrize("n_bodies", [1, 2])
-def test_low_rank_rigid_term_matches_dense_solve(n_bodies):
+def test_low_rank_rigid_term_matches_dense_solve(n_bodies, rigid_solver):
     mask, coefs, rhs, origins, jays, minvs, box = _rigid_problem(n_bodies)
     n = mask.shape[0]
-    solver = PressureSolver(mask.shape, max_rigid_bodies=2, rigid_box=box)
+    solver = rigid_solver
     load(solver, mask, coefs, rhs)
     jfield = np.zeros((2, box, box, box, 6), np.float32)
     jfield[:n_bodies] = jays
@@ -194,18 +204,18 @@ def test_singular_closed_box_converges_with_zero_mean():
     assert np.linalg.norm(b - apply_reference(mask, *coefs, p)) / np.linalg.norm(b) < 1.5e-5
 
 
-def test_non_convergence_is_reported_with_a_finite_result():
+def test_non_convergence_is_reported_with_a_finite_result(pool16_solver):
     mask, coefs, rhs = pool(16)
-    solver = PressureSolver(mask.shape)
+    solver = pool16_solver
     load(solver, mask, coefs, rhs)
     stats = solver.solve(tolerance=1e-12, max_iterations=1, warm_start=False)
     assert not stats.converged and stats.iterations == 1 and stats.breakdown == ""
     assert 0 < stats.relative_residual < 1 and np.all(np.isfinite(solver.p.to_numpy()))
 
 
-def test_zero_rhs_returns_zero_pressure_and_warm_start_takes_fewer_iterations():
+def test_zero_rhs_returns_zero_pressure_and_warm_start_takes_fewer_iterations(pool16_solver):
     mask, coefs, rhs = pool(16)
-    solver = PressureSolver(mask.shape)
+    solver = pool16_solver
     load(solver, mask, coefs, np.zeros_like(rhs))
     solver.p.from_numpy(np.ones(mask.shape, np.float32))
     stats = solver.solve(tolerance=1e-5, max_iterations=10)
