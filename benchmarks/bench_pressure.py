@@ -203,6 +203,11 @@ def main() -> None:
         "ratio_reduction_per_s_vs_peer": {
             name: medians[name]["residual_reduction_per_s"] / peer_rate for name in ("ours_dirichlet_box", "ours_free_surface")
         },
+        "ratio_reduction_per_s_vs_peer_per_round": {
+            name: [o["residual_reduction_per_s"] / q["residual_reduction_per_s"]
+                   for o, q in zip(records[name], records["peer_dirichlet_box"])]
+            for name in ("ours_dirichlet_box", "ours_free_surface")
+        },
         "ratio_reduction_per_s_vs_peer_recursive_residual": {
             name: medians[name]["residual_reduction_per_s"] / medians["peer_dirichlet_box"]["residual_reduction_per_s_recursive"]
             for name in ("ours_dirichlet_box", "ours_free_surface")
@@ -247,10 +252,16 @@ def markdown_table(result: dict) -> str:
         )
     ratios, lenient = result["ratio_reduction_per_s_vs_peer"], result["ratio_reduction_per_s_vs_peer_recursive_residual"]
     peer = result["medians"]["peer_dirichlet_box"]
+
+    def spread(name):
+        values = result["ratio_reduction_per_s_vs_peer_per_round"][name]
+        return f"{min(values):.2f}x - {max(values):.2f}x"
+
     lines.append("")
     lines.append(
-        f"reduction per second vs the peer (true residuals): {ratios['ours_dirichlet_box']:.2f}x on its problem, "
-        f"{ratios['ours_free_surface']:.2f}x on the free-surface pool; crediting the peer with its recursive residual "
+        f"reduction per second vs the peer (true residuals): {ratios['ours_dirichlet_box']:.2f}x on its problem "
+        f"({spread('ours_dirichlet_box')} per round), {ratios['ours_free_surface']:.2f}x on the free-surface pool "
+        f"({spread('ours_free_surface')}); crediting the peer with its recursive residual "
         f"({peer['final_relative_residual_recursive']:.1e}): {lenient['ours_dirichlet_box']:.2f}x and "
         f"{lenient['ours_free_surface']:.2f}x"
     )

@@ -82,8 +82,9 @@ Limits
   with x in f32 its rounding alone floored the true relative residual near 1e-5 on the 128^3
   Dirichlet box (Taichi's f32 example stops there too, at its recursive residual 1e-6). The
   returned p is f32. Tolerances much below ~1e-7 may not be reached; converged=False then says so.
-- Loops are written for the CPU (each thread walks grid rows along k); CUDA runs the same kernels
-  correctly but with uncoalesced rows, i.e. well below the GPU's bandwidth.
+- Loops are written for the CPU (each thread walks grid rows along k). Nothing in them is
+  CPU-only, but on CUDA the rows would be uncoalesced (well below the GPU's bandwidth), and this
+  version has not been run on a GPU yet.
 - Very flat domains (one extent much smaller than the others) stop coarsening at their smallest
   extent, which leaves a large coarsest level and costs iterations.
 """
