@@ -57,13 +57,15 @@ def pool(n):
     return mask, coefs, rhs
 
 
-def test_operator_matches_numpy_reference_on_random_coefficients_and_mask():
-    """Random coefs (some 0 = walls), a random mask and an odd shape: the solver's residual, recomputed
-    with the numpy operator, is what it reports; so the solver's operator is the stated one."""
-    shape = (8, 7, 9)
+@pytest.mark.parametrize("shape", [(8, 7, 9), (21, 13, 34)])
+def test_operator_matches_numpy_reference_on_random_coefficients_and_mask(shape):
+    """Random coefs (some 0 = walls), a random mask and odd shapes (odd extents on several levels): the
+    solver's residual, recomputed with the numpy operator, is what it reports; so its operator is the stated one."""
     rng = np.random.default_rng(1)
+    nx, ny, nz = shape
     mask = (rng.random(shape) < 0.7).astype(np.int8)
-    coefs = [rng.random(s).astype(np.float32) * (rng.random(s) < 0.85) for s in ((9, 7, 9), (8, 8, 9), (8, 7, 10))]
+    face_shapes = ((nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1))
+    coefs = [rng.random(s).astype(np.float32) * (rng.random(s) < 0.85) for s in face_shapes]
     rhs = rng.standard_normal(shape).astype(np.float32)
     solver = PressureSolver(shape)
     load(solver, mask, coefs, rhs)
@@ -74,7 +76,7 @@ def test_operator_matches_numpy_reference_on_random_coefficients_and_mask():
     active = (mask == 1) & (diagonal > 0)  # a mask-1 cell with six zero faces has an empty row
     b = np.where(active, rhs, 0.0)
     numpy_rel = np.linalg.norm(b - apply_reference(mask, *coefs, p)) / np.linalg.norm(b)
-    assert stats.converged and stats.relative_residual < 1e-6
+    assert stats.converged and stats.relative_residual < 1e-6 and stats.iterations < 30
     assert numpy_rel < 1.5e-6
     assert numpy_rel == pytest.approx(stats.relative_residual, rel=0.05, abs=2e-7)
     assert np.all(p[mask == 0] == 0.0)

@@ -188,7 +188,7 @@ class PressureSolver:
         self._row_sum = ti.field(ti.f64, shape=(p0[0], p0[1]))
         self._slab_sum = ti.field(ti.f64, shape=(p0[0],))
         self._total = ti.field(ti.f64, shape=())
-        self._counts = ti.field(ti.i32, shape=(6,))  # unknowns, Dirichlet, bad coef, bad rhs, bad mask, spare
+        self._counts = ti.field(ti.i32, shape=(5,))  # unknowns, with a Dirichlet face, bad coef, bad rhs, bad mask
 
         if self.max_rigid_bodies:
             kb, bb = self.max_rigid_bodies, self.rigid_box
@@ -402,7 +402,7 @@ class PressureSolver:
     def _setup(self, warm: ti.i32):
         nx, ny, nz = ti.static(self.shape)
         px, py, pz = ti.static(self.pad[0])
-        for c in range(6):
+        for c in range(5):
             self._counts[c] = 0
         for I in ti.grouped(self.coef_x):
             v = self.coef_x[I]
