@@ -47,7 +47,9 @@ Singular systems: if no unknown has a face with coef > 0 to a non-unknown or the
 box), A is singular with the constant as its null space. This is detected each solve; the mean is
 then removed from b, from each preconditioned residual and from the result (mean of p = 0). Limit:
 only the global constant is projected, so a closed pocket disconnected from an otherwise open
-domain is not handled.
+domain is not handled; with rigid bodies in a closed box the projection assumes J_k^T 1 = 0 (a
+uniform pressure exerts no net force on a body enclosed by fluid). Either way the reported
+residual is the true one, so a violated assumption shows as converged=False, not as a wrong p.
 
 Multigrid preconditioner
 ------------------------
@@ -75,6 +77,16 @@ No float atomics. Every reduction (dot products, norms, means, J^T p) is summed 
 row (i, j) along k in a fixed order, then over rows in a fixed order (`ti.loop_config(
 serialize=True)` for the final sums), so the result has the same bits whatever Taichi's thread
 count. Integer counters (validation, singularity) use integer atomics, which are exact.
+
+Performance
+-----------
+Dense f32 fields, every loop walks rows along k (contiguous). A CG iteration is six passes over the
+finest grid (d, q update with A z; x, r update; four half-grid smoothing / transfer passes) plus
+the coarse levels (~1/7 of that with two sweeps). Measured at 128^3 on two cores, each fine pass
+runs at about the machine's streaming bandwidth (~12 GB/s for a plain 8-field copy kernel), so
+more speed needs fewer iterations or fewer bytes, not fewer instructions.
+``benchmarks/bench_pressure.py`` compares residual reduction per second with Taichi's own MGPCG
+example (README).
 
 Limits
 ------
@@ -242,6 +254,10 @@ class PressureSolver:
         while not converged and iterations < max_iterations and not breakdown:
             iterations, rel, breakdown = self._cg(iterations, max_iterations, tolerance, bnorm)
             rel = math.sqrt(self._residual()) / bnorm  # true residual (restart point if it drifted)
+            if not math.isfinite(rel):  # overflow on a breakdown: return p = 0 (residual 1), never NaN
+                self.x.fill(0.0)
+                rel = math.sqrt(self._residual()) / bnorm
+                breakdown = breakdown or "non-finite iterate"
             converged = rel < tolerance and not breakdown
         if self._singular:
             self._remove_mean(self.x)
@@ -251,7 +267,10 @@ class PressureSolver:
     def rigid_impulse(self, k: int) -> np.ndarray:
         """J_k^T p (6,) float64 of body k for the last solution (the caller scales it into an impulse)."""
         if not 0 <= k < self.max_rigid_bodies:
-            raise ValueError(f"rigid body index {k} is outside 0..{self.max_rigid_bodies - 1}")
+            raise ValueError(
+                f"rigid body index {k} is outside 0..{self.max_rigid_bodies - 1} (max_rigid_bodies="
+                f"{self.max_rigid_bodies}: build PressureSolver(..., max_rigid_bodies=K, rigid_box=B) for bodies)"
+            )
         return self._jt(k, self.x)
 
     def _cg(self, done, max_iterations, tolerance, bnorm):
