@@ -57,13 +57,15 @@ def pool(n):
     return mask, coefs, rhs
 
 
-def test_operator_matches_numpy_reference_on_random_coefficients_and_mask():
-    """Random coefs (some 0 = walls), a random mask and an odd shape: the solver's residual, recomputed
-    with the numpy operator, is what it reports; so the solver's operator is the stated one."""
-    shape = (8, 7, 9)
+@pytest.mark.parametrize("shape", [(8, 7, 9), (21, 13, 34)])
+def test_operator_matches_numpy_reference_on_random_coefficients_and_mask(shape):
+    """Random coefs (some 0 = walls), a random mask and odd shapes (odd extents on several levels): the
+    solver's residual, recomputed with the numpy operator, is what it reports; so its operator is the stated one."""
     rng = np.random.default_rng(1)
+    nx, ny, nz = shape
     mask = (rng.random(shape) < 0.7).astype(np.int8)
-    coefs = [rng.random(s).astype(np.float32) * (rng.random(s) < 0.85) for s in ((9, 7, 9), (8, 8, 9), (8, 7, 10))]
+    face_shapes = ((nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1))
+    coefs = [rng.random(s).astype(np.float32) * (rng.random(s) < 0.85) for s in face_shapes]
     rhs = rng.standard_normal(shape).astype(np.float32)
     solver = PressureSolver(shape)
     load(solver, mask, coefs, rhs)
@@ -74,7 +76,7 @@ def test_operator_matches_numpy_reference_on_random_coefficients_and_mask():
     active = (mask == 1) & (diagonal > 0)  # a mask-1 cell with six zero faces has an empty row
     b = np.where(active, rhs, 0.0)
     numpy_rel = np.linalg.norm(b - apply_reference(mask, *coefs, p)) / np.linalg.norm(b)
-    assert stats.converged and stats.relative_residual < 1e-6
+    assert stats.converged and stats.relative_residual < 1e-6 and stats.iterations < 30
     assert numpy_rel < 1.5e-6
     assert numpy_rel == pytest.approx(stats.relative_residual, rel=0.05, abs=2e-7)
     assert np.all(p[mask == 0] == 0.0)
@@ -143,11 +145,21 @@ def _rigid_problem(n_bodies):
     return mask, coefs, rhs, origins, jays, np.array(minvs), box
 
 
+@pytest.fixture(scope="module")
+def rigid_solver():
+    return PressureSolver((8, 8, 8), max_rigid_bodies=2, rigid_box=4)
+
+
+@pytest.fixture(scope="module")
+def pool16_solver():
+    return PressureSolver((16, 16, 16))
+
+
 @pytest.mark.parametrize("n_bodies", [1, 2])
-def test_low_rank_rigid_term_matches_dense_solve(n_bodies):
+def test_low_rank_rigid_term_matches_dense_solve(n_bodies, rigid_solver):
     mask, coefs, rhs, origins, jays, minvs, box = _rigid_problem(n_bodies)
     n = mask.shape[0]
-    solver = PressureSolver(mask.shape, max_rigid_bodies=2, rigid_box=box)
+    solver = rigid_solver
     load(solver, mask, coefs, rhs)
     jfield = np.zeros((2, box, box, box, 6), np.float32)
     jfield[:n_bodies] = jays
@@ -194,18 +206,18 @@ def test_singular_closed_box_converges_with_zero_mean():
     assert np.linalg.norm(b - apply_reference(mask, *coefs, p)) / np.linalg.norm(b) < 1.5e-5
 
 
-def test_non_convergence_is_reported_with_a_finite_result():
+def test_non_convergence_is_reported_with_a_finite_result(pool16_solver):
     mask, coefs, rhs = pool(16)
-    solver = PressureSolver(mask.shape)
+    solver = pool16_solver
     load(solver, mask, coefs, rhs)
     stats = solver.solve(tolerance=1e-12, max_iterations=1, warm_start=False)
     assert not stats.converged and stats.iterations == 1 and stats.breakdown == ""
     assert 0 < stats.relative_residual < 1 and np.all(np.isfinite(solver.p.to_numpy()))
 
 
-def test_zero_rhs_returns_zero_pressure_and_warm_start_takes_fewer_iterations():
+def test_zero_rhs_returns_zero_pressure_and_warm_start_takes_fewer_iterations(pool16_solver):
     mask, coefs, rhs = pool(16)
-    solver = PressureSolver(mask.shape)
+    solver = pool16_solver
     load(solver, mask, coefs, np.zeros_like(rhs))
     solver.p.from_numpy(np.ones(mask.shape, np.float32))
     stats = solver.solve(tolerance=1e-5, max_iterations=10)

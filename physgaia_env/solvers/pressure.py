@@ -47,22 +47,29 @@ Singular systems: if no unknown has a face with coef > 0 to a non-unknown or the
 box), A is singular with the constant as its null space. This is detected each solve; the mean is
 then removed from b, from each preconditioned residual and from the result (mean of p = 0). Limit:
 only the global constant is projected, so a closed pocket disconnected from an otherwise open
-domain is not handled.
+domain is not handled; with rigid bodies in a closed box the projection assumes J_k^T 1 = 0 (a
+uniform pressure exerts no net force on a body enclosed by fluid). Either way the reported
+residual is the true one, so a violated assumption shows as converged=False, not as a wrong p.
 
 Multigrid preconditioner
 ------------------------
 A geometric V-cycle on the same operator, levels halving each extent (rounded up) until the
 smallest extent is <= 4. A coarse cell is an unknown if its 2x2x2 children have a positive
-Galerkin diagonal; its couplings and Dirichlet weight are half the Galerkin ones for piecewise
-constant prolongation P and restriction P^T: coarse face coupling = (sum of the 4 child
-couplings across it) / 2, coarse D = (sum of the children's D) / 2. For unit coefficients this is
-the rediscretised operator; the factor 1/2 (instead of Galerkin's 1) is the usual over-correction
-of piecewise-constant aggregation. Dirichlet faces are carried down through D. Smoothing is one
-red-black Gauss-Seidel sweep per level, red then black before the restriction and black then red
-after the prolongation; the coarsest level runs `BOTTOM_SWEEPS` symmetric sweeps. The whole
-sequence is a palindrome, so the preconditioner is symmetric and PCG is valid. Because the
-pre-smoothing starts from zero, its red pass, the residual (non-zero on red cells only) and the
-prolongation are folded into the neighbouring kernels: a level costs four half-grid passes.
+Galerkin diagonal. With piecewise-constant prolongation P and restriction P^T (the coarse
+right-hand side is the sum of the 8 children's residuals), the coarse operator is
+`COARSE_SCALE` (0.65) times Galerkin's P^T A P: coarse face coupling = 0.65 x (sum of the 4 child
+couplings across the face), coarse D = 0.65 x (sum of the 8 children's D), so Dirichlet faces are
+carried down through D and a closed box stays closed. The scale below 1 is the usual
+over-correction of piecewise-constant aggregation (0.5 is the rediscretised operator for unit
+coefficients, as in Taichi's example); measured at 64^3, 0.65 took 9 PCG iterations to 1e-4
+where 0.35, 0.5, 0.8 and 1.0 took 17, 10, 10 and 14. Smoothing is red-black Gauss-Seidel
+(red: i + j + k even): `FINE_SWEEPS` (1) sweep on the finest level and `COARSE_SWEEPS` (2) on the
+coarser ones, red then black before the restriction and black then red after the prolongation;
+the coarsest level runs `BOTTOM_SWEEPS` forward and as many backward sweeps. The sequence is a
+palindrome, so the preconditioner is symmetric and PCG is valid. On a level with one sweep the
+pre-smoothing starts from zero, so its red pass, the residual (non-zero on red cells only) and
+the prolongation are folded into the neighbouring kernels: such a level costs four half-grid
+passes. (2 coarse sweeps instead of 1 cut the 128^3 iterations to 1e-6 from 19 to 14.)
 
 Determinism
 -----------
@@ -71,12 +78,25 @@ row (i, j) along k in a fixed order, then over rows in a fixed order (`ti.loop_c
 serialize=True)` for the final sums), so the result has the same bits whatever Taichi's thread
 count. Integer counters (validation, singularity) use integer atomics, which are exact.
 
+Performance
+-----------
+Dense f32 fields, every loop walks rows along k (contiguous). A CG iteration is six passes over the
+finest grid (d, q update with A z; x, r update; four half-grid smoothing / transfer passes) plus
+the coarse levels (~1/7 of that with two sweeps). Measured at 128^3 on two cores, each fine pass
+runs at about the machine's streaming bandwidth (~12 GB/s for a plain 8-field copy kernel), so
+more speed needs fewer iterations or fewer bytes, not fewer instructions.
+``benchmarks/bench_pressure.py`` compares residual reduction per second with Taichi's own MGPCG
+example (README).
+
 Limits
 ------
-- f32 storage (f64 reductions and CG scalars): tolerances much below ~1e-6 relative may not be
-  reached on large grids; the solver then reports converged=False rather than looping.
-- Loops are written for the CPU (each thread walks grid rows along k); CUDA runs the same kernels
-  correctly but with uncoalesced rows, i.e. well below the GPU's bandwidth.
+- f32 storage, except the solution accumulator x (f64) and the f64 reductions and CG scalars:
+  with x in f32 its rounding alone floored the true relative residual near 1e-5 on the 128^3
+  Dirichlet box (Taichi's f32 example stops there too, at its recursive residual 1e-6). The
+  returned p is f32. Tolerances much below ~1e-7 may not be reached; converged=False then says so.
+- Loops are written for the CPU (each thread walks grid rows along k). Nothing in them is
+  CPU-only, but on CUDA the rows would be uncoalesced (well below the GPU's bandwidth), and this
+  version has not been run on a GPU yet.
 - Very flat domains (one extent much smaller than the others) stop coarsening at their smallest
   extent, which leaves a large coarsest level and costs iterations.
 """
@@ -91,10 +111,13 @@ import taichi as ti
 
 #: Symmetric Gauss-Seidel sweeps (each red-black forward, then as many backward) on the coarsest level.
 BOTTOM_SWEEPS = 12
+#: Red-black Gauss-Seidel sweeps before and after the coarse correction, on the finest level and below it.
+FINE_SWEEPS = 1
+COARSE_SWEEPS = 2
 #: Coarsening stops once a level's smallest extent is at most this.
 COARSEST_EXTENT = 4
 #: Scale of the coarse operator relative to Galerkin's P^T A P (see the module docstring).
-COARSE_SCALE = 0.5
+COARSE_SCALE = 0.65
 
 
 @dataclass(frozen=True)
@@ -154,6 +177,7 @@ class PressureSolver:
 
         self.logical = _level_shapes(shape)
         self.n_levels = len(self.logical)
+        self.sweeps = [FINE_SWEEPS] + [COARSE_SWEEPS] * (self.n_levels - 1)
         # Padded (even) loop extents; arrays have one more ghost layer on each side.
         self.pad = [tuple(n + n % 2 for n in s) for s in self.logical]
 
@@ -167,13 +191,16 @@ class PressureSolver:
         self.invd = [grid(l) for l in range(self.n_levels)]
         self.r = [grid(l) for l in range(self.n_levels)]  # level 0: CG residual; coarser: restricted residual
         self.z = [grid(l) for l in range(self.n_levels)]
-        self.x, self.b, self.d, self.q = grid(0), grid(0), grid(0), grid(0)
+        self.b, self.d, self.q = grid(0), grid(0), grid(0)
+        # The solution accumulates in f64: in f32 its rounding alone (eps |x| per cell, times the stencil)
+        # floors the true relative residual near 1e-5 on 128^3 grids.
+        self.x = ti.field(ti.f64, shape=tuple(n + 2 for n in self.pad[0]), offset=(-1, -1, -1))
 
         p0 = self.pad[0]
         self._row_sum = ti.field(ti.f64, shape=(p0[0], p0[1]))
         self._slab_sum = ti.field(ti.f64, shape=(p0[0],))
         self._total = ti.field(ti.f64, shape=())
-        self._counts = ti.field(ti.i32, shape=(6,))  # unknowns, Dirichlet, bad coef, bad rhs, bad mask, spare
+        self._counts = ti.field(ti.i32, shape=(5,))  # unknowns, with a Dirichlet face, bad coef, bad rhs, bad mask
 
         if self.max_rigid_bodies:
             kb, bb = self.max_rigid_bodies, self.rigid_box
@@ -227,6 +254,10 @@ class PressureSolver:
         while not converged and iterations < max_iterations and not breakdown:
             iterations, rel, breakdown = self._cg(iterations, max_iterations, tolerance, bnorm)
             rel = math.sqrt(self._residual()) / bnorm  # true residual (restart point if it drifted)
+            if not math.isfinite(rel):  # overflow on a breakdown: return p = 0 (residual 1), never NaN
+                self.x.fill(0.0)
+                rel = math.sqrt(self._residual()) / bnorm
+                breakdown = breakdown or "non-finite iterate"
             converged = rel < tolerance and not breakdown
         if self._singular:
             self._remove_mean(self.x)
@@ -236,7 +267,10 @@ class PressureSolver:
     def rigid_impulse(self, k: int) -> np.ndarray:
         """J_k^T p (6,) float64 of body k for the last solution (the caller scales it into an impulse)."""
         if not 0 <= k < self.max_rigid_bodies:
-            raise ValueError(f"rigid body index {k} is outside 0..{self.max_rigid_bodies - 1}")
+            raise ValueError(
+                f"rigid body index {k} is outside 0..{self.max_rigid_bodies - 1} (max_rigid_bodies="
+                f"{self.max_rigid_bodies}: build PressureSolver(..., max_rigid_bodies=K, rigid_box=B) for bodies)"
+            )
         return self._jt(k, self.x)
 
     def _cg(self, done, max_iterations, tolerance, bnorm):
@@ -273,14 +307,23 @@ class PressureSolver:
         last = self.n_levels - 1
         for level in range(last):
             self._down_black(level)
-            self._restrict(level)
+            for _ in range(self.sweeps[level] - 1):
+                self._smooth(level, 0)
+                self._smooth(level, 1)
+            if self.sweeps[level] == 1:
+                self._restrict(level)
+            else:
+                self._restrict_full(level)
         self._bottom(last)
-        for level in reversed(range(1, last)):
-            self._up_black(level)
-            self._up_red(level)
-        if last > 0:
-            self._up_black(0)
-            self._up_red(0)
+        for level in reversed(range(last)):
+            if self.sweeps[level] == 1:
+                self._up_black(level)
+                self._up_red(level)
+            else:
+                self._prolong(level)
+                for _ in range(self.sweeps[level]):
+                    self._smooth(level, 1)
+                    self._smooth(level, 0)
         if self._singular:
             self._remove_mean(self.z[0])
         return self._dot(self.r[0], self.z[0])
@@ -298,7 +341,7 @@ class PressureSolver:
 
     def _remove_mean(self, f) -> None:
         self._sum_unknown(f)
-        self._shift_unknown(f, float(self._total[None]) / self._n_unknown)
+        self._shift_unknown(f, float(self._total[None]) / self._n_unknown, f.dtype)
 
     def _jt(self, k, src) -> np.ndarray:
         self._box_jt(k, src)
@@ -378,7 +421,7 @@ class PressureSolver:
     def _setup(self, warm: ti.i32):
         nx, ny, nz = ti.static(self.shape)
         px, py, pz = ti.static(self.pad[0])
-        for c in range(6):
+        for c in range(5):
             self._counts[c] = 0
         for I in ti.grouped(self.coef_x):
             v = self.coef_x[I]
@@ -516,6 +559,39 @@ class PressureSolver:
                     z[i, j, k] = (r[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)) * invd[i, j, k]
 
     @ti.kernel
+    def _smooth(self, l: ti.template(), colour: ti.template()):
+        """One Gauss-Seidel pass over the cells of one colour (0 = red: i + j + k even)."""
+        cx, cy, cz, r, invd, z = ti.static(self.cx[l], self.cy[l], self.cz[l], self.r[l], self.invd[l], self.z[l])
+        px, py, pz = ti.static(self.pad[l])
+        for i, j in ti.ndrange(px, py):
+            k0 = (i + j + colour) & 1
+            for h in range(pz // 2):
+                k = k0 + 2 * h
+                z[i, j, k] = (r[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)) * invd[i, j, k]
+
+    @ti.kernel
+    def _restrict_full(self, l: ti.template()):
+        """Coarse rhs = sum of the 8 children's residuals r - A z."""
+        cx, cy, cz, z, r, dw = ti.static(self.cx[l], self.cy[l], self.cz[l], self.z[l], self.r[l], self.dw[l])
+        nx, ny, nz = ti.static(self.logical[l + 1])
+        for I, J in ti.ndrange(nx, ny):
+            for K in range(nz):
+                s = 0.0
+                for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
+                    i, j, k = 2 * I + a, 2 * J + b, 2 * K + c
+                    s += r[i, j, k] - self._diag(l, i, j, k) * z[i, j, k] + self._nb(cx, cy, cz, z, i, j, k)
+                self.r[l + 1][I, J, K] = s
+
+    @ti.kernel
+    def _prolong(self, l: ti.template()):
+        """z += P z_coarse (piecewise constant)."""
+        z, zc = ti.static(self.z[l], self.z[l + 1])
+        px, py, pz = ti.static(self.pad[l])
+        for i, j in ti.ndrange(px, py):
+            for k in range(pz):
+                z[i, j, k] += zc[i >> 1, j >> 1, k >> 1]
+
+    @ti.kernel
     def _up_black(self, l: ti.template()):
         """Post-smoothing, black pass, on z + P z_coarse (the prolongation folded in: red z = r/diag + z_c)."""
         cx, cy, cz, r, invd, z = ti.static(self.cx[l], self.cy[l], self.cz[l], self.r[l], self.invd[l], self.z[l])
@@ -526,12 +602,12 @@ class PressureSolver:
             for h in range(pz // 2):
                 k = k0 + 2 * h
                 s = (
-                    cx[i, j, k] * (r[i - 1, j, k] * invd[i - 1, j, k] + zc[(i - 1) // 2, j // 2, k // 2])
-                    + cx[i + 1, j, k] * (r[i + 1, j, k] * invd[i + 1, j, k] + zc[(i + 1) // 2, j // 2, k // 2])
-                    + cy[i, j, k] * (r[i, j - 1, k] * invd[i, j - 1, k] + zc[i // 2, (j - 1) // 2, k // 2])
-                    + cy[i, j + 1, k] * (r[i, j + 1, k] * invd[i, j + 1, k] + zc[i // 2, (j + 1) // 2, k // 2])
-                    + cz[i, j, k] * (r[i, j, k - 1] * invd[i, j, k - 1] + zc[i // 2, j // 2, (k - 1) // 2])
-                    + cz[i, j, k + 1] * (r[i, j, k + 1] * invd[i, j, k + 1] + zc[i // 2, j // 2, (k + 1) // 2])
+                    cx[i, j, k] * (r[i - 1, j, k] * invd[i - 1, j, k] + zc[(i - 1) >> 1, j >> 1, k >> 1])
+                    + cx[i + 1, j, k] * (r[i + 1, j, k] * invd[i + 1, j, k] + zc[(i + 1) >> 1, j >> 1, k >> 1])
+                    + cy[i, j, k] * (r[i, j - 1, k] * invd[i, j - 1, k] + zc[i >> 1, (j - 1) >> 1, k >> 1])
+                    + cy[i, j + 1, k] * (r[i, j + 1, k] * invd[i, j + 1, k] + zc[i >> 1, (j + 1) >> 1, k >> 1])
+                    + cz[i, j, k] * (r[i, j, k - 1] * invd[i, j, k - 1] + zc[i >> 1, j >> 1, (k - 1) >> 1])
+                    + cz[i, j, k + 1] * (r[i, j, k + 1] * invd[i, j, k + 1] + zc[i >> 1, j >> 1, (k + 1) >> 1])
                 )
                 z[i, j, k] = (r[i, j, k] + s) * invd[i, j, k]
 
@@ -576,7 +652,7 @@ class PressureSolver:
         for i, j in ti.ndrange(px, py):
             s = ti.f64(0.0)
             for k in range(pz):
-                x[i, j, k] += af * d[i, j, k]
+                x[i, j, k] += alpha * ti.cast(d[i, j, k], ti.f64)
                 rv = r[i, j, k] - af * q[i, j, k]
                 r[i, j, k] = rv
                 s += ti.cast(rv, ti.f64) * ti.cast(rv, ti.f64)
@@ -589,7 +665,7 @@ class PressureSolver:
         px, py, pz = ti.static(self.pad[0])
         for i, j in ti.ndrange(px, py):
             for k in range(pz):
-                self.r[0][i, j, k] = self.b[i, j, k] - self._apply(self.x, i, j, k)
+                self.r[0][i, j, k] = ti.cast(self.b[i, j, k] - self._apply(self.x, i, j, k), ti.f32)  # f64 arithmetic
 
     @ti.kernel
     def _dot_kernel(self, a: ti.template(), b: ti.template()):
@@ -613,18 +689,17 @@ class PressureSolver:
         self._finish_sum()
 
     @ti.kernel
-    def _shift_unknown(self, a: ti.template(), mean: ti.f64):
+    def _shift_unknown(self, a: ti.template(), mean: ti.f64, dtype: ti.template()):
         px, py, pz = ti.static(self.pad[0])
-        m = ti.cast(mean, ti.f32)
         for i, j in ti.ndrange(px, py):
             for k in range(pz):
                 if self.invd[0][i, j, k] > 0.0:
-                    a[i, j, k] -= m
+                    a[i, j, k] = ti.cast(a[i, j, k] - mean, dtype)
 
     @ti.kernel
     def _copy_out(self):
         for I in ti.grouped(self.p):
-            self.p[I] = self.x[I]
+            self.p[I] = ti.cast(self.x[I], ti.f32)
 
     @ti.kernel
     def _box_jt(self, kb: ti.i32, src: ti.template()):
