@@ -12,7 +12,8 @@ from physgaia_env.render.camera import Camera
 from physgaia_env.render.primitives import PointLight
 from physgaia_env.render.scene_view import SceneRenderer
 from physgaia_env.snapshot import POINT_LIQUID, POINT_PARTICLE, MeshPart, Snapshot
-from physgaia_env.scene import Collider
+from physgaia_env.materials import LiquidMaterial
+from physgaia_env.scene import Collider, Liquid
 
 WIDTH, HEIGHT = 32, 36
 SPACING = 0.04
@@ -230,3 +231,49 @@ def test_liquid_needs_the_particle_spacing(plain_renderer):
         SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=0.0)
     with pytest.raises(ValueError, match="more than max_particles"):
         render(snapshot(lattice()), SceneRenderer(scene(), WIDTH, HEIGHT, 10, liquid_particle_spacing_m=SPACING))
+
+
+def liquid_scene(turbidity_per_m):
+    """The test scene with its body a `Liquid` of the water colour and this turbidity (body id 0)."""
+    milk = Liquid("milk", "milk", shape=Transformed(Box((HALF,) * 3), tuple(CENTRE)), color=WATER, turbidity_per_m=turbidity_per_m)
+    return dataclasses.replace(scene(), materials={"milk": LiquidMaterial()}, bodies=(milk,), actuators=())
+
+
+def turbid_face_colour(renderer, turbidity_per_m):
+    """Display colour of the centre of a fully turbid flat face towards the camera (liquid.py's
+    shading by hand): (1 - F0) times the scattered share of the liquid's colour times its diffuse
+    light (ambient, and the off-mirror light 60 degrees from the face normal), plus F0 times the
+    sky straight ahead (the reflected ray is horizontal); the light's glint is negligible there."""
+    from physgaia_env.render.liquid import FRESNEL_F0, MIN_TINT, SCATTER_ALBEDO, TINT_DEPTH_M
+    from physgaia_env.render.rasterizer import TONE_KNEE
+
+    tint = np.asarray(WATER)
+    to_light = np.asarray(OFF_MIRROR_LIGHT.position) - np.array([0.0, CENTRE[1], FACE_Z])
+    irradiance = renderer.renderer.light_power.to_numpy()[0] / to_light.dot(to_light)
+    diffuse = renderer.renderer.ambient * 0.75 + irradiance * to_light[2] / np.linalg.norm(to_light)
+    sigma = -np.log(np.maximum(tint, MIN_TINT)) / TINT_DEPTH_M
+    scattered = (turbidity_per_m + SCATTER_ALBEDO * sigma) / (turbidity_per_m + sigma)
+    t = 0.2 / 0.6  # smoothstep(-0.2, 0.4, 0)
+    sky = np.asarray(scene().background) * (0.55 + 0.45 * (3 * t**2 - 2 * t**3))
+    colour = (1.0 - FRESNEL_F0) * scattered * tint * diffuse + FRESNEL_F0 * sky
+    shoulder = TONE_KNEE + (1.0 - TONE_KNEE) * (1.0 - np.exp(-np.maximum(colour - TONE_KNEE, 0.0) / (1.0 - TONE_KNEE)))
+    return 255.0 * np.where(colour > TONE_KNEE, shoulder, colour)
+
+
+@pytest.mark.parametrize("turbidity_per_m, hidden", [(300.0, True), (0.0, False)])
+def test_turbid_liquid_hides_what_lies_behind_it_and_clear_liquid_does_not(turbidity_per_m, hidden):
+    """A 0.28 m block: at 300 1/m nothing of the red wall or a green panel behind it comes through
+    (the two images agree, and show the liquid's lit colour); clear, they differ."""
+    renderer = SceneRenderer(liquid_scene(turbidity_per_m), WIDTH, HEIGHT, 512, max_dynamic_triangles=2,
+                             liquid_particle_spacing_m=SPACING)
+    red = render(snapshot(lattice()), renderer)
+    green = render(snapshot(lattice(), meshes=(panel((0.2, 0.8, 0.25)),)), renderer)
+    inside = interior()
+    assert np.all(red["mask"][inside] == LIQUID_ID) and np.all(green["mask"][inside] == LIQUID_ID)
+    difference = np.abs(red["rgb"][inside].astype(float) - green["rgb"][inside].astype(float)).max(axis=1)
+    if hidden:
+        assert difference.max() <= 2
+        centre = red["rgb"][HEIGHT // 2 - 1 : HEIGHT // 2 + 1, WIDTH // 2 - 1 : WIDTH // 2 + 1].reshape(-1, 3).mean(axis=0)
+        np.testing.assert_allclose(centre, turbid_face_colour(renderer, turbidity_per_m), atol=6)
+    else:
+        assert np.median(difference) > 20

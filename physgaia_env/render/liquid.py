@@ -32,11 +32,15 @@ costly and view-independent work; the screen-space method of van der Laan, Green
 
    * transmitted: the opaque image behind, looked up bilinearly at a shift along the normal (a
      cheap refraction, ``REFRACTION_OFFSET`` of the thickness), attenuated per channel by
-     Beer-Lambert ``exp(-sigma * thickness)``. ``sigma = -ln(colour) / TINT_DEPTH_M``: white
-     light through ``TINT_DEPTH_M`` of the liquid comes out in the liquid's colour (the
-     snapshot's per-row colour of the front particle). A fraction ``SCATTER_ALBEDO`` of the
-     absorbed light returns as the liquid's own lit colour (in-scattering), so deep water
-     looks like coloured water rather than black;
+     Beer-Lambert ``exp(-(sigma + turbidity) * thickness)``. ``sigma = -ln(colour) /
+     TINT_DEPTH_M`` is absorption: white light through ``TINT_DEPTH_M`` of the liquid comes
+     out in the liquid's colour (the snapshot's per-row colour of the front particle).
+     ``turbidity`` (1/m, per liquid body: `physgaia_env.scene.Liquid.turbidity_per_m`) is
+     extinction by scattering: milk, snow. What is taken out of the ray returns as the
+     liquid's own lit colour (colour times the diffuse light at the surface): all of the
+     scattered share and a fraction ``SCATTER_ALBEDO`` of the absorbed one, so deep clear
+     water looks like coloured water rather than black, and a turbid liquid a few
+     centimetres thick hides what lies behind it and shows its lit colour;
    * F: Schlick's Fresnel term with ``FRESNEL_F0`` (water), sky: the scene's background
      colour, darker for reflected rays that point down;
    * specular: Blinn-Phong from every scene light (exponent 2^``SHININESS_DOUBLINGS``,
@@ -97,9 +101,12 @@ class LiquidSurface:
 
     Call `upload` once per state, then `draw` per view after the renderer resolved its opaque
     image (`Renderer.render_views(..., liquid=this)` does both).
+
+    ``turbidity_per_m``: the scattering extinction (1/m) of each body id (a liquid body's id
+    indexes it; ids past its end, or an empty sequence, are clear liquid).
     """
 
-    def __init__(self, renderer, max_particles: int, particle_spacing_m: float):
+    def __init__(self, renderer, max_particles: int, particle_spacing_m: float, turbidity_per_m=()):
         if isinstance(particle_spacing_m, bool) or not isinstance(particle_spacing_m, (int, float, np.floating, np.integer)):
             raise ValueError(f"liquid_particle_spacing_m must be a positive number of metres, got {particle_spacing_m!r}")
         if not (math.isfinite(particle_spacing_m) and particle_spacing_m > 0.0):
@@ -113,6 +120,13 @@ class LiquidSurface:
         self.light_position, self.light_power = renderer.light_position, renderer.light_power
         self.light_count = len(renderer.lights)
         self.background, self.ambient = renderer.background, renderer.ambient
+        turbidity = np.asarray(turbidity_per_m, dtype=np.float64).reshape(-1)
+        if not (np.isfinite(turbidity).all() and (turbidity >= 0.0).all()):
+            raise ValueError(f"turbidity_per_m must be finite and >= 0 (1/m) per body id, got {turbidity_per_m!r}")
+        self.turbidity_count = len(turbidity)
+        self.turbidity = ti.field(ti.f32, shape=max(len(turbidity), 1))
+        if len(turbidity):
+            self.turbidity.from_numpy(turbidity.astype(np.float32))
         self.max_particles = int(max_particles)
         self.spacing = float(particle_spacing_m)
         self.radius = SPLAT_RADIUS_SPACINGS * self.spacing
@@ -375,11 +389,17 @@ class LiquidSurface:
                 direction = view.to_world_direction(ray)
                 point = view.origin[None] + depth * direction
                 to_eye = -direction.normalized()
-                tint = self.color[_key_index(self.key[y, x])]
+                front = _key_index(self.key[y, x])
+                tint = self.color[front]
+                turbidity = 0.0
+                if self.body[front] < ti.static(self.turbidity_count):
+                    turbidity = self.turbidity[self.body[front]]
                 thickness = self._thickness_at(x, y) * ray.norm()
                 behind = self._refracted_background(view, x, y, camera_normal, thickness, depth)
                 sigma = -ti.log(ti.max(tint, MIN_TINT)) / TINT_DEPTH_M
-                transmittance = ti.exp(-sigma * thickness)
+                extinction = sigma + turbidity
+                transmittance = ti.exp(-extinction * thickness)
+                scattered = (turbidity + SCATTER_ALBEDO * sigma) / ti.max(extinction, 1e-6)
                 lit = ti.Vector([1.0, 1.0, 1.0]) * (self.ambient * (0.75 + 0.25 * normal.y))
                 specular = ti.Vector([0.0, 0.0, 0.0])
                 for k in ti.static(range(self.light_count)):
@@ -391,7 +411,7 @@ class LiquidSurface:
                     highlight = _power_of_two_exponent(ti.max(normal.dot(halfway), 0.0), SHININESS_DOUBLINGS)
                     lit += irradiance * ti.max(normal.dot(light_direction), 0.0)
                     specular += irradiance * (SPECULAR * highlight)
-                transmitted = behind * transmittance + SCATTER_ALBEDO * tint * lit * (1.0 - transmittance)
+                transmitted = behind * transmittance + scattered * tint * lit * (1.0 - transmittance)
                 cos_view = ti.math.clamp(normal.dot(to_eye), 0.0, 1.0)
                 fresnel = FRESNEL_F0 + (1.0 - FRESNEL_F0) * (1.0 - cos_view) ** 5
                 reflected = direction.normalized() - 2.0 * direction.normalized().dot(normal) * normal

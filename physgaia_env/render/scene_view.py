@@ -7,7 +7,7 @@ opacity), assigns body ids (bodies first, in scene order, then colliders) and re
 requested camera from one snapshot: its particles as sphere splats, its meshes (cloth, posed
 rigid bodies; smooth normals, lit on both sides) as opaque triangles, its liquid particles (the
 alive `POINT_LIQUID` rows) as one smooth translucent water surface (`liquid.py`; needs
-``liquid_particle_spacing_m``). Depth for pixels without a surface is reported as 0.
+``liquid_particle_spacing_m``), clear or milky by each `Liquid` body's ``turbidity_per_m``. Depth for pixels without a surface is reported as 0.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..geometry import HalfSpace
-from ..scene import Scene
+from ..scene import Liquid, Scene
 from .camera import Camera
 from .liquid import LiquidSurface
 from .primitives import GroundPlane, Mesh, WallPlane
@@ -71,7 +71,8 @@ class SceneRenderer:
         )
         self.liquid = None
         if liquid_particle_spacing_m is not None:
-            self.liquid = LiquidSurface(self.renderer, max(max_particles, 1), liquid_particle_spacing_m)
+            turbidity = [body.turbidity_per_m if isinstance(body, Liquid) else 0.0 for body in scene.bodies]
+            self.liquid = LiquidSurface(self.renderer, max(max_particles, 1), liquid_particle_spacing_m, turbidity)
 
     def render(self, snapshot, cameras: Mapping[str, Camera], kinds: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
         """``{kind: {camera: image}}`` for kinds among rgb, depth, mask."""
