@@ -354,7 +354,8 @@ class PhysGaiaEnv(gym.Env):
 
     def _tracks(self, snap) -> dict:
         """Each camera's query set projected, with visibility against this frame's depth image."""
-        tolerance = tolerances(snap.kinds, snap.radius_m)
+        spacing = self.world.family("flip").solver.model.spacing_m if "flip" in self.base_scene.solvers else None
+        tolerance = tolerances(snap.kinds, snap.radius_m, spacing)
         out = {}
         for name, camera in self._cameras(self.camera_names).items():
             ids = self._track_ids[name]

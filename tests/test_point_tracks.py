@@ -261,3 +261,58 @@ def test_cloth_vertices_are_tracked_against_the_drawn_cloth():
     on_flag = obs["mask"]["train_0"][uv[:, 1], uv[:, 0]] == flag
     assert chosen.sum() > 20 and on_flag.mean() > 0.95
     env.close()
+
+
+def liquid_block_scene():
+    """A 0.24 m cube of liquid at rest (no gravity), its +x face 25 degrees off camera test_1's
+    axis; the domain is wide so that the draft particle spacing (12.5 mm) exceeds the points'
+    mesh tolerance (10 mm)."""
+    from physgaia_env.geometry import Box, Transformed
+    from physgaia_env.materials import LiquidMaterial
+    from physgaia_env.render.camera import CameraRig
+    from physgaia_env.render.primitives import PointLight
+    from physgaia_env.scene import Liquid, Scene
+
+    return Scene(
+        name="LiquidBlock",
+        materials={"water": LiquidMaterial()},
+        bodies=(Liquid("water", "water", shape=Transformed(Box((0.12,) * 3), (0.0, 0.4, 0.0))),),
+        colliders=(),
+        actuators=(),
+        camera_rig=CameraRig(target=(0.0, 0.4, 0.0), radius_m=1.2, height_m=0.4, fov_y_deg=30.0),
+        lights=(PointLight((1.0, 2.0, 1.0), intensity=4.0),),
+        domain_lo_m=(-0.4, 0.0, -0.4),
+        domain_hi_m=(0.4, 0.8, 0.4),
+        gravity_m_s2=(0.0, 0.0, 0.0),
+        duration_s=1.0,
+    )
+
+
+def test_the_outer_layer_of_liquid_is_visible_and_the_particles_inside_are_not():
+    """The drawn liquid surface lies ~0.9 spacings in front of the outer particles' centres (more
+    along an oblique ray): with the liquid tolerance (1.5 spacings) the particles within half a
+    spacing of the face towards the camera are seen, those deeper than 1.5 spacings are not."""
+    from physgaia_env.env import PhysGaiaEnv
+    from physgaia_env.render.tracks import LIQUID_DEPTH_TOLERANCE_SPACINGS, tolerances
+    from physgaia_env.snapshot import POINT_LIQUID
+
+    env = PhysGaiaEnv(liquid_block_scene(), quality="draft", width=64, height=72, cameras=["test_1"], point_tracks="all")
+    try:
+        _, info = env.reset(seed=0)
+        snap = env.world.snapshot()
+        spacing = env.world.family("flip").solver.model.spacing_m
+    finally:
+        env.close()
+    assert (snap.kinds == POINT_LIQUID).all() and spacing > 0.011
+    visible = info["tracks"]["test_1"]["visible"]
+    offset = np.abs(snap.positions_m - (0.0, 0.4, 0.0))
+    x_face = offset[:, 0].max()
+    within_face = (offset[:, 1] < 0.09) & (offset[:, 2] < 0.09)  # away from the face's edges
+    outer = within_face & (snap.positions_m[:, 0] > x_face - 0.5 * spacing)
+    deep = offset.max(axis=1) < x_face - 1.5 * spacing  # more than 1.5 spacings inside from every face
+    assert outer.sum() > 100 and deep.sum() > 1000
+    assert visible[outer].mean() > 0.95
+    assert not visible[deep].any()
+    np.testing.assert_allclose(tolerances(snap.kinds, snap.radius_m, spacing), LIQUID_DEPTH_TOLERANCE_SPACINGS * spacing)
+    with pytest.raises(ValueError, match="liquid_spacing_m"):
+        tolerances(snap.kinds, snap.radius_m)

@@ -19,7 +19,10 @@ frame, each point (particle) gets
   meshes (cloth vertices, rigid surface points) lie on the surface that is drawn; their tolerance
   is `MESH_DEPTH_TOLERANCE_M` (the rasterised depth at a pixel centre differs from a vertex's by
   the surface's slope across the pixel), so a cloth folded closer than that onto itself is not
-  told apart. Translucent colliders (the fish bowl) write no depth: points behind them count as
+  told apart. Liquid particles lie under a surface smoothed from their splats (`liquid.py`):
+  on a flat face it is about 0.9 particle spacings in front of the outer particles' centres, so
+  their tolerance is `LIQUID_DEPTH_TOLERANCE_SPACINGS` spacings: the outer layer is seen, the
+  next one (a spacing further in) and those below it are not. Translucent colliders (the fish bowl) write no depth: points behind them count as
   visible.
 
 A seeded query set (`query_points`) subsamples the points per camera for cheap storage, as the
@@ -47,6 +50,8 @@ from .camera import Camera
 DEPTH_TOLERANCE_RADII = 2.0
 #: Occlusion tolerance of points on meshes (cloth vertices, rigid surface points), metres.
 MESH_DEPTH_TOLERANCE_M = 0.01
+#: Occlusion tolerance of liquid particles, in liquid particle spacings (see the module docstring).
+LIQUID_DEPTH_TOLERANCE_SPACINGS = 1.5
 
 
 @dataclass(frozen=True)
@@ -58,12 +63,23 @@ class PointTracks:
     visible: np.ndarray  # (N,) bool
 
 
-def tolerances(point_kind: np.ndarray, splat_radius_m: float) -> np.ndarray:
+def tolerances(point_kind: np.ndarray, splat_radius_m: float, liquid_spacing_m: float | None = None) -> np.ndarray:
     """Per-point occlusion tolerance (m): `DEPTH_TOLERANCE_RADII` splat radii for particles,
+    `LIQUID_DEPTH_TOLERANCE_SPACINGS` times `liquid_spacing_m` (the liquid solver's particle
+    spacing; needed only when there are liquid points) for liquid particles,
     `MESH_DEPTH_TOLERANCE_M` for points on meshes (see the module docstring)."""
-    from ..snapshot import POINT_PARTICLE
+    from ..snapshot import POINT_LIQUID, POINT_PARTICLE
 
-    return np.where(np.asarray(point_kind) == POINT_PARTICLE, DEPTH_TOLERANCE_RADII * splat_radius_m, MESH_DEPTH_TOLERANCE_M)
+    point_kind = np.asarray(point_kind)
+    liquid = point_kind == POINT_LIQUID
+    if liquid.any():
+        if liquid_spacing_m is None or not (np.isfinite(liquid_spacing_m) and liquid_spacing_m > 0):
+            raise ValueError(
+                f"{int(liquid.sum())} liquid points need liquid_spacing_m, the liquid solver's particle spacing "
+                f"(> 0 m; FLIP: grid dx / 2), got {liquid_spacing_m!r}"
+            )
+    tolerance = np.where(point_kind == POINT_PARTICLE, DEPTH_TOLERANCE_RADII * splat_radius_m, MESH_DEPTH_TOLERANCE_M)
+    return np.where(liquid, LIQUID_DEPTH_TOLERANCE_SPACINGS * (liquid_spacing_m or 0.0), tolerance)
 
 
 def track_points(points_m: np.ndarray, camera: Camera, depth_image: np.ndarray, tolerance_m,
