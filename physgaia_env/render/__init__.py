@@ -5,6 +5,8 @@
 * :mod:`.primitives`: ``PointLight``, ``GroundPlane``, ``WallPlane``, ``Mesh``.
 * :mod:`.rasterizer`: ``Renderer`` (sphere splats, meshes, planes, shadows,
   translucency) on the Taichi CPU or CUDA backend; the caller runs ``ti.init``.
+* :mod:`.liquid`: ``LiquidSurface``, FLIP particles drawn as one smooth screen-space liquid
+  surface (tinted, clear or turbid, Fresnel and highlights) over the ``Renderer``'s opaque image.
 """
 
 from .camera import CAMERA_CONVENTION, Camera, CameraRig, intrinsics_from_fov, look_at
