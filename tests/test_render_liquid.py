@@ -277,3 +277,51 @@ def test_turbid_liquid_hides_what_lies_behind_it_and_clear_liquid_does_not(turbi
         np.testing.assert_allclose(centre, turbid_face_colour(renderer, turbidity_per_m), atol=6)
     else:
         assert np.median(difference) > 20
+
+
+def flip_like_cloud(spacing, cells, keep=1.0, seed=0):
+    """A FLIP-seeded block about CENTRE, `cells` cells a side on the grid of cells of side 2 spacings
+    through the origin: 2^3 particles a cell, jittered by up to a quarter spacing; `keep` < 1 drops
+    that share at random."""
+    rng = np.random.default_rng(seed)
+    corner = np.floor((CENTRE - cells * spacing) / (2 * spacing)) * 2 * spacing
+    axis = (np.arange(2 * cells) + 0.5) * spacing
+    points = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    points += rng.uniform(-0.25, 0.25, points.shape) * spacing
+    return (points[rng.random(len(points)) < keep] + corner).astype(np.float32)
+
+
+@pytest.mark.parametrize("keep", [1.0, 0.5])
+def test_skipping_buried_particles_in_the_depth_splat_changes_no_pixel(keep, monkeypatch):
+    """Particles two full cells deep are left out of the depth splat (render/liquid.py): a dense and a
+    half-emptied cloud render bit for bit as with every particle splatted (no see-through holes),
+    and the dense one does bury most of its particles."""
+    from physgaia_env.render import liquid
+
+    spacing = 0.01
+    points = flip_like_cloud(spacing, cells=12, keep=keep)
+    buried = liquid.buried_particles(points, 2.0 * spacing)
+    if keep == 1.0:
+        assert buried.mean() > 0.2
+    renderer = SceneRenderer(scene(), WIDTH, HEIGHT, len(points), liquid_particle_spacing_m=spacing)
+    cameras = {"front": camera(), "side": camera(eye=(0.7, 0.6, 0.5))}
+    culled = render(snapshot(points), renderer, cameras)
+    monkeypatch.setattr(liquid, "buried_particles", lambda positions, cell_m: np.zeros(len(positions), bool))
+    full = render(snapshot(points), renderer, cameras)
+    for kind in ("rgb", "depth", "mask"):
+        for name in cameras:
+            np.testing.assert_array_equal(culled[kind][name], full[kind][name])
+    assert (full["mask"]["front"] == LIQUID_ID).sum() > 100
+
+
+def test_buried_particles_are_those_two_full_cells_deep():
+    from physgaia_env.render.liquid import buried_particles
+
+    spacing = 0.01
+    points = flip_like_cloud(spacing, cells=7)  # cells 0..6 a side: 2..4 have two full cells all round
+    cell = np.floor(points / (2 * spacing)).astype(int)
+    core = (np.abs(cell - cell.min(axis=0) - 3) <= 1).all(axis=1)
+    np.testing.assert_array_equal(buried_particles(points, 2 * spacing), core)
+    np.testing.assert_array_equal(buried_particles(points[::2], 2 * spacing), core[::2])  # 4 a cell: full
+    assert not buried_particles(points[::4], 2 * spacing).any()  # 2 a cell: not full
+    assert not buried_particles(np.concatenate([points, [[1e20, 0, 0], [np.nan, 0, 0]]]), 2 * spacing).any()
