@@ -27,7 +27,7 @@ def default_config() -> SceneConfig:
     return SceneConfig(
         "Cereal",
         bowl_radius_m=0.3,
-        bowl_thickness_m=0.05,
+        bowl_thickness_m=0.06,
         bowl_opening_height_m=0.15,
         water_level_above_centre_m=0.06,
         water_density_kg_m3=1000.0,

@@ -23,7 +23,7 @@ One substep of length dt
 4. Liquid cells and ghost fluid: the particle density rho_c = sum_p w(x_c - x_p) / K_c (8 in the
    bulk; K_c is the part of the kernel outside solids and inside the domain, from the cells' open
    fractions, so a cell against a wall, a collider or a rigid body is not read as half empty)
-   marks a cell liquid when rho_c > 4 (its centre is inside the liquid); the free surface lies
+   marks a cell liquid (and a cell mostly inside a solid next to one: never air against a wall) when rho_c > 4 (its centre is inside the liquid); the free surface lies
    where rho crosses 4, at theta = (rho_c - 4) / (rho_c - rho_n) of the way to an air
    neighbour (ghost-fluid Dirichlet p = 0 there, Gibou et al. 2002).
 5. Implicit viscosity when nu > 0 (`solvers.viscosity`).
@@ -36,8 +36,10 @@ One substep of length dt
    the impulse the liquid gives the body, applied to MuJoCo as a wrench for the substep. The
    body is inside the solve, so it is stable at any density ratio (no added-mass instability).
    Volume correction (Kugelstadt et al. 2019): a liquid cell whose density exceeds the rest
-   density by e gets the divergence target e dx / dt * `VOLUME_CORRECTION`, pushing clustered
-   particles apart, so volume lost to drift comes back.
+   density by e (capped at `MAX_DENSITY_EXCESS`) gets the divergence target e dx / tau with
+   tau = max(dt, `VOLUME_RELAXATION_S`), pushing clustered particles apart, so volume lost to
+   drift comes back over tau without kicking particles (a misread density next to thin solids
+   would otherwise throw them at cells per substep).
 7. Velocities are extrapolated `EXTRAPOLATION_LAYERS` faces into the air; G2P; advection;
    particles inside a solid (or within `SOLID_MARGIN_CELLS` of it) are moved out along its
    normal and lose their velocity into it (relative to the solid); the domain is a closed tank.
@@ -81,8 +83,9 @@ from .viscosity import ImplicitViscosity
 PARTICLES_PER_CELL = 8
 #: Density threshold (of `PARTICLES_PER_CELL`) above which a cell centre is inside the liquid.
 SURFACE_DENSITY = 0.5 * PARTICLES_PER_CELL
-#: Fraction of the excess density corrected per substep (volume correction).
-VOLUME_CORRECTION = 0.5
+#: Time over which the volume correction removes a density excess (s), and the largest excess it acts on.
+VOLUME_RELAXATION_S = 0.1
+MAX_DENSITY_EXCESS = 0.5
 #: Faces of extrapolated velocity around the liquid.
 EXTRAPOLATION_LAYERS = 3
 #: Particles are kept at least this many cells outside solids.
@@ -410,7 +413,7 @@ class FlipSolver:
             self._liquid_cells()
             if self.viscosity is not None and self.model.kinematic_viscosity_m2_s > 0.0:
                 visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
-            self._pressure_system(dt, VOLUME_CORRECTION)
+            self._pressure_system(dt, max(dt, VOLUME_RELAXATION_S))
             n_rigid = self.n_bodies if rigid is not None else 0
             if n_rigid:
                 self._rigid_jacobians(self.pressure.rigid_J, self.pressure.rigid_origin)
@@ -419,8 +422,9 @@ class FlipSolver:
                                         warm_start=True, n_rigid=n_rigid)
             if not stats.converged:
                 raise DivergenceError(
-                    f"the pressure solve did not reach relative residual {self.pressure_tolerance:g} in "
-                    f"{MAX_PRESSURE_ITERATIONS} iterations (reached {stats.relative_residual:.3g})", "pressure")
+                    f"the liquid's pressure solve did not reach relative residual {self.pressure_tolerance:g} in "
+                    f"{MAX_PRESSURE_ITERATIONS} iterations (reached {stats.relative_residual:.3g}): the liquid is in an "
+                    "extreme state")
             worst_iterations = max(worst_iterations, stats.iterations)
             worst_residual = max(worst_residual, stats.relative_residual)
             if n_rigid:
@@ -439,7 +443,7 @@ class FlipSolver:
         self._check_finite()
         if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
             raise DivergenceError(
-                f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})", "motion")
+                f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})")
         return self._stats(taken, frame_dt / taken, worst_iterations, worst_residual, visc_iterations, worst_cfl)
 
     # ------------------------------------------------------------------ jets
@@ -642,7 +646,7 @@ class FlipSolver:
                     if self.node_sdf[n] < deepest:
                         deepest = self.node_sdf[n]
                         owner = ti.cast(self.node_owner[n], ti.i32)
-                self.owner[a][I] = owner
+                self.owner[a][I] = ti.cast(owner, ti.i8)
                 us = 0.0
                 if owner >= 0:
                     xf = self.origin[None] + (ti.cast(I, ti.f32) + 0.5) * self.dx
@@ -657,13 +661,25 @@ class FlipSolver:
         inside = 0 <= I[0] < nx and 0 <= I[1] < ny and 0 <= I[2] < nz
         out = False
         if inside:
-            out = self.density[I] > SURFACE_DENSITY
+            out = self.pressure.mask[I] == 1
         return out
 
     @ti.kernel
     def _liquid_cells(self):
+        """Liquid where the density exceeds the surface value; a cell mostly inside a solid next to
+        such a cell is liquid too (the liquid extends into solids, as Batty's level set does), never
+        air: an air cell there would put p = 0 against the wall and drain the liquid into it."""
+        nx, ny, nz = ti.static(self.shape)
         for I in ti.grouped(self.density):
-            self.pressure.mask[I] = ti.cast(1 if self.density[I] > SURFACE_DENSITY else 0, ti.i8)
+            liquid = self.density[I] > SURFACE_DENSITY
+            if not liquid and self.cell_open[I] < 0.5:
+                for d in ti.static(range(3)):
+                    for side in ti.static((-1, 1)):
+                        J = I + side * ti.Vector.unit(3, d, ti.i32)
+                        if 0 <= J[d] < ti.static((nx, ny, nz)[d]):
+                            if self.density[J] > SURFACE_DENSITY:
+                                liquid = True
+            self.pressure.mask[I] = ti.cast(1 if liquid else 0, ti.i8)
 
     @ti.func
     def _theta(self, liquid, air):
@@ -676,7 +692,7 @@ class FlipSolver:
         return ti.max((rl - SURFACE_DENSITY) / ti.max(rl - ra, 1e-6), MIN_THETA)
 
     @ti.kernel
-    def _pressure_system(self, dt: ti.f32, correction: ti.f32):
+    def _pressure_system(self, dt: ti.f32, relaxation_s: ti.f32):
         """Face coefficients (w, or w / theta to air) and the right-hand side -(div* - target)."""
         for a in ti.static(range(3)):
             coef = ti.static((self.pressure.coef_x, self.pressure.coef_y, self.pressure.coef_z)[a])
@@ -705,7 +721,8 @@ class FlipSolver:
                 div += wh * self.vel[a][hi] + (1.0 - wh) * self.solid_vel[a][hi]
                 div -= wl * self.vel[a][lo] + (1.0 - wl) * self.solid_vel[a][lo]
             # any liquid cell denser than the rest density is compressed (a surface cell reads low, never high)
-            target = correction * ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0) / dt
+            excess = ti.min(ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0), MAX_DENSITY_EXCESS)
+            target = excess / relaxation_s
             # div is in face-velocity units (dx times the divergence): the target too
             self.pressure.rhs[I] = -(div - target * self.dx) if self.pressure.mask[I] else 0.0
 
@@ -951,7 +968,7 @@ class FlipSolver:
         self.bad[None] = 0
         self._count_nonfinite()
         if self.bad[None]:
-            raise DivergenceError(f"{self.bad[None]} liquid particles have non-finite positions or velocities", "motion")
+            raise DivergenceError(f"{self.bad[None]} liquid particles have non-finite positions or velocities")
 
     @ti.kernel
     def _count_nonfinite(self):

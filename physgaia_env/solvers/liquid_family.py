@@ -36,8 +36,6 @@ ADVICE = {
     "gravity": "gravity's speed gain within a step sets it (fine grids): a coarser preset takes fewer substeps",
     "jet": "the jets' speed sets the step: lower Jet.speed_m_s or the JetControl action",
     "rigid_motion": "a rigid body's speed sets the step: reduce its push or drop height",
-    "pressure": "the pressure solve did not converge: the liquid is in an extreme state (lower the push or speeds)",
-    "viscosity": "the viscous solve did not converge: lower kinematic_viscosity_m2_s",
 }
 
 

@@ -266,4 +266,5 @@ class ImplicitViscosity:
             rz_new = self._dot_value(self.r, self.z)
             self._new_direction(rz_new / rz)
             rz = rz_new
-        raise DivergenceError(f"the implicit viscosity solve did not converge in {MAX_ITERATIONS} iterations", "viscosity")
+        raise DivergenceError(f"the liquid's implicit viscosity solve did not converge in {MAX_ITERATIONS} iterations: "
+                              "lower kinematic_viscosity_m2_s")
