@@ -26,7 +26,7 @@ from typing import Mapping, Protocol
 
 import numpy as np
 
-from .metrics import parameter_error
+from .metrics import ABSOLUTE, LOG10_RELATIVE, PARAMETER_KINDS, parameter_error
 from .protocols import InferenceProtocol, inference_protocol
 from .results import result_record
 from .rollout import Simulator, Trajectory, episode_cameras, episode_images, open_episode
@@ -35,6 +35,7 @@ TASK_NAME = "parameter-inference"
 LOG, LINEAR = "log", "linear"
 SPLITS = ("train", "val", "test", "ood")
 SEED_OFFSET = {"train": 0, "val": 100_000, "test": 200_000, "ood": 300_000}  # disjoint particle seeds
+_ERROR_OF_SCALE = {LOG: LOG10_RELATIVE, LINEAR: ABSOLUTE}  # a prior's scale is the scale its error is scored on
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,13 @@ class ParameterPrior:
     def __post_init__(self):
         if self.scale not in (LOG, LINEAR):
             raise ValueError(f"scale must be {LOG!r} or {LINEAR!r}, got {self.scale!r}")
+        if self.parameter not in PARAMETER_KINDS:
+            raise ValueError(f"{self.key}: unknown parameter {self.parameter!r}, so no error metric scores it; known "
+                             f"parameters: {sorted(PARAMETER_KINDS)} (add a new one to metrics.PARAMETER_KINDS)")
+        if PARAMETER_KINDS[self.parameter] != _ERROR_OF_SCALE[self.scale]:
+            raise ValueError(f"{self.key}: a {self.scale} prior needs a {_ERROR_OF_SCALE[self.scale]} error, and "
+                             f"{self.parameter} is scored by {PARAMETER_KINDS[self.parameter]}: use scale "
+                             f"{LOG if PARAMETER_KINDS[self.parameter] == LOG10_RELATIVE else LINEAR!r}")
         if not self.ood_low < self.low < self.high < self.ood_high:
             raise ValueError(f"{self.key}: need ood_low < low < high < ood_high")
         if self.scale == LOG and self.ood_low <= 0:
@@ -132,7 +140,32 @@ SCENE_PRIORS.update({
 })
 
 
+# Liquid scenes. An incompressible liquid's motion depends on its density only through the ratio to
+# the densities of the bodies in it (the pressure solve scales with the density and the free-surface
+# flow does not), so the density of the liquid is never inferred: in Ship and Cereal the floating
+# bodies' density is (the water's is given, at its true value, in `fixed_parameters`), in Hanok the
+# snow's kinematic viscosity. The water of every liquid scene is inviscid (viscosity 0), which no
+# log-uniform range holds and no relative error scores, so it is given as well.
+SCENE_PRIORS.update({
+    # ship 300 kg/m^3 in water 800: the draft it floats at; OOD up to 1200 sinks it
+    "Ship": (ParameterPrior("ship", "density_kg_m3", 150.0, 600.0, LOG, 75.0, 1200.0),),
+    # loops 1000 in water 1000 (neutrally buoyant): below floats, above sinks
+    "Cereal": (ParameterPrior("cereal", "density_kg_m3", 500.0, 2000.0, LOG, 250.0, 4000.0),),
+    # paper snow 10 m^2/s (Houdini's kinematic viscosity), a factor 4 each side, OOD a further 4
+    "Hanok": (ParameterPrior("snow", "kinematic_viscosity_m2_s", 2.5, 40.0, LOG, 0.625, 160.0),),
+})
+
+#: Registered scenes that declare no prior on purpose, and why (the error `scene_prior` raises).
+NOT_INFERABLE: dict[str, str] = {
+    "Ice": ("its only material is inviscid water (viscosity 0, outside any log-uniform range) and, with no "
+            "body in it, a liquid's density does not change its motion, so no parameter can be inferred from "
+            "the observation; Ship and Cereal infer a body's density, Hanok a viscosity"),
+}
+
+
 def scene_prior(scene: str) -> tuple[ParameterPrior, ...]:
+    if scene in NOT_INFERABLE:
+        raise ValueError(f"scene {scene!r} has no parameter-inference task: {NOT_INFERABLE[scene]}")
     if scene not in SCENE_PRIORS:
         raise ValueError(f"no parameter prior is declared for scene {scene!r}; scenes with one: {sorted(SCENE_PRIORS)}")
     return SCENE_PRIORS[scene]

@@ -81,6 +81,7 @@ PARAMETER_KINDS: Mapping[str, str] = MappingProxyType(
         "shear_viscosity_pa_s": LOG10_RELATIVE,
         "bulk_viscosity_pa_s": LOG10_RELATIVE,
         "density_kg_m3": LOG10_RELATIVE,
+        "kinematic_viscosity_m2_s": LOG10_RELATIVE,
         "stretch_stiffness_n": LOG10_RELATIVE,
         "bend_stiffness_nm": LOG10_RELATIVE,
         "areal_density_kg_m2": LOG10_RELATIVE,
@@ -95,7 +96,10 @@ PARAMETER_KINDS: Mapping[str, str] = MappingProxyType(
 )
 """Error kind of each known physical parameter: positive scale quantities are scored by the
 log10 relative error ``|log10(pred / true)|`` (orders of magnitude), bounded ones (Poisson's ratio,
-the plasticity strains, damping ratios, friction) by the absolute error ``|pred - true|``."""
+the plasticity strains, damping ratios, friction) by the absolute error ``|pred - true|``. Each
+name ends in its SI unit (``_pa``, ``_pa_s``, ``_kg_m3``, ``_m2_s`` ...). A liquid's
+``kinematic_viscosity_m2_s`` is a scale quantity like the MPM viscosities; at 0 (inviscid water) it
+has no relative error, so the tasks never infer it there."""
 
 _FRAME_CHUNK = 16  # frames per block when scanning trajectories for non-finite values
 _TIE_RTOL = 1e-9  # relative distance gap below which two neighbours are checked as a possible tie
