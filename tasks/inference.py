@@ -206,6 +206,9 @@ class InferenceObservation:
     ``positions_m`` / ``velocities_m_s`` are ``None`` under an image protocol; ``images`` /
     ``cameras`` are empty when the episode recorded no RGB. ``fixed_parameters`` are the
     material parameters that are not inferred (density, damping, ...), at their true values.
+    ``alive`` (F, N) bool says which rows exist per observed frame in a growing point set (a row
+    that does not holds its birth position and is no particle yet); None when every row exists
+    (and under image protocols).
     """
 
     scene: str
@@ -223,6 +226,7 @@ class InferenceObservation:
     material_names: tuple[str, ...]
     images: dict[str, np.ndarray] = field(default_factory=dict)
     cameras: dict[str, list] = field(default_factory=dict)
+    alive: np.ndarray | None = None
 
 
 class ParameterModel(Protocol):
@@ -321,6 +325,7 @@ class InferenceTask:
             material_names=self.truth.material_names,
             images=images,
             cameras=cameras,
+            alive=seen.alive.copy() if particles and seen.alive is not None else None,
         )
 
     def score(self, prediction: Mapping, *, model: str = "unnamed") -> InferenceResult:

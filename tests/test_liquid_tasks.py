@@ -59,3 +59,113 @@ def test_kinematic_viscosity_is_scored_by_its_log10_relative_error():
     assert errors["overall"] == {"log10_relative": pytest.approx(1.0), "absolute": None}
     with pytest.raises(ValueError, match="true kinematic_viscosity_m2_s of 'water' must be > 0"):
         parameter_error({"water": {"kinematic_viscosity_m2_s": 1e-3}}, {"water": {"kinematic_viscosity_m2_s": 0.0}})
+
+
+# ------------------------------------------------------------------ growing point sets (no simulation)
+import dataclasses  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
+
+import torch  # noqa: E402
+
+from physgaia_env.tasks.baselines import SimulationSearch  # noqa: E402
+from physgaia_env.tasks.baselines.gns import SceneStatistics, fill_before_birth, train_gns  # noqa: E402
+from physgaia_env.tasks.forecasting import ForecastTask  # noqa: E402
+from physgaia_env.tasks.inference import InferenceTask  # noqa: E402
+from physgaia_env.tasks.rollout import Trajectory  # noqa: E402
+
+from test_gns import SHORT, TINY, falling_block  # noqa: E402
+
+NOZZLE = np.array([5.0, 5.0, 5.0])  # where rows not yet born are held
+
+
+def with_unborn_rows(trajectory: Trajectory, n: int = 16, born_at: int | None = None) -> Trajectory:
+    """`trajectory` plus `n` rows held at NOZZLE until frame `born_at` (never born if None), then at rest there."""
+    t = len(trajectory)
+    held = np.broadcast_to(NOZZLE + np.linspace(0.0, 0.01, n)[:, None], (t, n, 3))
+    alive = np.ones((t, trajectory.n_particles + n), bool)
+    alive[:, trajectory.n_particles:] = False if born_at is None else (np.arange(t) >= born_at)[:, None]
+    return dataclasses.replace(
+        trajectory, positions_m=np.concatenate([trajectory.positions_m, held.astype(np.float32)], axis=1),
+        body_id=np.zeros(trajectory.n_particles + n, np.int32), material_id=np.zeros(trajectory.n_particles + n, np.int32),
+        alive=alive)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def test_gns_statistics_training_and_rollout_ignore_rows_not_yet_born(one_thread):
+    """Rows never alive change nothing: the same statistics, the same trained weights, the same forecast."""
+    plain = [falling_block(seed) for seed in range(2)]
+    growing = [with_unborn_rows(t) for t in plain]
+    assert SceneStatistics.from_trajectories(growing, TINY) == SceneStatistics.from_trajectories(plain, TINY)
+    config = dataclasses.replace(TINY, train_steps=30)
+    model_plain, model_growing = train_gns(plain, config=config, seed=0), train_gns(growing, config=config, seed=0)
+    assert model_growing.loss_history == model_plain.loss_history
+    context = ForecastTask(growing[0], SHORT).context()
+    assert context.alive is not None and not context.alive[:, -1].any()
+    pred = model_growing.predict(context)
+    np.testing.assert_array_equal(pred, model_plain.predict(ForecastTask(plain[0], SHORT).context()))
+    assert np.abs(pred - NOZZLE).min() > 1.0  # no predicted point comes from the held rows
+
+
+def test_gns_rolls_out_rows_born_in_the_context_from_their_own_velocity(one_thread):
+    growing = with_unborn_rows(falling_block(0), n=4, born_at=2)
+    model = train_gns([with_unborn_rows(falling_block(s), n=4, born_at=6) for s in range(2)], config=dataclasses.replace(TINY, train_steps=20))
+    pred = model.predict(ForecastTask(growing, SHORT).context())  # rows born at frame 2 of 4 context frames
+    assert np.isfinite(pred).all() and pred.shape == (SHORT.horizon_frames, TINY.max_particles, 3)
+    with pytest.raises(ValueError, match="none exists at the last context frame"):
+        context = ForecastTask(growing, SHORT).context()
+        model.predict(dataclasses.replace(context, alive=np.zeros_like(context.alive)))
+
+
+def test_fill_before_birth_extrapolates_a_newborns_first_velocity_backwards():
+    x = np.zeros((4, 3, 3))
+    x[:, 0, 0] = [0.0, 1.0, 2.0, 3.0]  # alive throughout: untouched
+    x[:, 1, 0] = [9.0, 9.0, 5.0, 7.0]  # born at frame 2 (held at 9 before): velocity 2 per frame
+    x[:, 2, 0] = [9.0, 9.0, 9.0, 4.0]  # born at the last frame: no velocity seen, held at its position
+    alive = np.array([[1, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]], bool)
+    filled = fill_before_birth(x, alive)
+    np.testing.assert_array_equal(filled[:, 0, 0], [0, 1, 2, 3])
+    np.testing.assert_array_equal(filled[:, 1, 0], [1, 3, 5, 7])
+    np.testing.assert_array_equal(filled[:, 2, 0], [4, 4, 4, 4])
+
+
+class ShiftingSimulator:
+    """A stand-in forward model: the observed rows alive at frame 0, shifted along x by 1 cm per decade of
+    viscosity away from `truth`; rows born later held at NOZZLE, like the observation's."""
+
+    preset = SimpleNamespace(name="draft")
+
+    def __init__(self, observed: Trajectory, truth: float):
+        self.scene_name, self.observed, self.truth = observed.scene, observed, truth
+
+    def run(self, frames, *, seed, params):
+        shift = 0.01 * abs(np.log10(params["snow"]["kinematic_viscosity_m2_s"] / self.truth))
+        positions = self.observed.positions_m.copy()
+        positions[:, self.observed.alive[0]] += np.float32([shift, 0.0, 0.0])
+        return dataclasses.replace(self.observed, positions_m=positions[:frames], alive=self.observed.alive[:frames],
+                                   frame_indices=np.arange(frames))
+
+
+def test_simulation_search_compares_only_rows_that_exist():
+    prior = scene_prior("Hanok")[0]
+    truth = prior.from_search_coordinate(0.5)
+    rng = np.random.default_rng(3)
+    base = Trajectory(scene="Hanok", seed=0, quality="draft", fps_hz=24.0, parameters={"snow": {"kinematic_viscosity_m2_s": truth, "density_kg_m3": 1000.0}},
+                      positions_m=(rng.random((48, 6, 3)) * 0.1).astype(np.float32), velocities_m_s=None,
+                      body_id=np.zeros(6, np.int32), material_id=np.zeros(6, np.int32), body_names=("snow",),
+                      material_names=("snow",), frame_indices=np.arange(48))
+    observed = with_unborn_rows(base, n=3, born_at=20)
+    task = InferenceTask(observed, "state-observed/1")
+    assert task.observation().alive.shape == (48, 9)
+    search = SimulationSearch(points=3, sweeps=1, simulator=ShiftingSimulator(observed, truth))
+    result = task.evaluate(search)
+    assert result.errors["overall"]["log10_relative"] == pytest.approx(0.0, abs=1e-9)
+    for candidate, td in search.history:  # TD over the 6 rows alive from frame 0 only: the full shift
+        shift = 0.01 * abs(np.log10(candidate["snow"]["kinematic_viscosity_m2_s"] / truth))
+        assert td == pytest.approx(shift, rel=1e-4, abs=1e-7)

@@ -63,6 +63,16 @@ Limits
       one-step errors that compound over the 48-frame horizon: at the defaults it loses to the
       static baseline on BouncingBalls, whose balls rest for most of the scored frames.
 
+Growing point sets
+    Where a trajectory or context has an ``alive`` mask (a liquid emitter), rows that do not exist
+    hold their birth position and are never used as particles: the statistics (velocities,
+    accelerations, scene box, spacing) are taken over existing rows only, and a graph of a window
+    holds the rows that exist at its last history frame (and, in training, at the target frame)
+    and have not died within it (:func:`window_rows`). A row born inside the history window has
+    its frames before birth filled by its first observed velocity extrapolated backwards (zero if
+    born at the last frame, :func:`fill_before_birth`), in training and rollout alike. Particles
+    born during a rollout are not emitted: the forecast holds the rows of the last context frame.
+
 Cost
     A training step is a few tens of ms on one CPU thread at the defaults. The thread count is
     left to the caller: on a shared 2-core CPU, two torch threads made steps 10 to 20 times slower
@@ -246,11 +256,13 @@ class SceneStatistics:
     @classmethod
     def from_trajectories(cls, trajectories: Sequence[Trajectory], config: GNSConfig) -> "SceneStatistics":
         positions = [t.positions_m.astype(np.float64) for t in trajectories]
-        velocities = np.concatenate([np.diff(x, axis=0).reshape(-1, 3) for x in positions])
-        accelerations = np.concatenate([np.diff(x, 2, axis=0).reshape(-1, 3) for x in positions])
-        every_position = np.concatenate([x.reshape(-1, 3) for x in positions])
+        alive = [alive_rows(t) for t in trajectories]  # rows not yet born (or gone) count nowhere
+        velocities = np.concatenate([np.diff(x, axis=0)[a[1:] & a[:-1]] for x, a in zip(positions, alive)])
+        accelerations = np.concatenate([np.diff(x, 2, axis=0)[a[2:] & a[1:-1] & a[:-2]] for x, a in zip(positions, alive)])
+        every_position = np.concatenate([x[a] for x, a in zip(positions, alive)])
         noise = config.noise_std_m
         first = trajectories[0]
+        spacing_frame = int(np.argmax(alive[0].sum(axis=1) >= 2))  # the first frame with two particles
         return cls(
             scene=first.scene,
             fps_hz=float(first.fps_hz),
@@ -259,13 +271,41 @@ class SceneStatistics:
             acceleration_scale=_root_mean_square(accelerations, noise),
             box_lo_m=_triple(np.quantile(every_position, BOX_QUANTILE, axis=0)),
             box_hi_m=_triple(np.quantile(every_position, 1.0 - BOX_QUANTILE, axis=0)),
-            radius_m=config.radius_spacings * _mean_spacing(positions[0][0], config.max_particles),
+            radius_m=config.radius_spacings * _mean_spacing(positions[0][spacing_frame][alive[0][spacing_frame]], config.max_particles),
         )
 
     def tensors(self, device) -> dict[str, torch.Tensor]:
         """The per-axis statistics as float32 tensors on `device`."""
         names = ("velocity_scale", "acceleration_scale", "box_lo_m", "box_hi_m")
         return {name: torch.tensor(getattr(self, name), dtype=torch.float32, device=device) for name in names}
+
+
+def alive_rows(trajectory: Trajectory) -> np.ndarray:
+    """(T, N) bool: which rows of `trajectory` exist per frame (all, without an ``alive`` mask)."""
+    return np.ones(trajectory.positions_m.shape[:2], bool) if trajectory.alive is None else trajectory.alive
+
+
+def window_rows(alive: np.ndarray) -> np.ndarray:
+    """Rows a graph of a window holds, given the window's (k, N) alive mask: those alive at its
+    last frame that, once born, stayed alive (a row that died and came back is left out)."""
+    stayed = (np.diff(alive.astype(np.int8), axis=0) >= 0).all(axis=0)
+    return np.flatnonzero(alive[-1] & stayed)
+
+
+def fill_before_birth(positions: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """`positions` (k, n, 3) with each row's frames before its birth replaced by its first observed
+    velocity extrapolated backwards (zero velocity if it was born at the last frame), so that a
+    newborn's velocity history is not the jump from the birth position it was held at."""
+    k, n = alive.shape
+    if alive.all():
+        return positions
+    first = np.argmax(alive, axis=0)  # birth frame per row (rows are alive at the last frame)
+    rows = np.arange(n)
+    born = positions[first, rows]
+    velocity = np.where((first + 1 < k)[:, None], positions[np.minimum(first + 1, k - 1), rows] - born, 0.0)
+    frames = np.arange(k)[:, None]
+    extrapolated = born[None] + (frames - first[None])[..., None] * velocity[None]
+    return np.where((frames < first[None])[..., None], extrapolated, positions)
 
 
 def _triple(values: np.ndarray) -> tuple[float, float, float]:
@@ -408,9 +448,14 @@ class GNSForecaster:
         Raises ValueError for a context without particles or from another scene, and
         RuntimeError if the rollout becomes non-finite.
         """
-        positions = self._checked_context(context)
-        rows = subsample_rows(positions.shape[1], self.config.max_particles)
-        history = torch.as_tensor(positions[-(self.config.history_velocities + 1):, rows], dtype=torch.float32, device=self.device)
+        positions, alive = self._checked_context(context)
+        window = -(self.config.history_velocities + 1)
+        candidates = window_rows(alive[window:])
+        if not len(candidates):
+            raise ValueError("the gns baseline rolls out existing particles, and none exists at the last context frame")
+        rows = candidates[subsample_rows(len(candidates), self.config.max_particles)]
+        history = fill_before_birth(positions[window:, rows], alive[window:, rows])
+        history = torch.as_tensor(history, dtype=torch.float32, device=self.device)
         materials = self._one_hot(context.material_id[rows])
         frames = []
         with torch.no_grad():
@@ -433,8 +478,8 @@ class GNSForecaster:
         ids = torch.as_tensor(np.asarray(material_id, dtype=np.int64), device=self.device)
         return nn.functional.one_hot(ids, len(self.stats.material_names)).float()
 
-    def _checked_context(self, context: ForecastContext) -> np.ndarray:
-        """The context positions (k, N, 3), after checking the model can forecast them."""
+    def _checked_context(self, context: ForecastContext) -> tuple[np.ndarray, np.ndarray]:
+        """The context positions (k, N, 3) and alive mask (k, N), after checking the model can forecast them."""
         if context.positions_m is None:
             raise ValueError(f"the gns baseline rolls out particles; protocol {context.protocol} gives none (use state-context)")
         positions = np.asarray(context.positions_m)
@@ -447,9 +492,12 @@ class GNSForecaster:
         needed = self.config.history_velocities + 1
         if positions.ndim != 3 or positions.shape[1] == 0 or len(positions) < needed:
             raise ValueError(f"the gns baseline needs at least {needed} context frames of at least one particle, got {positions.shape}")
-        if not np.isfinite(positions).all():
-            raise ValueError("the context positions contain non-finite values")
-        return positions
+        alive = np.ones(positions.shape[:2], bool) if context.alive is None else np.asarray(context.alive)
+        if alive.dtype != np.bool_ or alive.shape != positions.shape[:2]:
+            raise ValueError(f"the context's alive mask must be boolean of shape {positions.shape[:2]}, got {alive.dtype} {alive.shape}")
+        if not np.isfinite(positions[alive]).all():
+            raise ValueError("the context positions of existing particles contain non-finite values")
+        return positions, alive
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the model atomically (serialised in memory, then `physgaia_env.atomic.write_atomic`)."""
@@ -547,8 +595,8 @@ def _checked_trajectories(trajectories: Sequence[Trajectory], config: GNSConfig)
         if len(t) < needed or t.n_particles < 2:
             raise ValueError(f"trajectory {i} has {len(t)} frames of {t.n_particles} particles; training needs "
                              f"at least {needed} frames (history_velocities + 2) of at least 2 particles")
-        if not np.isfinite(t.positions_m).all():
-            raise ValueError(f"trajectory {i} ({t.scene}, seed {t.seed}) has non-finite positions")
+        if not np.isfinite(t.positions_m[alive_rows(t)]).all():
+            raise ValueError(f"trajectory {i} ({t.scene}, seed {t.seed}) has non-finite positions of existing particles")
     return trajectories
 
 
@@ -558,7 +606,17 @@ class _WindowSampler:
     def __init__(self, trajectories, stats: SceneStatistics, config: GNSConfig, rng: np.random.Generator, device):
         self.trajectories, self.stats, self.config, self.rng, self.device = trajectories, stats, config, rng, device
         history = config.history_velocities
-        self.windows = [(i, t) for i, tr in enumerate(trajectories) for t in range(history, len(tr) - 1)]
+        self.alive = [alive_rows(tr) for tr in trajectories]
+        self.windows = []  # (trajectory, frame t, the rows its graph holds: alive at t and t + 1)
+        for i, alive in enumerate(self.alive):
+            for t in range(history, len(alive) - 1):
+                rows = window_rows(alive[t - history : t + 2])
+                rows = rows[alive[t, rows]]
+                if len(rows) >= 2:
+                    self.windows.append((i, t, rows))
+        if not self.windows:
+            raise ValueError(f"no training window holds two particles that exist over its {history + 2} frames "
+                             "(history_velocities + 2): train on longer trajectories or ones whose particles exist longer")
         self.stat_tensors = stats.tensors(device)
 
     def batch(self):
@@ -575,12 +633,13 @@ class _WindowSampler:
     def _window(self):
         """One random window: graph inputs from noisy history positions, and the target."""
         c = self.config.history_velocities
-        which, t = self.windows[self.rng.integers(len(self.windows))]
+        which, t, candidates = self.windows[self.rng.integers(len(self.windows))]
         trajectory = self.trajectories[which]
-        rows = subsample_rows(trajectory.n_particles, self.config.max_particles, self.rng)
+        rows = candidates[subsample_rows(len(candidates), self.config.max_particles, self.rng)]
         positions = trajectory.positions_m[t - c : t + 2, rows].astype(np.float64)
+        history = fill_before_birth(positions[:-1], self.alive[which][t - c : t + 1, rows])
         noise = self._random_walk_noise(len(rows))
-        history = positions[:-1] + noise
+        history = history + noise
         next_position = positions[-1] + noise[-1]
         acceleration = next_position - 2.0 * history[-1] + history[-2]
         s = self.stat_tensors

@@ -11,6 +11,11 @@ particles over the observed frames (matched at frame 0, where the geometry is th
 
     theta* = argmin_theta  TD(simulate(theta)[0:F], observed[0:F])
 
+In a growing point set (an emitter: ``observation.alive`` or the simulation's ``alive``) TD is the
+oracle's (`physgaia_env.tasks.metrics.oracle_score`): the simulated points alive at frame 0,
+matched to the observed points alive there, each scored on the frames where both exist; rows not
+yet born (held at their birth position) are never compared.
+
 The search is coordinate descent in each parameter's search coordinate (log10 for scale
 parameters) over the whole declared band, out-of-distribution part included: sweep 1 evaluates
 ``points`` values evenly spaced over the band for each parameter in turn (the others held at their
@@ -27,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..inference import InferenceObservation
-from ..metrics import trajectory_distance
+from ..metrics import oracle_score, trajectory_distance
 from ..rollout import Simulator
 
 
@@ -69,7 +74,9 @@ class SimulationSearch:
             run = simulator.run(len(observation.observed_frames), seed=self.sampling_seed, params=merged)
         except SimulationError:
             return float("inf")
-        return trajectory_distance(run.positions_m, observation.positions_m)
+        if run.alive is None and observation.alive is None:
+            return trajectory_distance(run.positions_m, observation.positions_m)
+        return oracle_score(run.positions_m, observation.positions_m, alive_a=run.alive, alive_b=observation.alive).td_m
 
     def predict(self, observation: InferenceObservation) -> dict[str, dict[str, float]]:
         if observation.positions_m is None:
