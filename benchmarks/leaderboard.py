@@ -13,6 +13,10 @@ of the ``test`` and ``ood`` splits; rows are the prior's centre and the simulati
 (our simulator as forward model, scored by TD). Errors are means over episodes: log10 relative
 error of scale parameters (E, viscosity), absolute error of nu.
 
+Scenes without an inference task (`physgaia_env.tasks.inference.NOT_INFERABLE`: Ice) get no
+inference rows and the reason instead; ``--not-run MODEL REASON`` records why a model was left out
+of the ``--scenes`` (a budget), and the table shows it in place of the row.
+
 Results are merged into ``--out`` (JSON, written atomically) per scene, task and model, so
 ``--models gns`` reruns only the GNS rows; the Markdown table of everything in the file is
 printed (and written next to it as ``.md``).
@@ -27,15 +31,18 @@ import argparse
 import json
 import platform
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
+from physgaia_env.tasks.inference import NOT_INFERABLE
 from physgaia_env.tasks.results import save_json, save_text
 
-SCENES = ("JellyParty", "BouncingBalls", "Cow", "Pancake", "Flags", "SingleFlag", "Tube", "Lucy", "Basin")
+SCENES = ("JellyParty", "BouncingBalls", "Cow", "Pancake", "Flags", "SingleFlag", "Tube", "Lucy", "Basin",
+          "Ship", "Cereal", "Hanok", "Ice")
 FORECAST_MODELS = ("oracle", "static", "constant-velocity", "constant-acceleration", "gns")
 INFERENCE_MODELS = ("prior-centre", "simulation-search")
 KINEMATIC = {"static": static, "constant-velocity": constant_velocity, "constant-acceleration": constant_acceleration}
@@ -107,16 +114,44 @@ def markdown(board: dict) -> str:
     ]
     for scene in [s for s in SCENES if s in board]:
         forecast, inference = board[scene].get("forecasting", {}), board[scene].get("inference", {})
-        for model in [m for m in FORECAST_MODELS if m in forecast]:
-            row = forecast[model]
-            lines.append(f"| {scene} | {model} | {100 * row['td_m']:.2f} | {row['auop_mean']:.1f} | | | | |")
-        for model in [m for m in INFERENCE_MODELS if m in inference]:
-            row = inference[model]
-            lines.append(
-                f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
-                f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
-            )
+        not_run = board[scene].get("not_run", {})
+        for model in FORECAST_MODELS:
+            if model in forecast:
+                row = forecast[model]
+                lines.append(f"| {scene} | {model} | {100 * row['td_m']:.2f} | {row['auop_mean']:.1f} | | | | |")
+            elif model in not_run:
+                lines.append(f"| {scene} | {model} | not run: {not_run[model]} | | | | | |")
+        if scene in NOT_INFERABLE:
+            lines.append(f"| {scene} | parameter inference | | | no task: {NOT_INFERABLE[scene]} | | | |")
+            continue
+        for model in INFERENCE_MODELS:
+            if model in inference:
+                row = inference[model]
+                lines.append(
+                    f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
+                    f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
+                )
+            elif model in not_run:
+                lines.append(f"| {scene} | {model} | | | not run: {not_run[model]} | | | |")
     return "\n".join(lines)
+
+
+@contextmanager
+def _diverged(entry: dict, models):
+    """Run a group of rows: on success forget earlier --not-run reasons of its models; if a
+    simulation diverges, record that as their reason (and keep going with the next scene)."""
+    from physgaia_env.world import SimulationError
+
+    try:
+        yield
+    except SimulationError as error:
+        reason = f"the simulation diverged ({str(error).split('; likely cause')[0]})"
+        print(f"  {reason}", flush=True)
+        for model in models:
+            entry.setdefault("not_run", {})[model] = reason
+    else:
+        for model in models:
+            entry.get("not_run", {}).pop(model, None)
 
 
 def main() -> None:
@@ -132,8 +167,13 @@ def main() -> None:
                         help="torch threads for the GNS (one is fastest on a small shared CPU)")
     parser.add_argument("--search-points", type=int, default=5)
     parser.add_argument("--search-sweeps", type=int, default=2)
+    parser.add_argument("--not-run", nargs=2, action="append", default=[], metavar=("MODEL", "REASON"),
+                        help="record why MODEL was not run on --scenes (shown in the table in place of its row)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "leaderboard.json")
     args = parser.parse_args()
+    unknown = sorted({m for m, _ in args.not_run} - set(FORECAST_MODELS + INFERENCE_MODELS))
+    if unknown:
+        parser.error(f"--not-run names unknown models {unknown}; models: {list(FORECAST_MODELS + INFERENCE_MODELS)}")
     if "gns" in args.models:
         import torch
 
@@ -144,14 +184,18 @@ def main() -> None:
         print(f"{scene}:", flush=True)
         simulator = Simulator(scene, args.quality)
         entry = board.setdefault(scene, {})
+        for model, reason in args.not_run:
+            entry.setdefault("not_run", {})[model] = reason
         forecast_models = [m for m in args.models if m in FORECAST_MODELS]
         if forecast_models:
-            entry.setdefault("forecasting", {}).update(
-                forecasting_rows(scene, simulator, forecast_models, args.seeds, args.gns_episodes))
-        inference_models = [m for m in args.models if m in INFERENCE_MODELS]
+            with _diverged(entry, forecast_models):
+                entry.setdefault("forecasting", {}).update(
+                    forecasting_rows(scene, simulator, forecast_models, args.seeds, args.gns_episodes))
+        inference_models = [m for m in args.models if m in INFERENCE_MODELS and scene not in NOT_INFERABLE]
         if inference_models:
-            entry.setdefault("inference", {}).update(
-                inference_rows(scene, simulator, inference_models, args.inference_episodes, args.search_points, args.search_sweeps))
+            with _diverged(entry, inference_models):
+                entry.setdefault("inference", {}).update(
+                    inference_rows(scene, simulator, inference_models, args.inference_episodes, args.search_points, args.search_sweeps))
         save_json({"machine": f"{platform.machine()} {platform.processor() or ''} CPU", "scenes": board}, args.out)  # after every scene: an interrupted run keeps what it finished
     table = markdown(board)
     save_text(table + "\n", args.out.with_suffix(".md"))

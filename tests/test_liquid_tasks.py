@@ -169,3 +169,44 @@ def test_simulation_search_compares_only_rows_that_exist():
     for candidate, td in search.history:  # TD over the 6 rows alive from frame 0 only: the full shift
         shift = 0.01 * abs(np.log10(candidate["snow"]["kinematic_viscosity_m2_s"] / truth))
         assert td == pytest.approx(shift, rel=1e-4, abs=1e-7)
+
+
+# ------------------------------------------------------------------------------------ the task CLI
+def test_evaluate_parameters_on_ice_is_a_usage_error_that_says_why(tmp_path, capsys):
+    from physgaia_env.cli import main
+    from physgaia_env.tasks.prediction_files import write_parameters
+
+    path = write_parameters(tmp_path / "p.npz", {"water": {"density_kg_m3": 1000.0}}, model="m")
+    assert main(["evaluate", "parameters", str(path), "--scene", "PhysGaia/Ice-v0", "--split", "test", "--index", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "scene 'Ice' has no parameter-inference task" in err and len(err.splitlines()) == 1
+
+
+def load_leaderboard():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("leaderboard", Path(__file__).parents[1] / "benchmarks" / "leaderboard.py")
+    leaderboard = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(leaderboard)
+    return leaderboard
+
+
+@pytest.mark.parametrize("scene", LIQUID_SCENES)
+def test_the_cli_and_the_leaderboard_list_the_liquid_scenes(scene):
+    from physgaia_env.cli import resolve_scene
+
+    assert resolve_scene(f"PhysGaia/{scene}-v0") == scene
+    assert scene in load_leaderboard().SCENES
+
+
+def test_the_leaderboard_table_says_why_a_row_is_missing():
+    row = {"td_m": 0.0123, "auop_mean": 4.56}
+    board = {"Ice": {"forecasting": {"static": row}, "not_run": {"gns": "over the time budget"}},
+             "Cereal": {"not_run": {"oracle": "the simulation diverged (frame 15)", "simulation-search": "budget"}}}
+    lines = load_leaderboard().markdown(board).splitlines()
+    assert "| Ice | static | 1.23 | 4.6 | | | | |" in lines
+    assert "| Ice | gns | not run: over the time budget | | | | | |" in lines
+    assert any(line.startswith("| Ice | parameter inference | | | no task: its only material is inviscid water") for line in lines)
+    assert "| Cereal | oracle | not run: the simulation diverged (frame 15) | | | | | |" in lines
+    assert "| Cereal | simulation-search | | | not run: budget | | | |" in lines
