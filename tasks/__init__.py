@@ -20,7 +20,7 @@
 """
 
 from .forecasting import ForecastContext, ForecastResult, ForecastTask, forecast_oracle
-from .inference import SCENE_PRIORS, SPLITS, InferenceObservation, InferenceResult, InferenceTask, episode_spec
+from .inference import NOT_INFERABLE, SCENE_PRIORS, SPLITS, InferenceObservation, InferenceResult, InferenceTask, episode_spec
 from .metrics import (
     ABSOLUTE,
     DEFAULT_THRESHOLDS,
@@ -49,6 +49,7 @@ __all__ = [
     "INFERENCE_PROTOCOLS",
     "LOG10_RELATIVE",
     "METRIC_VERSION",
+    "NOT_INFERABLE",
     "PARAMETER_KINDS",
     "SCENE_PRIORS",
     "SPLITS",
