@@ -1,7 +1,8 @@
 """Physical-parameter inference: from an observed episode, predict the scene's material parameters.
 
 Each scene declares a prior (:data:`SCENE_PRIORS`): the parameters to infer, each with an
-in-distribution range and a wider out-of-distribution (OOD) band. Episodes of a split are
+in-distribution range and a wider out-of-distribution (OOD) band; a scene in :data:`NOT_INFERABLE`
+(Ice: inviscid water and no body) declares none, and asking for it says why. Episodes of a split are
 deterministic functions of (scene, split, index) (:func:`episode_spec`): the particle seed and the
 parameter values, so every user generates the same splits.
 
