@@ -115,25 +115,33 @@ def markdown(board: dict) -> str:
     for scene in [s for s in SCENES if s in board]:
         forecast, inference = board[scene].get("forecasting", {}), board[scene].get("inference", {})
         not_run = board[scene].get("not_run", {})
-        for model in FORECAST_MODELS:
-            if model in forecast:
-                row = forecast[model]
-                lines.append(f"| {scene} | {model} | {100 * row['td_m']:.2f} | {row['auop_mean']:.1f} | | | | |")
-            elif model in not_run:
-                lines.append(f"| {scene} | {model} | not run: {not_run[model]} | | | | | |")
+        for model in [m for m in FORECAST_MODELS if m in forecast]:
+            row = forecast[model]
+            lines.append(f"| {scene} | {model} | {100 * row['td_m']:.2f} | {row['auop_mean']:.1f} | | | | |")
+        for models, reason in _not_run(not_run, FORECAST_MODELS, forecast):
+            lines.append(f"| {scene} | {models} | not run: {reason} | | | | | |")
         if scene in NOT_INFERABLE:
-            lines.append(f"| {scene} | parameter inference | | | no task: {NOT_INFERABLE[scene]} | | | |")
+            lines.append(f"| {scene} | parameter inference | | | no task: {NOT_INFERABLE[scene].split(';')[0]} | | | |")
             continue
-        for model in INFERENCE_MODELS:
-            if model in inference:
-                row = inference[model]
-                lines.append(
-                    f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
-                    f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
-                )
-            elif model in not_run:
-                lines.append(f"| {scene} | {model} | | | not run: {not_run[model]} | | | |")
+        for model in [m for m in INFERENCE_MODELS if m in inference]:
+            row = inference[model]
+            lines.append(
+                f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
+                f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
+            )
+        for models, reason in _not_run(not_run, INFERENCE_MODELS, inference):
+            lines.append(f"| {scene} | {models} | | | not run: {reason} | | | |")
     return "\n".join(lines)
+
+
+def _not_run(not_run: dict, models, rows: dict) -> list[tuple[str, str]]:
+    """(models, reason) of the `models` without a row that have a --not-run or divergence reason,
+    models of the same reason joined into one entry."""
+    grouped: dict[str, list[str]] = {}
+    for model in models:
+        if model in not_run and model not in rows:
+            grouped.setdefault(not_run[model], []).append(model)
+    return [(", ".join(names), reason) for reason, names in grouped.items()]
 
 
 @contextmanager

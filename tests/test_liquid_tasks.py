@@ -203,10 +203,11 @@ def test_the_cli_and_the_leaderboard_list_the_liquid_scenes(scene):
 def test_the_leaderboard_table_says_why_a_row_is_missing():
     row = {"td_m": 0.0123, "auop_mean": 4.56}
     board = {"Ice": {"forecasting": {"static": row}, "not_run": {"gns": "over the time budget"}},
-             "Cereal": {"not_run": {"oracle": "the simulation diverged (frame 15)", "simulation-search": "budget"}}}
+             "Cereal": {"not_run": {"oracle": "the simulation diverged (frame 15)", "static": "the simulation diverged (frame 15)",
+                                    "simulation-search": "budget"}}}
     lines = load_leaderboard().markdown(board).splitlines()
     assert "| Ice | static | 1.23 | 4.6 | | | | |" in lines
     assert "| Ice | gns | not run: over the time budget | | | | | |" in lines
     assert any(line.startswith("| Ice | parameter inference | | | no task: its only material is inviscid water") for line in lines)
-    assert "| Cereal | oracle | not run: the simulation diverged (frame 15) | | | | | |" in lines
+    assert "| Cereal | oracle, static | not run: the simulation diverged (frame 15) | | | | | |" in lines
     assert "| Cereal | simulation-search | | | not run: budget | | | |" in lines
