@@ -607,11 +607,14 @@ class _WindowSampler:
         self.trajectories, self.stats, self.config, self.rng, self.device = trajectories, stats, config, rng, device
         history = config.history_velocities
         self.alive = [alive_rows(tr) for tr in trajectories]
-        self.windows = []  # (trajectory, frame t, the rows its graph holds: alive at t and t + 1)
-        for i, alive in enumerate(self.alive):
+        self.windows = []  # (trajectory, frame t, the rows its graph holds: alive at t and t + 1; None: all)
+        for i, (tr, alive) in enumerate(zip(trajectories, self.alive)):
             for t in range(history, len(alive) - 1):
+                if tr.alive is None:
+                    self.windows.append((i, t, None))
+                    continue
                 rows = window_rows(alive[t - history : t + 2])
-                rows = rows[alive[t, rows]]
+                rows = rows[alive[t, rows]].astype(np.int32)
                 if len(rows) >= 2:
                     self.windows.append((i, t, rows))
         if not self.windows:
@@ -635,6 +638,8 @@ class _WindowSampler:
         c = self.config.history_velocities
         which, t, candidates = self.windows[self.rng.integers(len(self.windows))]
         trajectory = self.trajectories[which]
+        if candidates is None:
+            candidates = np.arange(trajectory.n_particles)
         rows = candidates[subsample_rows(len(candidates), self.config.max_particles, self.rng)]
         positions = trajectory.positions_m[t - c : t + 2, rows].astype(np.float64)
         history = fill_before_birth(positions[:-1], self.alive[which][t - c : t + 1, rows])
