@@ -136,18 +136,18 @@ def test_fill_before_birth_extrapolates_a_newborns_first_velocity_backwards():
 
 
 class ShiftingSimulator:
-    """A stand-in forward model: the observed rows alive at frame 0, shifted along x by 1 cm per decade of
+    """A stand-in forward model: the observed rows alive at frame `shifted_from`, shifted along x by 1 cm per decade of
     viscosity away from `truth`; rows born later held at NOZZLE, like the observation's."""
 
     preset = SimpleNamespace(name="draft")
 
-    def __init__(self, observed: Trajectory, truth: float):
-        self.scene_name, self.observed, self.truth = observed.scene, observed, truth
+    def __init__(self, observed: Trajectory, truth: float, shifted_from: int = 0):
+        self.scene_name, self.observed, self.truth, self.shifted_from = observed.scene, observed, truth, shifted_from
 
     def run(self, frames, *, seed, params):
         shift = 0.01 * abs(np.log10(params["snow"]["kinematic_viscosity_m2_s"] / self.truth))
         positions = self.observed.positions_m.copy()
-        positions[:, self.observed.alive[0]] += np.float32([shift, 0.0, 0.0])
+        positions[:, self.observed.alive[self.shifted_from]] += np.float32([shift, 0.0, 0.0])
         return dataclasses.replace(self.observed, positions_m=positions[:frames], alive=self.observed.alive[:frames],
                                    frame_indices=np.arange(frames))
 
@@ -211,3 +211,19 @@ def test_the_leaderboard_table_says_why_a_row_is_missing():
     assert any(line.startswith("| Ice | parameter inference | | | no task: its only material is inviscid water") for line in lines)
     assert "| Cereal | oracle, static | not run: the simulation diverged (frame 15) | | | | | |" in lines
     assert "| Cereal | simulation-search | | | not run: budget | | | |" in lines
+
+
+def test_simulation_search_starts_where_an_emitter_has_made_particles():
+    """Hanok's jets start with no particle: the search matches at the first frame holding some."""
+    prior = scene_prior("Hanok")[0]
+    truth = prior.from_search_coordinate(0.5)
+    rng = np.random.default_rng(4)
+    t = Trajectory(scene="Hanok", seed=0, quality="draft", fps_hz=24.0, parameters={"snow": {"kinematic_viscosity_m2_s": truth, "density_kg_m3": 1000.0}},
+                   positions_m=(rng.random((48, 5, 3)) * 0.1).astype(np.float32), velocities_m_s=None,
+                   body_id=np.zeros(5, np.int32), material_id=np.zeros(5, np.int32), body_names=("snow",),
+                   material_names=("snow",), frame_indices=np.arange(48), alive=np.arange(48)[:, None] >= np.array([3, 3, 4, 9, 9]))
+    search = SimulationSearch(points=3, sweeps=1, simulator=ShiftingSimulator(t, truth, shifted_from=3))
+    assert InferenceTask(t, "state-observed/1").evaluate(search).errors["overall"]["log10_relative"] == pytest.approx(0.0, abs=1e-9)
+    for candidate, td in search.history:  # the two rows alive at frame 3 are scored, over frames 3..47
+        shift = 0.01 * abs(np.log10(candidate["snow"]["kinematic_viscosity_m2_s"] / truth))
+        assert td == pytest.approx(shift, rel=1e-4, abs=1e-7)

@@ -12,9 +12,10 @@ particles over the observed frames (matched at frame 0, where the geometry is th
     theta* = argmin_theta  TD(simulate(theta)[0:F], observed[0:F])
 
 In a growing point set (an emitter: ``observation.alive`` or the simulation's ``alive``) TD is the
-oracle's (`physgaia_env.tasks.metrics.oracle_score`): the simulated points alive at frame 0,
-matched to the observed points alive there, each scored on the frames where both exist; rows not
-yet born (held at their birth position) are never compared.
+oracle's (`physgaia_env.tasks.metrics.oracle_score`) from the first frame at which both hold
+particles (Hanok's jets start empty): the simulated points alive there, matched to the observed
+points alive there, each scored on the later frames where both exist; rows not yet born (held at
+their birth position) are never compared.
 
 The search is coordinate descent in each parameter's search coordinate (log10 for scale
 parameters) over the whole declared band, out-of-distribution part included: sweep 1 evaluates
@@ -34,6 +35,14 @@ import numpy as np
 from ..inference import InferenceObservation
 from ..metrics import oracle_score, trajectory_distance
 from ..rollout import Simulator
+
+
+def _first_frame_with_points(alive: np.ndarray | None) -> int:
+    """The first frame at which some row exists (0 without a mask; the frame count if none ever does)."""
+    if alive is None:
+        return 0
+    frames = np.flatnonzero(alive.any(axis=1))
+    return int(frames[0]) if len(frames) else len(alive)
 
 
 class PriorCentre:
@@ -76,7 +85,13 @@ class SimulationSearch:
             return float("inf")
         if run.alive is None and observation.alive is None:
             return trajectory_distance(run.positions_m, observation.positions_m)
-        return oracle_score(run.positions_m, observation.positions_m, alive_a=run.alive, alive_b=observation.alive).td_m
+        first = max(_first_frame_with_points(run.alive), _first_frame_with_points(observation.alive))
+        if first >= len(observation.positions_m):
+            raise ValueError(f"no observed frame of {observation.scene} holds particles in both the observation and the simulation")
+        window = slice(first, None)
+        return oracle_score(run.positions_m[window], observation.positions_m[window],
+                            alive_a=None if run.alive is None else run.alive[window],
+                            alive_b=None if observation.alive is None else observation.alive[window]).td_m
 
     def predict(self, observation: InferenceObservation) -> dict[str, dict[str, float]]:
         if observation.positions_m is None:
