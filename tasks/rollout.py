@@ -97,8 +97,8 @@ class Trajectory:
         positions, alive = episode.trajectories()  # a growing point set: rows that do not exist yet are not alive
         if not np.isfinite(positions[alive]).all():
             raise ValueError(f"{episode.path}: particle positions contain non-finite values; run `physgaia validate` on it")
-        if not alive[0].any():
-            raise ValueError(f"{episode.path}: no particle exists at frame 0, so no trajectory can be scored")
+        if not alive.any():  # an emitter may start empty (Hanok's jets): the tasks check their own frames
+            raise ValueError(f"{episode.path}: no particle exists in any frame, so no trajectory can be scored")
         return cls(
             scene=episode.scene,
             seed=episode.seed,

@@ -227,3 +227,17 @@ def test_simulation_search_starts_where_an_emitter_has_made_particles():
     for candidate, td in search.history:  # the two rows alive at frame 3 are scored, over frames 3..47
         shift = 0.01 * abs(np.log10(candidate["snow"]["kinematic_viscosity_m2_s"] / truth))
         assert td == pytest.approx(shift, rel=1e-4, abs=1e-7)
+
+
+def test_an_episode_whose_emitter_starts_empty_is_a_forecasting_ground_truth(tmp_path):
+    """Hanok's jets hold no particle at frame 0; the forecast is scored from frame 2, where some exist."""
+    import test_growing_data as growing_data
+    from physgaia_env.tasks.protocols import ForecastProtocol
+
+    frames = [growing_data.frame(t, alive=np.zeros(growing_data.N, bool)) if t == 0 else growing_data.frame(t)
+              for t in range(growing_data.T)]
+    path = growing_data.write(tmp_path / "starts_empty.h5", frames)
+    protocol = ForecastProtocol("tiny", 1, start_frame=0, context_frames=2, horizon_frames=4, gives_particles=True, description="")
+    task = ForecastTask.from_episode(path, protocol)
+    assert not task.truth.alive[0].any()
+    assert task.score(task.ground_truth(), model="truth").score.td_m == 0.0
