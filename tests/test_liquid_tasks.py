@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+import torch
 
 from physgaia_env.scenes import load_scene
-from physgaia_env.tasks.inference import NOT_INFERABLE, SCENE_PRIORS, SPLITS, ParameterPrior, episode_spec, scene_prior
+from physgaia_env.tasks.baselines import SimulationSearch
+from physgaia_env.tasks.baselines.gns import SceneStatistics, fill_before_birth, train_gns
+from physgaia_env.tasks.forecasting import ForecastTask
+from physgaia_env.tasks.inference import NOT_INFERABLE, SCENE_PRIORS, SPLITS, InferenceTask, ParameterPrior, episode_spec, scene_prior
 from physgaia_env.tasks.metrics import PARAMETER_KINDS, parameter_error
+from physgaia_env.tasks.rollout import Trajectory
+
+from test_gns import SHORT, TINY, falling_block
 
 LIQUID_SCENES = ("Ship", "Cereal", "Hanok", "Ice")
 INFERRED = {"Ship": {("ship", "density_kg_m3")}, "Cereal": {("cereal", "density_kg_m3")},
@@ -62,19 +72,6 @@ def test_kinematic_viscosity_is_scored_by_its_log10_relative_error():
 
 
 # ------------------------------------------------------------------ growing point sets (no simulation)
-import dataclasses  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
-
-import torch  # noqa: E402
-
-from physgaia_env.tasks.baselines import SimulationSearch  # noqa: E402
-from physgaia_env.tasks.baselines.gns import SceneStatistics, fill_before_birth, train_gns  # noqa: E402
-from physgaia_env.tasks.forecasting import ForecastTask  # noqa: E402
-from physgaia_env.tasks.inference import InferenceTask  # noqa: E402
-from physgaia_env.tasks.rollout import Trajectory  # noqa: E402
-
-from test_gns import SHORT, TINY, falling_block  # noqa: E402
-
 NOZZLE = np.array([5.0, 5.0, 5.0])  # where rows not yet born are held
 
 
