@@ -14,7 +14,8 @@ fill it. Ground truth is one point cloud in canonical order:
   surface reconstructed from them (not as individual splats).
 
 A scene whose point set grows (a liquid emitter, smoke tracers) keeps one row per point it can
-ever hold, in birth order, and says which rows exist in `alive`: a row that is not alive holds
+ever hold (each source owns a block of rows, taken in birth order) and says which rows exist in
+`alive`: a row that is not alive holds
 the point's birth position (the emitter's sample) until it is born, with zero velocity; every
 reader skips such rows (not drawn, not tracked, not scored). `alive` None means every row is.
 
