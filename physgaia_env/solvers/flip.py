@@ -90,6 +90,9 @@ MAX_DENSITY_EXCESS = 0.5
 EXTRAPOLATION_LAYERS = 3
 #: Particles are kept at least this many cells outside solids.
 SOLID_MARGIN_CELLS = 0.05
+#: A face open by less than this fraction is closed: incompressibility through a sliver of a face
+#: next to a moving body would ask the liquid there for the body's speed / the fraction.
+MIN_OPEN_FRACTION = 0.1
 #: Smallest ghost-fluid fraction (caps the Dirichlet coefficient at 1 / this).
 MIN_THETA = 0.2
 #: Ceiling on the pressure solver's iterations per substep.
@@ -635,8 +638,8 @@ class FlipSolver:
                 p11 = self.node_sdf[I + e1 + e2]
                 p01 = self.node_sdf[I + e2]
                 w = 1.0 - _square_fraction(p00, p10, p11, p01)
-                if I[a] == 0 or I[a] == dims[a]:
-                    w = 0.0  # the domain's walls
+                if I[a] == 0 or I[a] == dims[a] or w < MIN_OPEN_FRACTION:
+                    w = 0.0  # the domain's walls; a sliver of a face is closed (see MIN_OPEN_FRACTION)
                 self.open[a][I] = w
                 # the solid that covers the face: its deepest corner's
                 owner = ti.cast(self.node_owner[I], ti.i32)
