@@ -5,6 +5,9 @@ Each measurement runs in a fresh Python process, as a user's script would; "cold
 are empty), "warm" reuses the folder the cold run filled.
 
     python benchmarks/bench_startup.py [--scenes JellyParty Cow] [--quality default]
+
+Every row is also merged into ``benchmarks/results/startup.json`` (written atomically) with the
+load average when it was measured.
 """
 
 from __future__ import annotations
@@ -12,9 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import subprocess
 import sys
 import tempfile
+import time
+
+from physgaia_env.atomic import write_atomic
+
+RESULTS = pathlib.Path(__file__).parent / "results" / "startup.json"
 
 CHILD = r"""
 import json, sys, time
@@ -34,8 +43,19 @@ print(json.dumps({"make_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2
 def measure(scene: str, quality: str, cache: str) -> dict:
     env = {**os.environ, "PHYSGAIA_KERNEL_CACHE": cache}
     env.pop("PHYSGAIA_LAYOUT_CACHE", None)  # layouts go next to the kernels, into the same folder
-    out = subprocess.run([sys.executable, "-c", CHILD, scene, quality], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", CHILD, scene, quality], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        tail = "\n".join(out.stderr.strip().splitlines()[-3:])
+        raise RuntimeError(f"{scene} ({quality}): make, reset or the first step failed in the child process:\n{tail}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def save(key: str, row: dict) -> None:
+    """Merge one row into `RESULTS` (a rerun replaces its rows, keeps the others)."""
+    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    data[key] = {**row, "load_average": list(os.getloadavg()), "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    RESULTS.parent.mkdir(exist_ok=True)
+    write_atomic(RESULTS, (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())
 
 
 def main() -> None:
@@ -43,13 +63,17 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="+", default=["JellyParty", "BouncingBalls", "Cow", "Pancake"])
     parser.add_argument("--quality", default="default")
     args = parser.parse_args()
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (1, 5, 15 min) at start")
     print(f"{'scene':<14} {'cache':<5} {'make+reset s':>12} {'make s':>7} {'reset s':>8} {'1st step s':>10}")
     for scene in args.scenes:
         with tempfile.TemporaryDirectory() as cache:
             for label in ("cold", "warm"):
                 t = measure(scene, args.quality, cache)
                 total = t["make_s"] + t["reset_s"]
-                print(f"{scene:<14} {label:<5} {total:12.2f} {t['make_s']:7.2f} {t['reset_s']:8.2f} {t['first_step_s']:10.2f}")
+                print(f"{scene:<14} {label:<5} {total:12.2f} {t['make_s']:7.2f} {t['reset_s']:8.2f} {t['first_step_s']:10.2f}",
+                      flush=True)
+                save(f"{scene}/{args.quality}/{label}", {**t, "make_reset_s": total})
 
 
 if __name__ == "__main__":
