@@ -1,4 +1,4 @@
-"""Cereal: cereal loops falling into milk-white water in a bowl, floating, bobbing and drifting.
+"""Cereal: cereal loops falling into a bowl of water, sinking slowly after their splash and drifting.
 
 PhysGaia's ``torus_falling_into_water`` (FLIP, 360-degree rig): water 1000 kg/m^3 and cereal of
 the same density (the paper's numbers: neutrally buoyant, so the loops sink slowly after their
@@ -71,7 +71,7 @@ def build(config: SceneConfig) -> Scene:
             "water": LiquidMaterial(density_kg_m3=config.water_density_kg_m3),
             "cereal": RigidMaterial(density_kg_m3=config.cereal_density_kg_m3, friction=0.4),
         },
-        bodies=(Liquid("water", "water", shape=water, color=(0.92, 0.93, 0.90), turbidity_per_m=30.0), *loops),
+        bodies=(Liquid("water", "water", shape=water, color=(0.55, 0.72, 0.85)), *loops),
         colliders=(ground(), bowl),
         actuators=(BodyForce("push", "loop_0", config.push_max_m_s2), BodyForce("slosh", "water", config.slosh_max_m_s2)),
         camera_rig=CameraRig(target=target, radius_m=1.3, height_m=1.0, fov_y_deg=40.0, coverage="360"),

@@ -96,7 +96,7 @@ MIN_OPEN_FRACTION = 0.1
 #: Smallest ghost-fluid fraction (caps the Dirichlet coefficient at 1 / this).
 MIN_THETA = 0.2
 #: Ceiling on the pressure solver's iterations per substep.
-MAX_PRESSURE_ITERATIONS = 300
+MAX_PRESSURE_ITERATIONS = 1000
 #: A particle moving more than this many cells in a substep means the step failed.
 MAX_REALISED_CFL = 2.0
 #: Least kernel open fraction a cell's density is divided by (a cell nearly inside a solid).
@@ -317,6 +317,18 @@ class FlipSolver:
         self.alive.from_numpy(np.asarray(alive, np.int32))
         if len(self._birth_now):
             self.birth.from_numpy(np.asarray(self._birth_now, np.float32))
+
+    def refresh_density(self, rigid=None) -> None:
+        """Sort and gather once without stepping, so the density (and `liquid_volume_m3`) describes
+        the current particles (at reset, before the first substep)."""
+        n_rigid = 0
+        if rigid is not None:
+            self._upload_poses(rigid.poses())
+            n_rigid = self.n_bodies
+        self.g[None] = ti.Vector([0.0, 0.0, 0.0])
+        self._sort()
+        self._solids(n_rigid)
+        self._p2g(0.0)
 
     def set_forcing(self, accel_m_s2, jet_scale: float = 1.0) -> None:
         """Extra acceleration of the liquid (a push) and this frame's jet speed factor."""

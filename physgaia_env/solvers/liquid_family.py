@@ -205,6 +205,7 @@ class LiquidFamily:
         h = self.solver.model.spacing_m
         jitter = rng.uniform(-JITTER_FRACTION * h, JITTER_FRACTION * h, size=(self.solver.n, 3))
         self.solver.reset(jitter, liquid.initial_velocity_m_s)
+        self.solver.refresh_density(self.rigid)  # the volume telemetry at reset describes this episode
         self._stats = None
 
     def set_forcing(self, forcing: Forcing) -> None:
@@ -224,8 +225,9 @@ class LiquidFamily:
         return self._stats
 
     def likely_cause(self) -> str:
-        return ("likely cause: the liquid (or a body in it) moved too fast or too violently for its substeps; use "
-                "quality='reference' (smaller CFL), lower the push, the jets' speed or a body's drop height")
+        return ("likely cause: the liquid (or a body in it) moved too fast or too violently for its substeps; lower "
+                "the push, the jets' speed or a body's drop height, or use a preset (or a custom QualityPreset) with "
+                "a smaller liquid_cfl")
 
     def advice(self, cause: str) -> str:
         return ADVICE.get(cause, ADVICE["motion"])
