@@ -409,6 +409,9 @@ class FlipSolver:
             # the CFL rule again from this substep's speeds: a splash that speeds up within the
             # frame gets shorter substeps (deterministic: the speeds are)
             left = frame_dt - elapsed
+            if not math.isfinite(float(self.vmax[None])):
+                self._check_finite()  # raises, naming the particles
+                raise DivergenceError("the liquid's speed became non-finite within the frame")
             dt_cfl = min(dt_max, self.cfl * self.dx / max(float(self.vmax[None]) + gravity_speed, 1e-9))
             dt = left / math.ceil(left / dt_cfl - 1e-9)
             taken += 1
