@@ -31,8 +31,9 @@ import numpy as np
 
 from ..quality import QualityPreset
 from ..scene import BodyForce, Cloth, RigidBody, Scene
-from ..snapshot import POINT_CLOTH_VERTEX, POINT_RIGID_SURFACE, MeshPart, Snapshot, concatenate
+from ..snapshot import POINT_CLOTH_VERTEX, MeshPart, Snapshot, concatenate
 from .family import Forcing
+from .rigid_snapshot import RigidSnapshot
 from .xpbd import ClothFrameStats, WindField, XPBDClothSolver, make_cloth_model
 
 #: Collider grid spacing (m): half an edge, within these bounds (fine enough for a 2.5 cm statue wing).
@@ -132,10 +133,7 @@ class ClothFamily:
         from .rigid import RigidSolver
 
         rigid = RigidSolver(rigid_model, max_substeps_per_frame=self.preset.max_substeps_per_frame)
-        names = sorted(self.scene.materials)
-        self._rigid_body_id = np.asarray(self.rigid_ids, np.int32)[rigid_model.surface_body_index]
-        self._rigid_material_id = np.array([names.index(self.scene.bodies[b].material) for b in self._rigid_body_id], np.int32)
-        self._rigid_colors = np.array([self.scene.bodies[b].color for b in self._rigid_body_id], np.float32).reshape(-1, 3)
+        self._rigid_part = RigidSnapshot(self.scene, self.rigid_ids, rigid_model)
         return ClothRigidCoupling(self.solver, rigid)
 
     def _physics(self, scene: Scene) -> dict:
@@ -201,7 +199,7 @@ class ClothFamily:
     # ------------------------------------------------------------------ protocol
     @property
     def n_points(self) -> int:
-        return self.n_vertices + (len(self._rigid_body_id) if self.coupling else 0)
+        return self.n_vertices + (self._rigid_part.n_points if self.coupling else 0)
 
     @property
     def work_per_substep(self) -> int:
@@ -286,35 +284,7 @@ class ClothFamily:
         )
         if self.coupling is None:
             return cloth
-        return concatenate((cloth, self._rigid_snapshot()))
-
-    def _rigid_snapshot(self) -> Snapshot:
-        """Surface points and posed meshes of the rigid bodies (rows after the cloth vertices)."""
-        rigid = self.coupling.rigid
-        model = rigid.model
-        poses = rigid.poses()
-        points = rigid.surface_points().astype(np.float32)
-        velocity = rigid.velocities()
-        r = points.astype(np.float64) - poses[model.surface_body_index, :3]
-        index = model.surface_body_index
-        v = velocity[index, :3] + np.cross(velocity[index, 3:], r)
-        meshes = tuple(
-            MeshPart(body, rigid.mesh_vertices(i).astype(np.float32), model.mesh_triangles[i],
-                     self.scene.bodies[body].color, None, model.mesh_vertices_body_m[i])
-            for i, body in enumerate(self.rigid_ids)
-        )
-        return Snapshot(
-            positions_m=points,
-            velocities_m_s=v.astype(np.float32),
-            body_id=self._rigid_body_id,
-            material_id=self._rigid_material_id,
-            colors=self._rigid_colors,
-            radius_m=0.0,
-            point_kind=np.full(len(points), POINT_RIGID_SURFACE, np.uint8),
-            meshes=meshes,
-            rigid_body_ids=np.asarray(self.rigid_ids, np.int32),
-            rigid_poses=poses.astype(np.float32),
-        )
+        return concatenate((cloth, self._rigid_part(self.coupling.rigid, self.scene)))
 
     def telemetry(self, stats: ClothFrameStats | None) -> dict:
         if stats is None:

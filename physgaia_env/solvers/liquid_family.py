@@ -21,11 +21,12 @@ from dataclasses import asdict
 import numpy as np
 
 from ..quality import QualityPreset
-from ..scene import BodyForce, JetControl, Liquid, RigidBody, Scene
-from ..snapshot import POINT_LIQUID, POINT_RIGID_SURFACE, MeshPart, Snapshot, concatenate
+from ..scene import JetControl, Liquid, RigidBody, Scene
+from ..snapshot import POINT_LIQUID, Snapshot, concatenate
 from .family import Forcing
 from .flip import FAR, FlipModel, FlipSolver, LiquidFrameStats
 from .layout_cache import collider_fields
+from .rigid_snapshot import RigidSnapshot
 
 #: Initial particles and jet samples are jittered by up to this fraction of their spacing.
 JITTER_FRACTION = 0.3
@@ -88,13 +89,8 @@ class LiquidFamily:
             from .rigid import RigidSolver
 
             self.rigid = RigidSolver(self.rigid_model, max_substeps_per_frame=preset.max_substeps_per_frame)
-        names = sorted(scene.materials)
-        self._material_id = names.index(scene.bodies[self.liquid_id].material)
-        if self.rigid_ids:
-            index = self.rigid_model.surface_body_index
-            self._rigid_body_id = np.asarray(self.rigid_ids, np.int32)[index]
-            self._rigid_material_id = np.array([names.index(scene.bodies[b].material) for b in self._rigid_body_id], np.int32)
-            self._rigid_colors = np.array([scene.bodies[b].color for b in self._rigid_body_id], np.float32).reshape(-1, 3)
+        self._material_id = sorted(scene.materials).index(scene.bodies[self.liquid_id].material)
+        self._rigid_part = RigidSnapshot(scene, self.rigid_ids, self.rigid_model) if self.rigid_ids else None
         self._wrench = None
         self._stats: LiquidFrameStats | None = None
 
@@ -171,7 +167,7 @@ class LiquidFamily:
     # ------------------------------------------------------------------ protocol
     @property
     def n_points(self) -> int:
-        return self.solver.n + (len(self._rigid_body_id) if self.rigid is not None else 0)
+        return self.solver.n + (self._rigid_part.n_points if self.rigid is not None else 0)
 
     @property
     def work_per_substep(self) -> int:
@@ -247,28 +243,7 @@ class LiquidFamily:
         )
         if self.rigid is None:
             return part
-        return concatenate((part, self._rigid_snapshot()))
-
-    def _rigid_snapshot(self) -> Snapshot:
-        rigid = self.rigid
-        model = rigid.model
-        poses = rigid.poses()
-        points = rigid.surface_points().astype(np.float32)
-        velocity = rigid.velocities()
-        index = model.surface_body_index
-        r = points.astype(np.float64) - poses[index, :3]
-        v = velocity[index, :3] + np.cross(velocity[index, 3:], r)
-        meshes = tuple(
-            MeshPart(body, rigid.mesh_vertices(i).astype(np.float32), model.mesh_triangles[i],
-                     self.scene.bodies[body].color, None, model.mesh_vertices_body_m[i])
-            for i, body in enumerate(self.rigid_ids)
-        )
-        return Snapshot(
-            positions_m=points, velocities_m_s=v.astype(np.float32), body_id=self._rigid_body_id,
-            material_id=self._rigid_material_id, colors=self._rigid_colors, radius_m=0.0,
-            point_kind=np.full(len(points), POINT_RIGID_SURFACE, np.uint8), meshes=meshes,
-            rigid_body_ids=np.asarray(self.rigid_ids, np.int32), rigid_poses=poses.astype(np.float32),
-        )
+        return concatenate((part, self._rigid_part(self.rigid, self.scene)))
 
     def telemetry(self, stats: LiquidFrameStats | None) -> dict:
         if stats is None:
