@@ -1,7 +1,8 @@
 """World: the solver families a scene needs, advanced frame by frame, with divergence checks.
 
 `World` reads a `Scene` and builds only the families its materials name (`solvers.family`: MPM
-for `Body`s; XPBD cloth with the MuJoCo rigid bodies it is coupled to), splits the action into a
+for `Body`s; XPBD cloth with the MuJoCo rigid bodies it is coupled to; FLIP for a `Liquid` with
+the MuJoCo bodies inside its pressure solve), splits the action into a
 `Forcing`, advances every family one frame in its own stable substeps and turns solver failures
 into `SimulationDivergedError` / `SimulationLimitError` messages that name the scene, the
 frame, the likely cause and a fix. No NaN leaves the world: every family checks its frame.
