@@ -94,13 +94,14 @@ def test_a_tank_at_rest_stays_at_rest_with_hydrostatic_pressure(tank):
 
 @pytest.mark.slow
 def test_volume_is_kept_over_ten_seconds_of_sloshing(tank):
-    """A push sets the tank sloshing for 0.5 s, then it sloshes freely for 9.5 s; the liquid volume
-    (cells' particle density, capped at the rest density) stays within 3 % of its start, and
-    within 2 % of it at the end: the density correction returns what drift takes."""
+    """After 0.5 s of settling (the jittered sampling reads 1.5 % low at reset), a push sets the
+    tank sloshing for 0.5 s, then it sloshes freely for 9 s; the liquid volume (cells' particle
+    density, capped at the rest density) stays within 3 % of the settled value, and within 2 % of
+    it at the end: the density correction returns what drift takes."""
     tank.reset(tank.scene, 2)
-    start = tank.family("flip").solver.liquid_volume_m3()
+    start = run(tank, 12)[-1].liquid_volume_m3
     push = run(tank, 12, np.array([1.0, 0.0, 0.0]))
-    free = run(tank, 228)
+    free = run(tank, 216)
     volumes = np.array([s.liquid_volume_m3 for s in push + free])
     assert max(s.max_speed_m_s for s in push) > 0.3  # it really sloshed
     assert np.abs(volumes / start - 1.0).max() < 0.03

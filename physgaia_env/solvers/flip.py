@@ -36,10 +36,9 @@ One substep of length dt
    the impulse the liquid gives the body, applied to MuJoCo as a wrench for the substep. The
    body is inside the solve, so it is stable at any density ratio (no added-mass instability).
    Volume correction (Kugelstadt et al. 2019): a liquid cell whose density exceeds the rest
-   density by e (capped at `MAX_DENSITY_EXCESS`) gets the divergence target e dx / tau with
-   tau = max(dt, `VOLUME_RELAXATION_S`), pushing clustered particles apart, so volume lost to
-   drift comes back over tau without kicking particles (a misread density next to thin solids
-   would otherwise throw them at cells per substep).
+   density by e gets the divergence target `VOLUME_CORRECTION` min(e, `MAX_DENSITY_EXCESS`) dx / dt,
+   pushing clustered particles apart, so volume lost to drift comes back; the cap keeps a
+   misread density next to thin solids from throwing particles at cells per substep.
 7. Velocities are extrapolated `EXTRAPOLATION_LAYERS` faces into the air; G2P; advection;
    particles inside a solid (or within `SOLID_MARGIN_CELLS` of it) are moved out along its
    normal and lose their velocity into it (relative to the solid); the domain is a closed tank.
@@ -83,8 +82,8 @@ from .viscosity import ImplicitViscosity
 PARTICLES_PER_CELL = 8
 #: Density threshold (of `PARTICLES_PER_CELL`) above which a cell centre is inside the liquid.
 SURFACE_DENSITY = 0.5 * PARTICLES_PER_CELL
-#: Time over which the volume correction removes a density excess (s), and the largest excess it acts on.
-VOLUME_RELAXATION_S = 0.1
+#: Fraction of a density excess the volume correction removes per substep, and the largest excess it acts on.
+VOLUME_CORRECTION = 0.5
 MAX_DENSITY_EXCESS = 0.5
 #: Faces of extrapolated velocity around the liquid.
 EXTRAPOLATION_LAYERS = 3
@@ -431,7 +430,7 @@ class FlipSolver:
             self._liquid_cells()
             if self.viscosity is not None and self.model.kinematic_viscosity_m2_s > 0.0:
                 visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
-            self._pressure_system(dt, max(dt, VOLUME_RELAXATION_S))
+            self._pressure_system(dt, VOLUME_CORRECTION)
             n_rigid = self.n_bodies if rigid is not None else 0
             if n_rigid:
                 self._rigid_jacobians(self.pressure.rigid_J, self.pressure.rigid_origin)
@@ -710,7 +709,7 @@ class FlipSolver:
         return ti.max((rl - SURFACE_DENSITY) / ti.max(rl - ra, 1e-6), MIN_THETA)
 
     @ti.kernel
-    def _pressure_system(self, dt: ti.f32, relaxation_s: ti.f32):
+    def _pressure_system(self, dt: ti.f32, correction: ti.f32):
         """Face coefficients (w, or w / theta to air) and the right-hand side -(div* - target)."""
         for a in ti.static(range(3)):
             coef = ti.static((self.pressure.coef_x, self.pressure.coef_y, self.pressure.coef_z)[a])
@@ -740,7 +739,7 @@ class FlipSolver:
                 div -= wl * self.vel[a][lo] + (1.0 - wl) * self.solid_vel[a][lo]
             # any liquid cell denser than the rest density is compressed (a surface cell reads low, never high)
             excess = ti.min(ti.max(self.density[I] / PARTICLES_PER_CELL - 1.0, 0.0), MAX_DENSITY_EXCESS)
-            target = excess / relaxation_s
+            target = correction * excess / dt
             # div is in face-velocity units (dx times the divergence): the target too
             self.pressure.rhs[I] = -(div - target * self.dx) if self.pressure.mask[I] else 0.0
 
