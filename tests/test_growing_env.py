@@ -34,8 +34,8 @@ class FakeWorld:
     def telemetry(self):
         return {}
 
-    def family(self, name):  # what the recorder reads of the MPM solver
-        return SimpleNamespace(solver=SimpleNamespace(dx=0.05))
+    def family(self, name):  # what the recorder and the point tracks read of the solver
+        return SimpleNamespace(solver=SimpleNamespace(dx=0.05, model=SimpleNamespace(spacing_m=0.025)))
 
     def snapshot(self) -> Snapshot:
         positions = np.zeros((N_ROWS, 3), np.float32)
@@ -56,7 +56,7 @@ class FakeRenderer:
 
 
 def fake_env(grow: bool = True, point_tracks=None) -> PhysGaiaEnv:
-    env = PhysGaiaEnv("JellyParty", quality="draft", width=16, height=18, cameras="test_1", point_tracks=point_tracks)
+    env = PhysGaiaEnv("Ice", quality="draft", width=16, height=18, cameras="test_1", point_tracks=point_tracks)
     env._parts = (FakeWorld(grow), FakeRenderer())  # no Taichi: the env reads only this interface
     return env
 
