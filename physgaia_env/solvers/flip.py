@@ -57,7 +57,7 @@ Limits
 - Momentum between a body and the liquid is exchanged equal and opposite on the grid, but the
   particles' face masses next to a body are not the variational rho dx^3 w_f, and the ghost-fluid
   surface is not conservative: the liquid gains too much momentum from a pushed body, an error
-  first order in dx (tests/test_flip_physics.py: 53 % at 2.4 cells across a box, 22 % at 4.8).
+  falling with dx (tests/test_flip_physics.py: 29 % at 2.4 cells across a box, 18 % at 4.8).
 - Buoyancy comes from the face fractions: a body a few cells across carries a few per cent of
   discretisation error in its displaced volume (a neutrally dense 3-cell box drifts at ~3 % of g).
 - A particle in a cell below the surface density (a splash) carries no affine part: it keeps
