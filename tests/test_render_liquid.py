@@ -129,6 +129,20 @@ def test_mask_labels_the_liquid_where_the_block_projects_and_the_collider_elsewh
     assert set(np.unique(block["mask"]).tolist()) == {-1, LIQUID_ID, GROUND_ID, WALL_ID}
 
 
+def test_mask_tells_two_liquid_bodies_apart(renderer):
+    """Two liquids side by side (x < 0 and x > 0 halves of the block): each pixel names its own."""
+    points = lattice()
+    snap = snapshot(points)
+    other = 3
+    body = np.where(points[:, 0] > 0.0, other, LIQUID_ID).astype(np.int32)
+    out = render(dataclasses.replace(snap, body_id=body), renderer)
+    inside = interior()
+    columns = np.arange(WIDTH) + 0.5
+    left = inside & (columns < WIDTH / 2 - 2)[None, :]
+    right = inside & (columns > WIDTH / 2 + 2)[None, :]
+    assert np.all(out["mask"][left] == LIQUID_ID) and np.all(out["mask"][right] == other)
+
+
 def test_depth_over_the_block_is_its_front_face(block):
     """Within half a spacing of the face: the splat radius (one spacing) and the smoothing shift it less."""
     depth = block["depth"][interior()]

@@ -224,6 +224,7 @@ class LiquidSurface:
         radius = ti.static(self.radius)
         rows = ti.static(self.band_rows)
         height, width = self.key.shape[0], self.key.shape[1]
+        ti.loop_config(block_dim=1)  # one band per task: bands differ much in cost
         for band in range((height + rows - 1) // rows):
             first_row = band * rows
             last_row = ti.min(first_row + rows, height) - 1
