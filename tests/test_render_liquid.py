@@ -20,13 +20,10 @@ HALF = 0.12  # particle centres span [-HALF, HALF] around CENTRE: 7 per axis
 CENTRE = np.array([0.0, 0.3, 0.0])
 EYE = (0.0, 0.3, 0.9)
 FACE_Z = HALF + SPACING / 2  # the block's front face: the particles' cells end half a spacing out
-LIQUID_ID, GROUND_ID, WALL_ID = 0, 1, 2
+LIQUID_ID, GROUND_ID, WALL_ID, PANEL_ID = 0, 1, 2, 5
 WATER = (0.35, 0.6, 0.85)
 MIRROR_LIGHT = PointLight((0.0, 0.3, 2.0), intensity=3.5)  # on the face normal through its centre, behind the eye
 OFF_MIRROR_LIGHT = PointLight((1.86 * np.sin(np.radians(60.0)), 0.3, FACE_Z + 1.86 * 0.5), intensity=3.5)
-
-
-PANEL_ID = 5
 
 
 def scene(light=OFF_MIRROR_LIGHT):
@@ -92,7 +89,9 @@ def render(snap, renderer, cameras=None):
 def pixel_box(half_extent, depth):
     """Rows and columns whose centres see the square |x|, |y - 0.3| <= half_extent at camera depth `depth`."""
     cam = camera()
-    uv, _ = cam.project(np.array([[-half_extent, CENTRE[1] + half_extent, EYE[2] - depth], [half_extent, CENTRE[1] - half_extent, EYE[2] - depth]]))
+    z = EYE[2] - depth
+    top, bottom = CENTRE[1] + half_extent, CENTRE[1] - half_extent
+    uv, _ = cam.project(np.array([[-half_extent, top, z], [half_extent, bottom, z]]))
     cols = np.arange(WIDTH) + 0.5
     rows = np.arange(HEIGHT) + 0.5
     inside_cols = (cols >= uv[0, 0]) & (cols <= uv[1, 0])

@@ -100,8 +100,11 @@ class LiquidSurface:
     """
 
     def __init__(self, renderer, max_particles: int, particle_spacing_m: float):
-        if isinstance(particle_spacing_m, bool) or not isinstance(particle_spacing_m, (int, float, np.floating, np.integer)):
-            raise ValueError(f"liquid_particle_spacing_m must be a positive number of metres, got {particle_spacing_m!r}")
+        real = (int, float, np.floating, np.integer)
+        if isinstance(particle_spacing_m, bool) or not isinstance(particle_spacing_m, real):
+            raise ValueError(
+                f"liquid_particle_spacing_m must be a positive number of metres, got {particle_spacing_m!r}"
+            )
         if not (math.isfinite(particle_spacing_m) and particle_spacing_m > 0.0):
             raise ValueError(
                 f"liquid_particle_spacing_m must be finite and > 0 (the FLIP grid dx / 2), got {particle_spacing_m!r}"
@@ -109,7 +112,8 @@ class LiquidSurface:
         if isinstance(max_particles, bool) or not isinstance(max_particles, (int, np.integer)) or max_particles <= 0:
             raise ValueError(f"max_particles must be a positive int, got {max_particles!r}")
         # The renderer's opaque buffers (read, then overwritten where the liquid is in front) and lighting.
-        self.opaque_rgb, self.opaque_depth, self.opaque_body = renderer.opaque_rgb, renderer.opaque_depth, renderer.opaque_body
+        self.opaque_rgb, self.opaque_depth = renderer.opaque_rgb, renderer.opaque_depth
+        self.opaque_body = renderer.opaque_body
         self.light_position, self.light_power = renderer.light_position, renderer.light_power
         self.light_count = len(renderer.lights)
         self.background, self.ambient = renderer.background, renderer.ambient
@@ -148,7 +152,10 @@ class LiquidSurface:
                 f"got {positions.shape}, {colors.shape}, {body_ids.shape}"
             )
         if count > self.max_particles:
-            raise ValueError(f"{count} liquid particles, more than max_particles={self.max_particles}: build the renderer larger")
+            raise ValueError(
+                f"{count} liquid particles, more than max_particles={self.max_particles}: "
+                "build the renderer with max_particles at least the snapshot's row count"
+            )
         if count and not (colors.min() >= 0.0 and colors.max() <= 1.0):
             raise ValueError("liquid colors must lie in [0, 1]")
         if count and body_ids.min() < 0:
