@@ -243,3 +243,12 @@ def test_liquid_needs_the_particle_spacing(plain_renderer):
         SceneRenderer(scene(), WIDTH, HEIGHT, 512, liquid_particle_spacing_m=0.0)
     with pytest.raises(ValueError, match="more than max_particles"):
         render(snapshot(lattice()), SceneRenderer(scene(), WIDTH, HEIGHT, 10, liquid_particle_spacing_m=SPACING))
+
+
+def test_gpu_band_layout_gives_the_same_image(block):
+    """A GPU splats the depth with one row per thread (the CPU with bands of rows): same keys, same image."""
+    gpu_like = liquid_renderer()
+    gpu_like.liquid.band_rows, gpu_like.liquid.band_block_dim = 1, 64
+    out = render(snapshot(lattice()), gpu_like)
+    for kind in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(out[kind], block[kind])

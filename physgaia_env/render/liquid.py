@@ -130,6 +130,7 @@ class LiquidSurface:
         self.sprite = ti.Vector.field(4, ti.f32, shape=p)  # (u, v, radius px, camera z) in that order
         on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.band_rows = CPU_BAND_ROWS if on_cpu else 1  # a GPU wants many threads, a CPU few long ones
+        self.band_block_dim = 1 if on_cpu else 64  # one band per CPU task: bands differ much in cost
         self._positions = np.zeros((0, 3), np.float32)
         self.key = ti.field(ti.i64, shape=(h, w))
         self.depth = ti.field(ti.f32, shape=(h, w))
@@ -231,7 +232,7 @@ class LiquidSurface:
         radius = ti.static(self.radius)
         rows = ti.static(self.band_rows)
         height, width = self.key.shape[0], self.key.shape[1]
-        ti.loop_config(block_dim=1)  # one band per task: bands differ much in cost
+        ti.loop_config(block_dim=self.band_block_dim)
         for band in range((height + rows - 1) // rows):
             first_row = band * rows
             last_row = ti.min(first_row + rows, height) - 1
