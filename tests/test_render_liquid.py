@@ -252,3 +252,13 @@ def test_gpu_band_layout_gives_the_same_image(block):
     out = render(snapshot(lattice()), gpu_like)
     for kind in ("rgb", "depth", "mask"):
         np.testing.assert_array_equal(out[kind], block[kind])
+
+
+def test_odd_image_size():
+    """A 7 x 5 image (the coarse thickness grid 2 x 2, filters reaching past the borders) renders the block."""
+    small = SceneRenderer(scene(), 7, 5, 512, liquid_particle_spacing_m=SPACING)
+    cam = Camera.from_look_at("front", EYE, CENTRE, 40.0, 7, 5)
+    out = small.render(snapshot(lattice()), {"front": cam}, ("rgb", "depth", "mask"))
+    assert out["rgb"]["front"].shape == (5, 7, 3) and np.isfinite(out["depth"]["front"]).all()
+    assert out["mask"]["front"][2, 3] == LIQUID_ID
+    np.testing.assert_allclose(out["depth"]["front"][2, 3], EYE[2] - FACE_Z, atol=0.5 * SPACING)
