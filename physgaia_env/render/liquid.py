@@ -376,7 +376,10 @@ class LiquidSurface:
             depth = self.depth[y, x]
             if depth < self.opaque_depth[y, x]:
                 camera_point = self._camera_point(view, x, y)
-                camera_normal = self._tangent(view, x, y, 0, 1).cross(self._tangent(view, x, y, 1, 0)).normalized()
+                cross = self._tangent(view, x, y, 0, 1).cross(self._tangent(view, x, y, 1, 0))
+                camera_normal = -camera_point.normalized()  # where the tangents are parallel: facing the eye
+                if cross.norm() > 1e-12 * depth * depth:
+                    camera_normal = cross.normalized()
                 if camera_normal.dot(camera_point) > 0.0:
                     camera_normal = -camera_normal
                 normal = view.to_world_direction(camera_normal)
