@@ -75,7 +75,6 @@ from .rasterizer import (
 SPLAT_RADIUS_SPACINGS = 1.0  # sphere radius / particle spacing: closes the gaps of a jittered FLIP cloud
 FILTER_RADIUS_SPACINGS = 3.0  # reach of the depth filter, in spacings (at the pixel's depth)
 SMOOTHING_LEVELS = 4  # a-trous levels, taps 1, 2, 4, 8 px apart: reach up to 30 px
-SMOOTHING_ITERATIONS = 1
 CPU_BAND_ROWS = 16  # rows per thread of the depth splat on the CPU
 RANGE_SPACINGS = 3.0  # support of the depth filter's range biweight: steps beyond it are other surfaces
 THICKNESS_DOWNSAMPLE = 4  # the thickness is a smooth field: splatted and blurred on a grid this much coarser
@@ -171,8 +170,8 @@ class LiquidSurface:
         if not self.count:
             return
         # Front to back, a nearer sphere is usually in the z-buffer before a farther one reaches its
-        # pixels, so few fragments pass the depth test (the atomics are most of the splat's cost).
-        # The image does not depend on this order: the nearest key wins in any order.
+        # pixels, so fewer fragments pass the depth test and store. The image does not depend on
+        # this order: the nearest key wins in any order.
         rotation, translation = view.rotation.to_numpy(), view.translation.to_numpy()
         camera_z = self._positions @ rotation[2].astype(np.float32) + np.float32(translation[2])
         order = np.zeros(self.max_particles, np.int32)
@@ -182,10 +181,9 @@ class LiquidSurface:
         self._splat_depth(self.count)
         self._splat_thickness(view, self.count)
         self._start_filter()
-        for _ in range(SMOOTHING_ITERATIONS):
-            for level in range(SMOOTHING_LEVELS):
-                self._smooth(view, self.depth, self.depth_scratch, 2**level, 0)
-                self._smooth(view, self.depth_scratch, self.depth, 0, 2**level)
+        for level in range(SMOOTHING_LEVELS):
+            self._smooth(view, self.depth, self.depth_scratch, 2**level, 0)
+            self._smooth(view, self.depth_scratch, self.depth, 0, 2**level)
         for _ in range(THICKNESS_BLURS):
             self._blur_thickness(self.thickness, self.thickness_scratch, 1, 0)
             self._blur_thickness(self.thickness_scratch, self.thickness, 0, 1)
