@@ -21,13 +21,10 @@ HALF = 0.12  # particle centres span [-HALF, HALF] around CENTRE: 7 per axis
 CENTRE = np.array([0.0, 0.3, 0.0])
 EYE = (0.0, 0.3, 0.9)
 FACE_Z = HALF + SPACING / 2  # the block's front face: the particles' cells end half a spacing out
-LIQUID_ID, GROUND_ID, WALL_ID = 0, 1, 2
+LIQUID_ID, GROUND_ID, WALL_ID, PANEL_ID = 0, 1, 2, 5
 WATER = (0.35, 0.6, 0.85)
 MIRROR_LIGHT = PointLight((0.0, 0.3, 2.0), intensity=3.5)  # on the face normal through its centre, behind the eye
 OFF_MIRROR_LIGHT = PointLight((1.86 * np.sin(np.radians(60.0)), 0.3, FACE_Z + 1.86 * 0.5), intensity=3.5)
-
-
-PANEL_ID = 5
 
 
 def scene(light=OFF_MIRROR_LIGHT):
@@ -93,7 +90,9 @@ def render(snap, renderer, cameras=None):
 def pixel_box(half_extent, depth):
     """Rows and columns whose centres see the square |x|, |y - 0.3| <= half_extent at camera depth `depth`."""
     cam = camera()
-    uv, _ = cam.project(np.array([[-half_extent, CENTRE[1] + half_extent, EYE[2] - depth], [half_extent, CENTRE[1] - half_extent, EYE[2] - depth]]))
+    z = EYE[2] - depth
+    top, bottom = CENTRE[1] + half_extent, CENTRE[1] - half_extent
+    uv, _ = cam.project(np.array([[-half_extent, top, z], [half_extent, bottom, z]]))
     cols = np.arange(WIDTH) + 0.5
     rows = np.arange(HEIGHT) + 0.5
     inside_cols = (cols >= uv[0, 0]) & (cols <= uv[1, 0])
@@ -128,6 +127,20 @@ def test_mask_labels_the_liquid_where_the_block_projects_and_the_collider_elsewh
     np.testing.assert_array_equal(block["mask"][outside], empty["mask"][outside])
     assert {GROUND_ID, WALL_ID} <= set(np.unique(block["mask"][outside]).tolist())
     assert set(np.unique(block["mask"]).tolist()) == {-1, LIQUID_ID, GROUND_ID, WALL_ID}
+
+
+def test_mask_tells_two_liquid_bodies_apart(renderer):
+    """Two liquids side by side (x < 0 and x > 0 halves of the block): each pixel names its own."""
+    points = lattice()
+    snap = snapshot(points)
+    other = 3
+    body = np.where(points[:, 0] > 0.0, other, LIQUID_ID).astype(np.int32)
+    out = render(dataclasses.replace(snap, body_id=body), renderer)
+    inside = interior()
+    columns = np.arange(WIDTH) + 0.5
+    left = inside & (columns < WIDTH / 2 - 2)[None, :]
+    right = inside & (columns > WIDTH / 2 + 2)[None, :]
+    assert np.all(out["mask"][left] == LIQUID_ID) and np.all(out["mask"][right] == other)
 
 
 def test_depth_over_the_block_is_its_front_face(block):
@@ -325,3 +338,22 @@ def test_buried_particles_are_those_two_full_cells_deep():
     np.testing.assert_array_equal(buried_particles(points[::2], 2 * spacing), core[::2])  # 4 a cell: full
     assert not buried_particles(points[::4], 2 * spacing).any()  # 2 a cell: not full
     assert not buried_particles(np.concatenate([points, [[1e20, 0, 0], [np.nan, 0, 0]]]), 2 * spacing).any()
+
+
+def test_gpu_band_layout_gives_the_same_image(block):
+    """A GPU splats the depth with one row per thread (the CPU with bands of rows): same keys, same image."""
+    gpu_like = liquid_renderer()
+    gpu_like.liquid.band_rows, gpu_like.liquid.band_block_dim = 1, 64
+    out = render(snapshot(lattice()), gpu_like)
+    for kind in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(out[kind], block[kind])
+
+
+def test_odd_image_size():
+    """A 7 x 5 image (the coarse thickness grid 2 x 2, filters reaching past the borders) renders the block."""
+    small = SceneRenderer(scene(), 7, 5, 512, liquid_particle_spacing_m=SPACING)
+    cam = Camera.from_look_at("front", EYE, CENTRE, 40.0, 7, 5)
+    out = small.render(snapshot(lattice()), {"front": cam}, ("rgb", "depth", "mask"))
+    assert out["rgb"]["front"].shape == (5, 7, 3) and np.isfinite(out["depth"]["front"]).all()
+    assert out["mask"]["front"][2, 3] == LIQUID_ID
+    np.testing.assert_allclose(out["depth"]["front"][2, 3], EYE[2] - FACE_Z, atol=0.5 * SPACING)

@@ -87,7 +87,6 @@ MAX_BURIAL_GRID_CELLS = 1 << 24  # larger bounding boxes (stray particles) skip 
 SPLAT_RADIUS_SPACINGS = 1.0  # sphere radius / particle spacing: closes the gaps of a jittered FLIP cloud
 FILTER_RADIUS_SPACINGS = 3.0  # reach of the depth filter, in spacings (at the pixel's depth)
 SMOOTHING_LEVELS = 4  # a-trous levels, taps 1, 2, 4, 8 px apart: reach up to 30 px
-SMOOTHING_ITERATIONS = 1
 CPU_BAND_ROWS = 16  # rows per thread of the depth splat on the CPU
 RANGE_SPACINGS = 3.0  # support of the depth filter's range biweight: steps beyond it are other surfaces
 THICKNESS_DOWNSAMPLE = 4  # the thickness is a smooth field: splatted and blurred on a grid this much coarser
@@ -124,7 +123,8 @@ class LiquidSurface:
         if isinstance(max_particles, bool) or not isinstance(max_particles, (int, np.integer)) or max_particles <= 0:
             raise ValueError(f"max_particles must be a positive int, got {max_particles!r}")
         # The renderer's opaque buffers (read, then overwritten where the liquid is in front) and lighting.
-        self.opaque_rgb, self.opaque_depth, self.opaque_body = renderer.opaque_rgb, renderer.opaque_depth, renderer.opaque_body
+        self.opaque_rgb, self.opaque_depth = renderer.opaque_rgb, renderer.opaque_depth
+        self.opaque_body = renderer.opaque_body
         self.light_position, self.light_power = renderer.light_position, renderer.light_power
         self.light_count = len(renderer.lights)
         self.background, self.ambient = renderer.background, renderer.ambient
@@ -148,6 +148,7 @@ class LiquidSurface:
         self.sprite = ti.Vector.field(4, ti.f32, shape=p)  # (u, v, radius px, camera z) in that order
         on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.band_rows = CPU_BAND_ROWS if on_cpu else 1  # a GPU wants many threads, a CPU few long ones
+        self.band_block_dim = 1 if on_cpu else 64  # one band per CPU task: bands differ much in cost
         self._positions = np.zeros((0, 3), np.float32)
         self._buried = np.zeros(0, bool)
         self.key = ti.field(ti.i64, shape=(h, w))
@@ -171,7 +172,10 @@ class LiquidSurface:
                 f"got {positions.shape}, {colors.shape}, {body_ids.shape}"
             )
         if count > self.max_particles:
-            raise ValueError(f"{count} liquid particles, more than max_particles={self.max_particles}: build the renderer larger")
+            raise ValueError(
+                f"{count} liquid particles, more than max_particles={self.max_particles}: "
+                "build the renderer with max_particles at least the snapshot's row count"
+            )
         if count and not (colors.min() >= 0.0 and colors.max() <= 1.0):
             raise ValueError("liquid colors must lie in [0, 1]")
         if count and body_ids.min() < 0:
@@ -187,8 +191,8 @@ class LiquidSurface:
         if not self.count:
             return
         # Front to back, a nearer sphere is usually in the z-buffer before a farther one reaches its
-        # pixels, so few fragments pass the depth test (the atomics are most of the splat's cost).
-        # The image does not depend on this order: the nearest key wins in any order.
+        # pixels, so fewer fragments pass the depth test and store. The image does not depend on
+        # this order: the nearest key wins in any order.
         rotation, translation = view.rotation.to_numpy(), view.translation.to_numpy()
         camera_z = self._positions @ rotation[2].astype(np.float32) + np.float32(translation[2])
         order = np.zeros(self.max_particles, np.int32)
@@ -198,10 +202,9 @@ class LiquidSurface:
         self._splat_depth(self.count - int(self._buried.sum()))
         self._splat_thickness(view, self.count)
         self._start_filter()
-        for _ in range(SMOOTHING_ITERATIONS):
-            for level in range(SMOOTHING_LEVELS):
-                self._smooth(view, self.depth, self.depth_scratch, 2**level, 0)
-                self._smooth(view, self.depth_scratch, self.depth, 0, 2**level)
+        for level in range(SMOOTHING_LEVELS):
+            self._smooth(view, self.depth, self.depth_scratch, 2**level, 0)
+            self._smooth(view, self.depth_scratch, self.depth, 0, 2**level)
         for _ in range(THICKNESS_BLURS):
             self._blur_thickness(self.thickness, self.thickness_scratch, 1, 0)
             self._blur_thickness(self.thickness_scratch, self.thickness, 0, 1)
@@ -248,6 +251,7 @@ class LiquidSurface:
         radius = ti.static(self.radius)
         rows = ti.static(self.band_rows)
         height, width = self.key.shape[0], self.key.shape[1]
+        ti.loop_config(block_dim=self.band_block_dim)
         for band in range((height + rows - 1) // rows):
             first_row = band * rows
             last_row = ti.min(first_row + rows, height) - 1
@@ -391,7 +395,10 @@ class LiquidSurface:
             depth = self.depth[y, x]
             if depth < self.opaque_depth[y, x]:
                 camera_point = self._camera_point(view, x, y)
-                camera_normal = self._tangent(view, x, y, 0, 1).cross(self._tangent(view, x, y, 1, 0)).normalized()
+                cross = self._tangent(view, x, y, 0, 1).cross(self._tangent(view, x, y, 1, 0))
+                camera_normal = -camera_point.normalized()  # where the tangents are parallel: facing the eye
+                if cross.norm() > 1e-12 * depth * depth:
+                    camera_normal = cross.normalized()
                 if camera_normal.dot(camera_point) > 0.0:
                     camera_normal = -camera_normal
                 normal = view.to_world_direction(camera_normal)
