@@ -343,3 +343,33 @@ def test_divergence_error_names_the_liquid(tank):
     flip.set_state(state)
     with pytest.raises(SimulationDivergedError, match="liquid"):
         run(tank, 1)
+
+
+@pytest.mark.slow
+def test_a_spinning_free_blob_keeps_its_angular_and_linear_momentum():
+    """No gravity, a blob of water touching no wall, spinning rigidly at 2 rad/s about y (APIC's
+    affine part starts at the rigid velocity gradient): over 0.25 s the particles' angular
+    momentum about the centre stays within 5 % (3.1 % is lost at 16 cells: the transfers at the
+    free surface, where splash particles carry no affine part, and the pressure's surface cells)
+    and the linear momentum stays near zero."""
+    world = World(liquid_scene(blob=True, gravity=(0.0, 0.0, 0.0)), PRESET)
+    world.reset(world.scene, 0)
+    flip = world.family("flip").solver
+    omega = np.array([0.0, 2.0, 0.0])
+    state = flip.get_state()
+    centre = state["x"][state["alive"] > 0].astype(np.float64).mean(axis=0)
+    r = state["x"].astype(np.float64) - centre
+    state["v"] = np.cross(omega, r).astype(np.float32)
+    cross = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
+    state["C"] = np.broadcast_to(cross, state["C"].shape).astype(np.float32).copy()
+    flip.set_state(state)
+
+    def momenta():
+        x, v = flip.positions().astype(np.float64), flip.velocities().astype(np.float64)
+        return np.cross(x - centre, v).sum(axis=0), v.sum(axis=0)
+
+    start, _ = momenta()
+    run(world, 6)
+    end, linear = momenta()
+    assert abs(end[1] / start[1] - 1.0) < 0.05
+    assert np.linalg.norm(linear) < 0.01 * abs(start[1]) / 0.3  # |P| << |L| / (blob radius)
