@@ -48,12 +48,15 @@ HORIZONS = {
     "Ship": (2, 0, "default"),
     "Cereal": (3, 0, "default"),
     "Hanok": (1, 1, "default"),  # its pours begin after reset: no point exists at frame 0
-    # smoke: reference (128 cells, ~30 s a frame here) is unaffordable; a second of plume against default
-    "SingleSmoke": (12, 12, "default"),
-    "Pisa": (12, 12, "default"),
-    "BoxSmoke": (12, 24, "default"),
-    "Falling": (12, 0, "default"),
+    # smoke against reference (128 cells, 30 - 90 s a frame here): a quarter second of plume once it has risen
+    "SingleSmoke": (6, 8, "reference"),
+    "Pisa": (6, 8, "reference"),
+    "BoxSmoke": (6, 12, "reference"),
+    "Falling": (6, 4, "reference"),
 }
+#: Scenes whose finest run is made once (seed 0): the smoke at reference. Their finest row has no
+#: sampling floor of its own; every coarser preset still runs both seeds.
+FINEST_ONCE = {"SingleSmoke", "Pisa", "BoxSmoke", "Falling"}
 DEFAULT_HORIZON = (4, 0, "default")
 LADDER = ("draft", "default", "reference")
 
@@ -88,7 +91,18 @@ def _solver_note(row: dict) -> str:
             parts.append(f"strain {100 * measures['mean_strain_mean']:.2f} %")
         if "volume_error_max_abs" in measures:
             parts.append(f"volume {100 * measures['volume_error_max_abs']:.1f} %")
+    density = row["error"].get("density_l1_relative")
+    if density is not None:
+        parts.append(f"density L1 {100 * density['mean']:.1f} % (max {100 * density['max']:.1f})")
     return ", ".join(parts)
+
+
+def _percent(floor: dict | None, key: str, digits: int) -> str:
+    """A floor's error in % of the extent; '-' for a finest run made once (no floor of its own)."""
+    if floor is None:
+        return "-"
+    value = floor[key]["mean"] if isinstance(floor[key], dict) else floor[key]
+    return f"{100 * value:.{digits}f}"
 
 
 def markdown(data: dict) -> str:
@@ -105,8 +119,8 @@ def markdown(data: dict) -> str:
             lines.append(
                 f"| {scene} ({study['finest']}, {study['frames']} from {study['start']}) | {name} | {grid} | "
                 f"{row['sim_s_per_frame']:.3g} | {row['peak_rss_mb']:.0f} | {100 * com['mean']:.3f} / {100 * com['max']:.3f} | "
-                f"{100 * floor['body_com_error_fraction']['mean']:.3f} | {100 * error['td_fraction']:.2f} | "
-                f"{100 * floor['td_fraction']:.2f} | {rotation} | {_solver_note(row)} |"
+                f"{_percent(floor, 'body_com_error_fraction', 3)} | {100 * error['td_fraction']:.2f} | "
+                f"{_percent(floor, 'td_fraction', 2)} | {rotation} | {_solver_note(row)} |"
             )
     return "\n".join(lines)
 
@@ -129,7 +143,7 @@ def main() -> None:
         print(f"{scene}: presets {presets}, finest {finest!r}, {frames} frames from frame {start}", file=sys.stderr, flush=True)
         try:
             result = tradeoff.study(scene, presets, finest=finest, frames=frames, start=start, seeds=(0, 1), isolate=True,
-                                    progress=lambda line: print(line, file=sys.stderr, flush=True))
+                                    finest_seeds=(0,) if scene in FINEST_ONCE else None, progress=lambda line: print(line, file=sys.stderr, flush=True))
         except (RuntimeError, ValueError) as error:  # one scene's failure is reported, the others still run
             print(f"{scene}: study failed: {error}", file=sys.stderr, flush=True)
             continue

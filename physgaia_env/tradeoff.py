@@ -35,7 +35,10 @@ scores against. The solver measures (from ``telemetry`` keys):
 - ``xpbd``: ``mean_strain_mean`` (mean over frames of the mean edge strain), ``max_strain_max``;
 - ``flip``: ``volume_error_max_abs`` = max |V(t) / (V(1) N(t) / N(1)) - 1| over the recorded
   frames, V the measured ``liquid_volume_m3``, N the ``particles`` alive, 1 the first frame;
-- ``smoke``: the max |value| of every telemetry key naming ``divergence``;
+- ``smoke``: the max |value| of every telemetry key naming ``divergence``; and in ``error``,
+  ``density_l1_relative``: per frame sum |rho - rho_finest| / sum rho_finest over a common grid
+  (each run's density averaged over blocks of its cells into cells of the study's coarsest
+  preset, `pooled_density`), mean and max over the frames where the finest run holds smoke;
 - every family: ``kinetic_energy_relative_error``: mean |KE - KE_finest| / max |KE_finest|.
 
 A study is versioned with the solver sources it depends on: ``solver_source_sha256`` hashes the
@@ -142,6 +145,43 @@ class Run:
     substeps: list[int]
     grids: dict[str, list[int]]
     peak_rss_mb: float | None = None
+    density: np.ndarray | None = None  # (T, nx, ny, nz) float32: smoke density pooled to the study's coarsest cells
+
+
+def pooled_density(volumes, grid_cells: int, target_cells: int) -> np.ndarray | None:
+    """The snapshot's smoke density (summed over its volumes, which share one grid of
+    `grid_cells` along the domain's longest side), averaged over blocks of
+    ``grid_cells / target_cells`` cells a side: a block is one cell of the coarser grid, so two
+    presets over the same domain compare cell for cell (cells past the grid's end count as 0,
+    the still air outside the domain). None without volumes."""
+    if not volumes:
+        return None
+    factor = grid_cells / target_cells
+    if factor < 1 or factor != int(factor):
+        raise ValueError(f"a smoke grid of {grid_cells} cells cannot be pooled onto {target_cells}: the study compares "
+                         "densities on its coarsest preset's grid; use presets whose grid_cells are multiples of it")
+    f = int(factor)
+    density = np.sum([np.asarray(v.density, np.float64) for v in volumes], axis=0)
+    blocks = [-(-n // f) for n in density.shape]
+    padded = np.zeros([b * f for b in blocks])
+    padded[: density.shape[0], : density.shape[1], : density.shape[2]] = density
+    return padded.reshape(blocks[0], f, blocks[1], f, blocks[2], f).mean(axis=(1, 3, 5)).astype(np.float32)
+
+
+def density_l1(run: "Run", truth: "Run") -> dict | None:
+    """`run`'s relative L1 density error against `truth` per frame (module docstring): mean and
+    max over the frames where `truth` holds smoke; None where either run has no smoke volume."""
+    if run.density is None or truth.density is None:
+        return None
+    shape = np.minimum(run.density.shape[1:], truth.density.shape[1:])  # a grid rounded up by a cell has air there
+    a = run.density[:, : shape[0], : shape[1], : shape[2]].astype(np.float64)
+    b = truth.density[:, : shape[0], : shape[1], : shape[2]].astype(np.float64)
+    total = b.sum(axis=(1, 2, 3))
+    held = total > 0
+    if not held.any():
+        return None
+    errors = np.abs(a - b).sum(axis=(1, 2, 3))[held] / total[held]
+    return {"mean": float(errors.mean()), "max": float(errors.max())}
 
 
 def _grid_shapes(world) -> dict[str, list[int]]:
@@ -159,9 +199,12 @@ def _grid_shapes(world) -> dict[str, list[int]]:
 
 
 def simulate(scene: str | Scene, preset: QualityPreset, *, frames: int, start: int = 0, seeds: Sequence[int] = (0,),
-             width: int = STUDY_WIDTH, height: int = STUDY_HEIGHT, cameras: Sequence[str] | None = None) -> list[Run]:
+             width: int = STUDY_WIDTH, height: int = STUDY_HEIGHT, cameras: Sequence[str] | None = None,
+             density_cells: int | None = None) -> list[Run]:
     """Run `scene` at `preset` once per seed (one world: the kernels compile once) with the zero
-    action: `start` untimed frames, then `frames` timed ones (simulation and rendering apart)."""
+    action: `start` untimed frames, then `frames` timed ones (simulation and rendering apart).
+    Smoke density is kept pooled to `density_cells` (default: the preset's own grid)."""
+    density_cells = density_cells or preset.grid_cells
     from .env import PhysGaiaEnv
 
     env = PhysGaiaEnv(scene, quality=preset, width=width, height=height, cameras=cameras)
@@ -174,6 +217,7 @@ def simulate(scene: str | Scene, preset: QualityPreset, *, frames: int, start: i
             for _ in range(start):
                 world.advance(zero)
             snaps, telemetry, sim_s, render_s, substeps = [world.snapshot()], [], [], [], []
+            densities = [pooled_density(snaps[0].volumes, preset.grid_cells, density_cells)]
             for _ in range(frames):
                 t0 = time.perf_counter()
                 stats = world.advance(zero)
@@ -186,6 +230,7 @@ def simulate(scene: str | Scene, preset: QualityPreset, *, frames: int, start: i
                 substeps.append(max(s.substeps for s in stats.values()))
                 telemetry.append({f.name: f.telemetry(stats.get(f.name)) for f in world.families})
                 snaps.append(snap)
+                densities.append(pooled_density(snap.volumes, preset.grid_cells, density_cells))
             first = snaps[0]
             runs.append(Run(
                 preset=preset.name, seed=int(seed),
@@ -194,6 +239,7 @@ def simulate(scene: str | Scene, preset: QualityPreset, *, frames: int, start: i
                 body_id=first.body_id.copy(), kinds=first.kinds.copy(), rigid_body_ids=first.rigid_body_ids.copy(),
                 rigid_poses=np.stack([s.rigid_poses for s in snaps]).astype(np.float64),
                 telemetry=telemetry, sim_s=sim_s, render_s=render_s, substeps=substeps, grids=_grid_shapes(world),
+                density=None if densities[0] is None else np.stack(densities),
             ))
     finally:
         env.close()
@@ -301,6 +347,7 @@ def compare(run: Run, truth: Run, extent: float) -> dict:
         "td_fraction": td / extent,
         "auop_mean": auop,
         "td_by_kind_m": by_kind,
+        "density_l1_relative": density_l1(run, truth),
     }
 
 
@@ -362,8 +409,12 @@ def _cost(runs: list[Run]) -> dict:
 def study(scene: str | Scene, presets: Sequence[str | QualityPreset] = ("draft", "default"), *,
           finest: str | QualityPreset = "reference", frames: int = 6, start: int = 0, seeds: Sequence[int] = (0, 1),
           width: int = STUDY_WIDTH, height: int = STUDY_HEIGHT, cameras: Sequence[str] | None = None,
-          isolate: bool = False, progress=None) -> dict:
+          isolate: bool = False, finest_seeds: Sequence[int] | None = None, progress=None) -> dict:
     """Run the study of `scene` (module docstring) and return it as a JSON-ready dict.
+
+    `finest_seeds` (default: `seeds`) are the finest run's own seeds: ``(0,)`` affords a costly
+    finest run once, without its own sampling floor (its row's ``floor`` is then None); the
+    first must be the first of `seeds`, the run every preset is scored against.
 
     `isolate` runs each preset in its own subprocess (peak memory measured; a registered scene
     name or a picklable Scene); otherwise all run in this process (peak memory None).
@@ -377,6 +428,9 @@ def study(scene: str | Scene, presets: Sequence[str | QualityPreset] = ("draft",
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct and at least one (two give the sampling floor), got {seeds}")
+    finest_seeds = seeds if finest_seeds is None else [int(s) for s in finest_seeds]
+    if not finest_seeds or finest_seeds[0] != seeds[0] or len(set(finest_seeds)) != len(finest_seeds):
+        raise ValueError(f"finest_seeds must be distinct and begin with the first seed {seeds[0]}, got {finest_seeds}")
     base = load_scene(scene) if isinstance(scene, str) else scene
     finest_preset = resolve_finest(finest) if isinstance(finest, str) else finest
     ladder = [get_preset(p) for p in presets if (p if isinstance(p, str) else p.name) != finest_preset.name]
@@ -387,10 +441,12 @@ def study(scene: str | Scene, presets: Sequence[str | QualityPreset] = ("draft",
         raise ValueError(f"finest preset {finest_preset.name!r} is coarser than another preset of the study; "
                          "choose --finest reference or study")
     run_one = simulate_isolated if isolate else simulate
-    kwargs = dict(frames=frames, start=start, seeds=seeds, width=width, height=height, cameras=cameras)
+    kwargs = dict(frames=frames, start=start, seeds=seeds, width=width, height=height, cameras=cameras,
+                  density_cells=min(p.grid_cells for p in ladder))
     runs = {}
     for preset in reversed(ladder):  # the finest first: a study that cannot afford it stops early
-        runs[preset.name] = run_one(scene if isolate else base, preset, **kwargs)  # a subprocess loads a name itself
+        own = {**kwargs, "seeds": finest_seeds} if preset is finest_preset else kwargs
+        runs[preset.name] = run_one(scene if isolate else base, preset, **own)  # a subprocess loads a name itself
         if not runs[preset.name][0].alive[0].any():  # checked on the finest, before the other presets run
             raise ValueError(f"scene {base.name!r} has no points alive at the first recorded frame (frame {start}: its "
                              "point set is born later); start later (--start), where its points exist")
@@ -423,6 +479,7 @@ def study(scene: str | Scene, presets: Sequence[str | QualityPreset] = ("draft",
         "frames": frames,
         "start": start,
         "seeds": seeds,
+        "finest_seeds": finest_seeds,
         "fps": base.fps,
         "image": {"width": width, "height": height, "cameras": None if cameras is None else list(cameras)},
         "extent_m": extent,

@@ -213,3 +213,36 @@ def test_a_point_set_born_after_the_first_frame_is_refused_naming_start(monkeypa
     monkeypatch.setattr(tradeoff, "simulate", unborn)
     with pytest.raises(ValueError, match=r"no points alive at the first recorded frame \(frame 0.*--start"):
         tradeoff.study(block_scene(), [COARSE], finest=FINE, frames=1)
+
+
+def test_pooled_density_averages_blocks_of_cells_and_counts_cells_past_the_grid_as_still_air():
+    from types import SimpleNamespace
+
+    density = np.arange(24, dtype=np.float32).reshape(4, 3, 2)
+    pooled = tradeoff.pooled_density((SimpleNamespace(density=density),), grid_cells=4, target_cells=2)
+    assert pooled.shape == (2, 2, 1)
+    assert pooled[0, 0, 0] == pytest.approx(density[:2, :2, :2].mean())
+    assert pooled[1, 1, 0] == pytest.approx(density[2:, 2:, :].sum() / 8)  # half the block lies past the grid
+    twice = tradeoff.pooled_density((SimpleNamespace(density=density),) * 2, grid_cells=4, target_cells=2)
+    np.testing.assert_allclose(twice, 2 * pooled)  # volumes on one grid add
+    assert tradeoff.pooled_density((), grid_cells=4, target_cells=2) is None
+    with pytest.raises(ValueError, match="cannot be pooled onto 3"):
+        tradeoff.pooled_density((SimpleNamespace(density=density),), grid_cells=4, target_cells=3)
+
+
+SMOKE_COARSE = dataclasses.replace(PRESETS["draft"], name="smoke_coarse", grid_cells=16)
+SMOKE_FINE = dataclasses.replace(PRESETS["draft"], name="smoke_fine", grid_cells=32)
+
+
+def test_a_smoke_study_scores_density_on_the_coarse_grid_and_may_run_its_finest_once():
+    result = tradeoff.study("SingleSmoke", [SMOKE_COARSE], finest=SMOKE_FINE, frames=1, start=3, seeds=(0, 1),
+                            finest_seeds=(0,), **IMAGE)
+    coarse, fine = result["rows"]["smoke_coarse"], result["rows"]["smoke_fine"]
+    assert result["finest_seeds"] == [0] and fine["floor"] is None  # the finest ran once: no floor of its own
+    assert fine["error"]["density_l1_relative"] == {"mean": 0.0, "max": 0.0}
+    density = coarse["error"]["density_l1_relative"]
+    assert 0.0 < density["mean"] <= density["max"] < 1.0  # the same plume on a grid half as fine: close, not equal
+    # the density does not depend on the tracers' sampling: the second seed's density error is 0
+    assert coarse["floor"]["density_l1_relative"]["max"] == 0.0 and coarse["floor"]["td_m"] > 0
+    with pytest.raises(ValueError, match="finest_seeds must"):
+        tradeoff.study("SingleSmoke", [SMOKE_COARSE], finest=SMOKE_FINE, frames=1, seeds=(0, 1), finest_seeds=(1,))
