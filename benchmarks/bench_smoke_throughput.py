@@ -20,7 +20,8 @@ physics; the peer's cell-steps count one pressure solve per step as ours count o
 
     python benchmarks/bench_smoke_throughput.py [--grids 64 128] [--tolerance 1e-4] [--frames 4]
 
-Writes ``benchmarks/results/smoke_throughput.json`` (atomically).
+Merges its rows into ``benchmarks/results/smoke_throughput.json`` (atomically; a rerun of one grid
+size keeps the others' rows).
 """
 
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
@@ -257,8 +258,13 @@ def main() -> None:
                if converged["cell_steps_per_s"] > 0 else None}
         rows.append(row)
         print(json.dumps(row, indent=1))
-    out = {"threads": args.threads or os.cpu_count(), "load_average": os.getloadavg(),
-           "note": "measured on a shared machine under load (other jobs running)", "rows": rows}
+    for row in rows:
+        row.update(threads=args.threads or os.cpu_count(), load_average=os.getloadavg(), warmup=args.warmup,
+                   measured_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    earlier = json.loads(RESULT.read_text())["rows"] if RESULT.exists() else []
+    merged = sorted([r for r in earlier if r["n"] not in args.grids] + rows, key=lambda r: r["n"])
+    out = {"note": "measured on a shared machine under load (other jobs running); each row has its own load average",
+           "rows": merged}
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(RESULT, (json.dumps(out, indent=1) + "\n").encode())
 

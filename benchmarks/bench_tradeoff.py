@@ -6,7 +6,8 @@ seeds 0 and 1 (the second is the sampling floor), every preset in its own subpro
 rendering timed at 160 x 180 on every rig camera. The finest run is ``reference`` where this
 2-core machine affords it and ``default`` for the scenes whose reference costs 40 - 115 s per
 frame (Cow, Pancake and the liquids: README) and for BouncingBalls (3.7 s per frame unloaded, about 30 under
-the load these were measured at); a scene's JSON says which. After each scene the
+the load these were measured at); a scene's JSON says which. The smoke scenes' finest is reference, run
+once (seed 0, `FINEST_ONCE`): their rows also give the density L1 error. After each scene the
 merged study is written (atomically) to ``benchmarks/results/tradeoff.json``, to the package's
 stored study ``physgaia_env/studies/tradeoff.json`` (what ``quality={"max_error": ...}`` reads),
 and the Pareto plot to ``benchmarks/results/tradeoff.png``; a rerun of some scenes keeps the others.
