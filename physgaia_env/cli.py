@@ -318,4 +318,8 @@ def png_bytes(image: np.ndarray) -> bytes:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m physgaia_env.cli` runs this file as `__main__`, a second copy of the module: run the
+    # package's own, whose UsageError is the class the subcommands raise and `dispatch` catches.
+    from physgaia_env.cli import main as package_main
+
+    sys.exit(package_main())

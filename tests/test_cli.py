@@ -69,6 +69,16 @@ def test_usage_errors_exit_2_with_one_line(argv, message, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_run_as_a_module_a_subcommand_usage_error_still_exits_2_with_one_line(tmp_path):
+    """`python -m physgaia_env.cli`: the tradeoff subcommand raises the package's UsageError, which
+    the entry point catches (it once escaped as a traceback: the module ran twice, two classes)."""
+    out = subprocess.run([sys.executable, "-m", "physgaia_env.cli", "tradeoff", "Jello", "--out", str(tmp_path / "t")],
+                         capture_output=True, text=True)
+    assert out.returncode == 2, out.stderr
+    assert "unknown scene 'Jello'" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
 def test_simulation_error_exits_1(tmp_path, capsys):
     stiff = json.dumps({"jelly": {"youngs_modulus_pa": 1e12}})
     assert main(["run", "JellyParty", "--frames", "3", "--out", str(tmp_path), "--params", stiff, *TINY]) == 1
