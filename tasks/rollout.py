@@ -163,13 +163,14 @@ class Simulator:
     world with new parameters and a new particle sampling.
     """
 
-    def __init__(self, scene: str, quality: str = "draft", *, config_overrides: Mapping | None = None, arch: str | None = None):
-        from physgaia_env.quality import get_preset
+    def __init__(self, scene: str, quality: str | Mapping = "draft", *, config_overrides: Mapping | None = None,
+                 arch: str | None = None):
+        from physgaia_env.quality import resolve_quality
         from physgaia_env.runtime import ensure_taichi
         from physgaia_env.scenes import load_scene
 
         self.base_scene = load_scene(scene, config_overrides)
-        self.preset = get_preset(quality)
+        self.preset, self.quality_info = resolve_quality(quality, self.base_scene)  # as info["quality"]: a budget picks from the study
         ensure_taichi(arch)
         from physgaia_env.world import World
 

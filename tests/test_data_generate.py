@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -134,6 +135,28 @@ def test_cli_subcommands(tmp_path, capsys):
     assert main(["export", str(episode), str(tmp_path / "release")]) == 0
     assert main(["import", str(tmp_path / "release"), str(tmp_path / "back.h5")]) == 0
     assert validate(tmp_path / "back.h5").ok
+
+
+def test_a_quality_budget_is_resolved_once_from_the_stored_study_and_kept_in_the_settings(tmp_path, monkeypatch, capsys):
+    from physgaia_env.data import generation
+
+    options = dict(episodes=2, seed=0, out=tmp_path, width=16, height=18, cameras=None, observations=("rgb",), frames=2,
+                   policy="zero")
+    tasks = generation.plan("JellyParty", quality={"max_error": 1.0}, **options)
+    # every preset meets a budget of the whole extent: the cheapest, draft, names the files
+    assert [t.quality for t in tasks] == ["draft", "draft"] and all("_draft_seed" in t.path for t in tasks)
+    assert json.loads(tasks[0].settings()["quality_budget"]) == {"max_error": 1.0}  # the env records why it ran draft
+    assert "quality_budget" not in generation.plan("JellyParty", quality="draft", **options)[0].settings()
+    with pytest.raises(ValueError, match="relax the budget"):
+        generation.plan("JellyParty", quality={"max_seconds_per_frame": 1e-9}, **options)
+    seen = {}
+    monkeypatch.setattr(generation, "generate", lambda scene, **kwargs: seen.update(kwargs) or [])
+    assert main(["generate", "JellyParty", "--episodes", "1", "--max-error", "0.05", "--out", str(tmp_path)]) == 0
+    assert seen["quality"] == {"max_error": 0.05}
+    assert main(["generate", "JellyParty", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    assert seen["quality"] == "default"
+    assert main(["generate", "JellyParty", "--episodes", "1", "--max-error", "0.05", "--quality", "draft", "--out", str(tmp_path)]) == 2
+    assert "not both" in capsys.readouterr().err
 
 
 def test_standalone_help():

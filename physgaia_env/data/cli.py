@@ -37,7 +37,12 @@ def add_subcommands(subparsers) -> None:
     gen.add_argument("scene", help="scene name (JellyParty) or env id (PhysGaia/JellyParty-v0)")
     gen.add_argument("--episodes", type=int, required=True, help="number of episodes")
     gen.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: %(default)s)")
-    gen.add_argument("--quality", choices=QUALITIES, default="default", help="simulation preset (default: %(default)s)")
+    gen.add_argument("--quality", choices=QUALITIES, help="simulation preset (default: default)")
+    gen.add_argument("--max-error", type=float, metavar="FRACTION",
+                     help="instead of --quality: the cheapest preset whose body error in the stored speed-accuracy study "
+                     "is at most this fraction of the scene's extent (physgaia_env.quality)")
+    gen.add_argument("--max-seconds-per-frame", type=float, metavar="S",
+                     help="instead of --quality: the most accurate preset simulating a frame within S seconds in the study")
     gen.add_argument("--out", type=Path, required=True, help="output folder")
     gen.add_argument("--frames", type=int, help="frames per episode, frame 0 included (default: the whole episode)")
     gen.add_argument("--width", type=int, default=640, help="image width in pixels (default: %(default)s)")
@@ -107,9 +112,14 @@ def generate_command(args: argparse.Namespace) -> int:
     install_termination_handler()
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers must be >= 0, got {args.workers}")
+    budget = {key: value for key, value in (("max_error", args.max_error), ("max_seconds_per_frame", args.max_seconds_per_frame))
+              if value is not None}
+    if budget and args.quality:
+        raise UsageError(f"give --quality or a budget ({', '.join('--' + k.replace('_', '-') for k in budget)}), not both")
     try:
         paths = generate(
-            resolve_scene(args.scene), episodes=args.episodes, out=args.out, seed=args.seed, quality=args.quality,
+            resolve_scene(args.scene), episodes=args.episodes, out=args.out, seed=args.seed,
+            quality=budget or args.quality or "default",
             width=args.width, height=args.height, cameras=args.cameras, observations=args.observations,
             frames=args.frames, policy=args.policy, executor=args.executor, workers=args.workers, progress=not args.quiet,
             split=args.split, volumes=args.volumes,

@@ -28,12 +28,14 @@ keeps two writers apart in any case, and resuming checks every finished file's c
 from __future__ import annotations
 
 import ctypes
+import json
 import multiprocessing
 import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -76,6 +78,7 @@ class EpisodeTask:
     split: str | None = None  # a parameter-inference split: `params` come from the scene's prior
     params: dict | None = None
     volumes: bool = False  # record the smoke density volumes (schema 1.5, the env's volumes=True)
+    quality_budget: str | None = None  # JSON of the budget `quality` was chosen by (`quality.resolve_quality`)
 
     def settings(self) -> dict:
         settings = asdict(self)
@@ -84,13 +87,16 @@ class EpisodeTask:
             del settings["split"], settings["params"]
         if not self.volumes:
             del settings["volumes"]
+        if self.quality_budget is None:
+            del settings["quality_budget"]
         settings["cameras"] = None if self.cameras is None else list(self.cameras)
         settings["observations"] = list(self.observations)
         return settings
 
     @property
     def env_key(self) -> tuple:
-        return (self.scene, self.quality, self.width, self.height, self.cameras, self.observations, self.volumes)
+        return (self.scene, self.quality, self.width, self.height, self.cameras, self.observations, self.volumes,
+                self.quality_budget)
 
 
 def episode_file_name(scene: str, quality: str, seed: int) -> str:
@@ -106,8 +112,9 @@ def _env_for(task: EpisodeTask):
     if task.env_key not in _ENVS:
         from ..env import PhysGaiaEnv
 
+        quality = task.quality if task.quality_budget is None else json.loads(task.quality_budget)  # info says why
         _ENVS[task.env_key] = PhysGaiaEnv(
-            task.scene, quality=task.quality, width=task.width, height=task.height, cameras=task.cameras, observations=task.observations,
+            task.scene, quality=quality, width=task.width, height=task.height, cameras=task.cameras, observations=task.observations,
             volumes=task.volumes,
         )
     return _ENVS[task.env_key]
@@ -213,7 +220,7 @@ def install_termination_handler() -> None:
 
 
 # ---------------------------------------------------------------------------------- planning
-def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.PathLike, width: int, height: int,
+def plan(scene: str, *, episodes: int, seed: int, quality: str | Mapping, out: str | os.PathLike, width: int, height: int,
          cameras: Sequence[str] | None, observations: Sequence[str], frames: int | None, policy: str,
          split: str | None = None, volumes: bool = False) -> list[EpisodeTask]:
     """The tasks of a run; checks the arguments against the scene (no Taichi needed).
@@ -221,16 +228,19 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
     With a `split`, episode ``i`` is episode ``seed + i`` of that parameter-inference split
     (`physgaia_env.tasks.inference.episode_spec`): its reset seed and parameters come from there.
     `volumes` records the smoke bodies' density volumes too (none in scenes without smoke).
+    `quality` is a preset name or a budget (``{"max_error": 0.02}``, `physgaia_env.quality`): a budget
+    is resolved here, once, to the preset the files are named by; each episode's file records it.
     """
-    from ..quality import get_preset
+    from ..quality import resolve_quality
     from ..scenes import load_scene
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
-    get_preset(quality)
     scene_spec = load_scene(scene)
+    budget = json.dumps(dict(quality), sort_keys=True) if isinstance(quality, Mapping) else None
+    quality = resolve_quality(quality, scene_spec)[0].name
     n_frames, rig = scene_spec.n_frames, scene_spec.camera_rig.camera_names
     if frames is not None and not 1 <= frames <= n_frames + 1:
         raise ValueError(f"frames must be in [1, {n_frames + 1}] for {scene} (reset plus {n_frames} steps), got {frames}")
@@ -257,7 +267,7 @@ def plan(scene: str, *, episodes: int, seed: int, quality: str, out: str | os.Pa
             reset_seed, params = spec.seed, spec.params
         tasks.append(EpisodeTask(
             scene, reset_seed, quality, width, height, None if cameras is None else tuple(cameras), observations, frames,
-            policy, str(out / episode_file_name(scene, quality, reset_seed)), split, params, bool(volumes),
+            policy, str(out / episode_file_name(scene, quality, reset_seed)), split, params, bool(volumes), budget,
         ))
     return tasks
 
@@ -393,7 +403,7 @@ def generate(
     episodes: int,
     out: str | os.PathLike,
     seed: int = 0,
-    quality: str = "default",
+    quality: str | Mapping = "default",
     width: int = 640,
     height: int = 720,
     cameras: Sequence[str] | None = None,
@@ -412,7 +422,8 @@ def generate(
     from the episode seed. `workers` (process executor): worker processes, default
     ``min(episodes, cpu count)``; 0 runs in this process. `split` records episodes ``seed`` ..
     ``seed + episodes - 1`` of a parameter-inference split instead (see `plan`). `volumes` also records
-    the smoke density volumes (``/volumes``, schema 1.5; compressed, off by default). Raises `GenerationError` after the
+    the smoke density volumes (``/volumes``, schema 1.5; compressed, off by default). `quality` may be a
+    budget instead of a preset name (see `plan`). Raises `GenerationError` after the
     run if some episodes failed (the others are kept).
     """
     from tqdm import tqdm
