@@ -55,8 +55,8 @@ HORIZONS = {
     "BoxSmoke": (6, 12, "reference"),
     "Falling": (6, 4, "reference"),
 }
-#: Scenes whose finest run is made once (seed 0): the smoke at reference. Their finest row has no
-#: sampling floor of its own; every coarser preset still runs both seeds.
+#: Scenes whose finest run, when it is reference, is made once (seed 0): the smoke. Their finest row
+#: then has no sampling floor of its own; every coarser preset still runs both seeds.
 FINEST_ONCE = {"SingleSmoke", "Pisa", "BoxSmoke", "Falling"}
 DEFAULT_HORIZON = (4, 0, "default")
 LADDER = ("draft", "default", "reference")
@@ -144,7 +144,7 @@ def main() -> None:
         print(f"{scene}: presets {presets}, finest {finest!r}, {frames} frames from frame {start}", file=sys.stderr, flush=True)
         try:
             result = tradeoff.study(scene, presets, finest=finest, frames=frames, start=start, seeds=(0, 1), isolate=True,
-                                    finest_seeds=(0,) if scene in FINEST_ONCE else None, progress=lambda line: print(line, file=sys.stderr, flush=True))
+                                    finest_seeds=(0,) if scene in FINEST_ONCE and finest == "reference" else None, progress=lambda line: print(line, file=sys.stderr, flush=True))
         except (RuntimeError, ValueError) as error:  # one scene's failure is reported, the others still run
             print(f"{scene}: study failed: {error}", file=sys.stderr, flush=True)
             continue
