@@ -49,7 +49,7 @@ from .scenes import SCENES
 
 #: Modules whose ``add_subcommands(subparsers)`` contributes subcommands, in help order.
 SUBCOMMAND_MODULES: tuple[str, ...] = ("physgaia_env.cli", "physgaia_env.data.cli", "physgaia_env.tasks.cli",
-                                         "physgaia_env.tradeoff")
+                                         "physgaia_env.tradeoff", "physgaia_env.allocation")
 QUALITIES = ("draft", "default", "reference")
 PREVIEW_FPS = 24
 
