@@ -141,12 +141,20 @@ def test_the_report_is_what_an_env_reset_builds():
     assert from_env == report
 
 
-def test_cli_prints_the_report_and_json(capsys):
+def test_cli_prints_the_report_and_json(capsys, monkeypatch):
+    """``physgaia allocation`` prints the report (text or one JSON line); the world is the one
+    built above (building is what the other tests check)."""
+    import physgaia_env.allocation as module
+
+    monkeypatch.setattr(module, "allocation", lambda name, quality: built(name)[0] if quality == "draft" else None)
     assert main(["allocation", "PhysGaia/SingleFlag-v0", "--quality", "draft"]) == 0
     out = capsys.readouterr().out
-    assert "SingleFlag at draft: solvers xpbd" in out and "grid cloth collider sdf" in out and "peak RSS" in out
+    shape = "x".join(map(str, built("SingleFlag")[0].family("xpbd").grids[0].shape))
+    assert "SingleFlag at draft: solvers xpbd" in out and f"grid cloth collider sdf: {shape}," in out
+    assert "static colliders' sdf" in out and "peak RSS" in out
     assert main(["allocation", "SingleFlag", "--quality", "draft", "--json"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert row["solvers"] == ["xpbd"] and row["families"][0]["points"] == built("SingleFlag")[0].family("xpbd").points
+    assert row["families"][0]["grids"][0]["padding_cells"] == built("SingleFlag")[0].family("xpbd").grids[0].padding_cells
     assert main(["allocation", "NoSuchScene"]) == 2
     assert "unknown scene 'NoSuchScene'" in capsys.readouterr().err
