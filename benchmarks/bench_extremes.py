@@ -8,9 +8,11 @@ extreme, simulated by `World` at the ``draft`` preset (rendering off: the world 
 extremes stress) for a few frames under a zero action. A push case accelerates the scene's
 first `BodyForce` body along +x every frame, as `tests/test_extremes.py` does: by an action of
 a / max_accel_m_s2 given to `World.advance`, since an env bounds both (`BodyForce.max_accel_m_s2`
-to 1000 m/s^2, actions to [-1, 1]; one case shows the first bound refusing). Every case runs in its own Python subprocess with a wall-clock
-timeout, so no case can hang this script: a child past the timeout is killed and reported as a
-hang. Recorded per case: whether it completed, whether every state array stayed finite, the
+to 1000 m/s^2, actions to [-1, 1]; one case shows the first bound refusing). Every case runs in
+its own Python subprocess with a wall-clock timeout, so no case can hang this script: a child
+past the timeout is killed and reported as a hang (with the last stage it reported reaching).
+Recorded per case: whether it completed, whether it stayed finite (every frame's points and
+velocities, and at the end of a completed run every array of the world's state), the
 substeps each frame needed (``World.telemetry()``, what an env returns as
 ``info["telemetry"]``), the wall time (the child's, and its build and per-frame parts), its
 peak memory, or the exact error class and the first line of its message.
@@ -211,9 +213,9 @@ def run_child(case: Case) -> dict:
     started = time.perf_counter()
     result = {"frames_done": 0, "substeps": [], "frame_wall_s": [], "finite": True, "error": None, "warnings": []}
     world = None
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
             world, action = _build(case)
             result["build_s"] = time.perf_counter() - started
             result["points"] = int(world.n_points)
@@ -229,12 +231,13 @@ def run_child(case: Case) -> dict:
                     result["finite"] = False
                     break
             result["finite"] = result["finite"] and _state_finite(world)
-        result["warnings"] = [f"{w.category.__name__}: {str(w.message).splitlines()[0]}" for w in caught
-                              if issubclass(w.category, UserWarning) and "physgaia_env" in (w.filename or "")]
-    except Exception as error:  # the case's outcome, reported, not raised
-        lines = str(error).strip().splitlines()
-        result["error"] = {"class": type(error).__name__, "module": type(error).__module__,
-                           "first_line": lines[0] if lines else "", "frame": (world.frame + 1) if world is not None else None}
+        except Exception as error:  # the case's outcome, reported, not raised
+            lines = str(error).strip().splitlines()
+            result["error"] = {"class": type(error).__name__, "module": type(error).__module__,
+                               "first_line": lines[0] if lines else "",
+                               "frame": (world.frame + 1) if world is not None else None}
+    result["warnings"] = [f"{w.category.__name__}: {str(w.message).splitlines()[0]}" for w in caught
+                          if w.category.__module__.startswith("physgaia_env")]  # e.g. SlowFrameWarning
     result["child_wall_s"] = time.perf_counter() - started
     result["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return result

@@ -77,20 +77,25 @@ def test_contradicted_expectations_and_bad_results_are_mismatches(bench, two_row
     assert died["outcome"] == "crashed" and "without a result" in died["mismatch"]
 
 
-def test_a_case_past_its_timeout_is_killed_and_reported_as_a_hang(bench):
-    slow = case(bench, "mpm/youngs_modulus_pa=1e7 (nu 0.3)")  # ten frames of 214 substeps: far longer than the timeout
+@pytest.fixture(scope="module")
+def hang(bench):
+    """A case given 1 s (it needs ten frames of 214 substeps after its start: far longer), and the wait."""
     started = time.perf_counter()
-    row = bench.run_case(slow, timeout_s=1.0)
-    waited = time.perf_counter() - started
+    row = bench.run_case(case(bench, "mpm/youngs_modulus_pa=1e7 (nu 0.3)"), timeout_s=1.0)
+    return row, time.perf_counter() - started
+
+
+def test_a_case_past_its_timeout_is_killed_and_reported_as_a_hang(hang):
+    row, waited = hang
     assert row["outcome"] == "hang" and row["mismatch"].startswith("no result within 1 s")
     assert not row["completed"] and row["error"] is None
     assert waited < 10.0  # killed at the timeout, not waited for (the case itself takes tens of seconds)
 
 
-def test_the_markdown_table_has_one_line_per_row(bench, two_rows):
-    _, rows = two_rows
+def test_the_markdown_table_has_one_line_per_row(bench, two_rows, hang):
+    rows = [*two_rows[1], hang[0]]
     data = {"rows": rows, "preset": {"name": "draft"}, "measured_utc": "2026-01-01T00:00:00Z",
             "load_average_before": [1.0, 1.0, 1.0], "cpu_count": 2}
     table = bench.markdown(data).splitlines()
     assert table[0].startswith("| Solver |") and len([line for line in table if line.startswith("| ")]) == 1 + len(rows)
-    assert "`SimulationLimitError`" in table[3]
+    assert "`SimulationLimitError`" in table[3] and "| hang **MISMATCH: no result within 1 s" in table[4]
