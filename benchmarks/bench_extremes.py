@@ -477,7 +477,7 @@ def _seconds(value: float | None) -> str:
 
 
 def _short(text: str, limit: int = 110) -> str:
-    text = text.replace("|", "/")
+    text = text.replace("|", "\\|")  # a literal bar inside a table cell
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
