@@ -489,7 +489,9 @@ class BodyForce:
     def __post_init__(self) -> None:
         object.__setattr__(self, "name", _name("BodyForce", self.name))
         if not (math.isfinite(self.max_accel_m_s2) and 0.0 < self.max_accel_m_s2 <= 1e3):
-            raise SceneError(f"BodyForce({self.name!r}).max_accel_m_s2 = {self.max_accel_m_s2!r} must be in (0, 1000]")
+            raise SceneError(f"BodyForce({self.name!r}).max_accel_m_s2 = {self.max_accel_m_s2!r} must be in (0, 1000] m/s^2: "
+                             "pass a value in that range (stronger pushes outrun the stable time step within a few frames: "
+                             "README, Stability at the extremes)")
 
 
 @dataclass(frozen=True)

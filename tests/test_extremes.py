@@ -56,7 +56,7 @@ def run_to_completion(env, params: dict) -> None:
 
 # E 1 kPa with nu <= 0.3 cannot carry a 20 cm jelly's own weight (strain rho g h / E ~ 1): it
 # must be refused as a collapse. Every other stiffness/Poisson pair must run (nu = 0.5 through the
-# capped volumetric term), up to E 1e7 Pa where the draft preset needs 756 substeps a frame.
+# capped volumetric term), up to E 1e7 Pa where the draft preset needs about 214 substeps a frame (benchmarks/bench_extremes.py).
 COLLAPSE = {(1e3, 0.0), (1e3, 0.3)}
 
 
@@ -112,3 +112,11 @@ def test_a_frame_estimated_to_take_long_warns_before_it_runs(monkeypatch):
         with pytest.raises(SlowFrameWarning, match=r"frame 2 .* needs \d+ substeps for \d+ particles: about \d+ s"):
             world.advance(np.zeros(3))
     assert world.frame == 1  # warned before simulating
+
+
+def test_a_push_bound_above_1000_m_s2_is_refused_naming_the_range():
+    from physgaia_env.scene import BodyForce, SceneError
+
+    with pytest.raises(SceneError, match=r"max_accel_m_s2 = 10000.0 must be in \(0, 1000\] m/s\^2: pass a value in that range"):
+        BodyForce("push", "jelly_0", max_accel_m_s2=1e4)
+    assert BodyForce("push", "jelly_0", max_accel_m_s2=1e3).max_accel_m_s2 == 1e3
