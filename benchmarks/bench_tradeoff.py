@@ -82,8 +82,9 @@ def _merge(scene: str, result: dict) -> dict:
     return data
 
 
-def _solver_note(row: dict) -> str:
-    """The row's headline solver measure (module docstring of `physgaia_env.tradeoff`)."""
+def _solver_note(row: dict, finest: bool) -> str:
+    """The row's headline solver measure (module docstring of `physgaia_env.tradeoff`); the density
+    error is left out of the finest row (0 by construction)."""
     parts = []
     for family, measures in row["solver"].items():
         if "volume_change_max" in measures:
@@ -93,7 +94,7 @@ def _solver_note(row: dict) -> str:
         if "volume_error_max_abs" in measures:
             parts.append(f"volume {100 * measures['volume_error_max_abs']:.1f} %")
     density = row["error"].get("density_l1_relative")
-    if density is not None:
+    if density is not None and not finest:
         parts.append(f"density L1 {100 * density['mean']:.1f} % (max {100 * density['max']:.1f})")
     return ", ".join(parts)
 
@@ -121,7 +122,7 @@ def markdown(data: dict) -> str:
                 f"| {scene} ({study['finest']}, {study['frames']} from {study['start']}) | {name} | {grid} | "
                 f"{row['sim_s_per_frame']:.3g} | {row['peak_rss_mb']:.0f} | {100 * com['mean']:.3f} / {100 * com['max']:.3f} | "
                 f"{_percent(floor, 'body_com_error_fraction', 3)} | {100 * error['td_fraction']:.2f} | "
-                f"{_percent(floor, 'td_fraction', 2)} | {rotation} | {_solver_note(row)} |"
+                f"{_percent(floor, 'td_fraction', 2)} | {rotation} | {_solver_note(row, name == study['finest'])} |"
             )
     return "\n".join(lines)
 
