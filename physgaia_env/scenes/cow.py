@@ -1,13 +1,24 @@
 """Cow: an elastic Holstein cow (E = 5e4 Pa, nu = 0.45) moved by its own muscles.
 
 PhysGaia's ``cow`` (MPM, 180-degree rig: a wall behind the scene, 2 training cameras). Four leg
-muscles contract along the legs in a trotting rhythm (diagonal pairs in phase), so the cow bobs
-and shuffles on the floor: that internal force is the scene's motion. Action: 4 extra muscle
-activations (front-left, front-right, back-left, back-right) added to the rhythm; the zero
-action reproduces the canonical gait. The paper gives no density for the cow. At E = 5e4 Pa a
-cow of any animal-like density buckles its legs under its own weight (Euler load of a 4 cm
-thick, 37 cm long leg about 2 N), so the cow is a light foam of 30 kg/m^3: it stands, and the
-muscles' peak 2.5 kPa (half of `muscle_max_stress_pa`) make it trot and bob.
+muscles contract along the legs in a bounding stride: the front pair and the hind pair alternate,
+left and right in step, so the cow rocks from its forelegs to its hind legs and back on the spot:
+that internal force is the scene's motion. Action: 4 extra muscle activations (front-left,
+front-right, back-left, back-right) added to the stride; the zero action reproduces the canonical
+gait. The paper gives no density for the cow. At E = 5e4 Pa a cow of any animal-like density
+buckles its legs under its own weight (Euler load of a 4 cm thick, 37 cm long leg about 2 N), so
+the cow is a light foam of 30 kg/m^3.
+
+The stride is chosen so that the motion is decided by the physics, not by the particle sampling
+(two samplings of the cow must move alike, or the forecasting oracle is mere sampling noise):
+
+* the muscles only pull (activation 0 to 2 ``gait_amplitude``, up to ``muscle_max_stress_pa``): a
+  pushing muscle loads the thin legs far past their Euler load and buckles them;
+* left and right legs move together: the earlier diagonal trot pumped the roll of the narrow-legged
+  cow until it toppled onto its side, about a second later or earlier in each sampling;
+* the hooves grip (``ground_friction`` 10: no slip where they press): on a 0.6 floor the hooves
+  creep a sampling-dependent way and two samplings rock apart by 5 cm;
+* a slow stride (1 Hz), so the rocking is large against the sampling's offset.
 """
 
 from __future__ import annotations
@@ -22,8 +33,8 @@ from ..scene import Body, Collider, Muscle, Scene, Sinusoid
 from ._common import ground, three_point_lights
 
 LEGS = ("leg_front_left", "leg_front_right", "leg_back_left", "leg_back_right")
-#: Trot: diagonal pairs (front-left + back-right, front-right + back-left) share a phase.
-LEG_PHASE_RAD = {"leg_front_left": 0.0, "leg_back_right": 0.0, "leg_front_right": math.pi, "leg_back_left": math.pi}
+#: Bound: the front pair and the hind pair each share a phase, half a stride apart.
+LEG_PHASE_RAD = {"leg_front_left": 0.0, "leg_front_right": 0.0, "leg_back_left": math.pi, "leg_back_right": math.pi}
 
 
 def default_config() -> SceneConfig:
@@ -32,8 +43,9 @@ def default_config() -> SceneConfig:
         scale=0.8,
         drop_height_m=0.01,
         gait_amplitude=0.5,
-        gait_frequency_hz=1.5,
+        gait_frequency_hz=1.0,
         muscle_max_stress_pa=5.0e3,
+        ground_friction=10.0,
         wall_distance_m=0.45,
         duration_s=5.0,
     )
@@ -63,7 +75,8 @@ def build(config: SceneConfig) -> Scene:
             parts=(leg,),
             fibre_direction=(0.0, 1.0, 0.0),
             max_stress_pa=config.muscle_max_stress_pa,
-            canonical=Sinusoid(config.gait_amplitude, config.gait_frequency_hz, LEG_PHASE_RAD[leg]),
+            # offset = amplitude: the activation stays in [0, 2 amplitude], the muscle only pulls
+            canonical=Sinusoid(config.gait_amplitude, config.gait_frequency_hz, LEG_PHASE_RAD[leg], config.gait_amplitude),
         )
         for leg in LEGS
     )
@@ -74,7 +87,7 @@ def build(config: SceneConfig) -> Scene:
         name="Cow",
         materials={"cow": ElasticMaterial(youngs_modulus_pa=5.0e4, poissons_ratio=0.45, density_kg_m3=30.0)},
         bodies=(body,),
-        colliders=(ground(), wall),
+        colliders=(ground(config.ground_friction), wall),
         actuators=muscles,
         camera_rig=CameraRig(target=target, radius_m=1.7, height_m=0.7, fov_y_deg=38.0, coverage="180"),
         lights=three_point_lights(target, 1.6),
