@@ -113,6 +113,13 @@ def _save(board: dict, path: Path) -> None:
     write_atomic(path, (json.dumps(board, indent=2) + "\n").encode())
 
 
+def _error_line(output: str) -> str:
+    """The raised error's line of a traceback (the last line naming an Error), else the last line."""
+    lines = [line for line in output.strip().splitlines() if line.strip()] or ["no output"]
+    errors = [line for line in lines if "Error" in line.split(":")[0] or "Exception" in line.split(":")[0]]
+    return (errors or lines)[-1][:300]
+
+
 def _run_one(scene: str, preset: str, seeds: list[int], timeout_s: float) -> dict:
     """`measure` in a subprocess; a timeout or a failure becomes a row with its reason."""
     t0 = time.perf_counter()
@@ -124,8 +131,7 @@ def _run_one(scene: str, preset: str, seeds: list[int], timeout_s: float) -> dic
         except subprocess.TimeoutExpired:
             return {"quality": preset, "not_run": f"exceeded the {timeout_s:.0f} s budget of this run (2 shared cores)"}
         if proc.returncode != 0 or not out.exists():
-            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
-            return {"quality": preset, "not_run": f"failed (exit {proc.returncode}): {tail[0][:300]}",
+            return {"quality": preset, "not_run": f"failed (exit {proc.returncode}): {_error_line(proc.stderr or proc.stdout)}",
                     "seconds": time.perf_counter() - t0}
         return json.loads(out.read_text())
 

@@ -13,9 +13,9 @@ The stride is chosen so that the motion is decided by the physics, not by the pa
 (two samplings of the cow must move alike, or the forecasting oracle is mere sampling noise):
 
 * the muscles only pull (activation 0 to 2 ``gait_amplitude``, up to ``muscle_max_stress_pa``): a
-  pushing muscle loads the thin legs far past their Euler load and buckles them;
-* left and right legs move together: the earlier diagonal trot pumped the roll of the narrow-legged
-  cow until it toppled onto its side, about a second later or earlier in each sampling;
+  pushing muscle compresses the thin legs past their Euler load;
+* left and right legs move together: the earlier diagonal trot (1.5 Hz) pumped the roll of the
+  narrow-legged cow until it toppled onto its side, a quarter second earlier or later in each sampling;
 * the hooves grip (``ground_friction`` 10: no slip where they press): on a 0.6 floor the hooves
   creep a sampling-dependent way and two samplings rock apart by 5 cm;
 * a slow stride (1 Hz), so the rocking is large against the sampling's offset.
