@@ -7,6 +7,11 @@ kernels are cached on disk (Taichi's offline cache, ``PHYSGAIA_KERNEL_CACHE`` to
 only the first ``gym.make`` of a scene on a machine pays the compile time. Sampled particle
 layouts and collider grids are cached next to it (``physgaia_env.solvers.layout_cache``).
 
+Taichi's cache takes a lock file (``ticache.lock``) while it reads or writes its index, for
+milliseconds; a process killed in between leaves it behind, and every later process then fails to
+take it and recompiles all its kernels (warning "Lock ... failed"). A lock older than
+`STALE_CACHE_LOCK_S` is removed, with a warning, before Taichi starts.
+
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
 reset), so a parent that only made envs to read their spaces (as Gymnasium's async vector env
@@ -15,10 +20,15 @@ does) forks safely; a child of a parent that did run Taichi is refused at once, 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import time
+import warnings
 
 _ARCHES = ("cpu", "cuda", "gpu")
+#: Seconds after which Taichi's kernel-cache lock counts as left behind by a killed process.
+STALE_CACHE_LOCK_S = 60.0
 _initialised_arch: str | None = None
 _forked_from: int | None = None  # pid of the parent whose initialised Taichi runtime this process inherited
 
@@ -31,6 +41,23 @@ def _note_fork() -> None:
 
 
 os.register_at_fork(after_in_child=_note_fork)
+
+
+def clear_stale_cache_lock(cache_dir: str) -> bool:
+    """Remove `cache_dir`'s ``ticache.lock`` if it is older than `STALE_CACHE_LOCK_S` (module
+    docstring); returns whether it did."""
+    lock = os.path.join(cache_dir, "ticache.lock")
+    try:
+        age = time.time() - os.stat(lock).st_mtime
+    except FileNotFoundError:
+        return False
+    if age <= STALE_CACHE_LOCK_S:
+        return False
+    warnings.warn(f"removing Taichi's kernel-cache lock {lock}, left {age:.0f} s ago by a process killed while holding it "
+                  "(with it in place every process recompiles all its kernels)", RuntimeWarning, stacklevel=3)
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(lock)
+    return True
 
 
 def check_arch(arch: str | None = None) -> str:
@@ -68,6 +95,7 @@ def ensure_taichi(arch: str | None = None) -> str:
     cache = os.environ.get("PHYSGAIA_KERNEL_CACHE")
     if cache:
         options["offline_cache_file_path"] = cache
+    clear_stale_cache_lock(cache or ti.lang.impl.default_cfg().offline_cache_file_path)
     ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
     _initialised_arch = wanted
     return wanted

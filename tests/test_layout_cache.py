@@ -164,3 +164,22 @@ def test_pruning_never_deletes_files_the_cache_did_not_write(cache, monkeypatch)
     layout_cache.store("k1", {"a": np.zeros(2**18, np.float32)})
     assert sorted(p.name for p in entries(cache)) == sorted([*mine, "notes.npz", "k1.npz"])  # only k0 was pruned
     np.testing.assert_array_equal(np.load(cache / "results.npz")["loss"], np.arange(2**18, dtype=np.float32))
+
+
+def test_a_kernel_cache_lock_left_by_a_killed_process_is_removed_and_a_fresh_one_kept(tmp_path):
+    """A killed process can leave Taichi's ``ticache.lock`` behind; every later process would
+    then recompile all its kernels (`physgaia_env.runtime`). Older than the threshold: removed."""
+    import os
+    import time
+
+    from physgaia_env import runtime
+
+    lock = tmp_path / "ticache.lock"
+    lock.touch()
+    assert not runtime.clear_stale_cache_lock(str(tmp_path)) and lock.exists()  # a live lock is a process's
+    old = time.time() - runtime.STALE_CACHE_LOCK_S - 5
+    os.utime(lock, (old, old))
+    with pytest.warns(RuntimeWarning, match="left 6[0-9] s ago by a process killed while holding it"):
+        assert runtime.clear_stale_cache_lock(str(tmp_path))
+    assert not lock.exists()
+    assert not runtime.clear_stale_cache_lock(str(tmp_path))  # none there: nothing to do

@@ -230,19 +230,23 @@ def test_pooled_density_averages_blocks_of_cells_and_counts_cells_past_the_grid_
         tradeoff.pooled_density((SimpleNamespace(density=density),), grid_cells=4, target_cells=3)
 
 
-SMOKE_COARSE = dataclasses.replace(PRESETS["draft"], name="smoke_coarse", grid_cells=16)
-SMOKE_FINE = dataclasses.replace(PRESETS["draft"], name="smoke_fine", grid_cells=32)
+def test_density_l1_is_relative_to_the_finest_smoke_skips_empty_frames_and_crops_a_rounded_up_cell():
+    from types import SimpleNamespace
+
+    truth = np.zeros((3, 4, 4, 4), np.float32)
+    truth[1, 1, 1, 1] = truth[2, 1, 1, 1] = 2.0  # frame 0 holds no smoke: not scored
+    run = np.zeros((3, 5, 4, 4), np.float32)  # one more cell along x (rounded up): still air, cropped
+    run[1, 1, 1, 1] = 2.0
+    run[2, 1, 1, 1], run[2, 2, 1, 1] = 1.0, 1.0  # half the smoke moved a cell: L1 = (1 + 1) / 2
+    error = tradeoff.density_l1(SimpleNamespace(density=run), SimpleNamespace(density=truth))
+    assert error == {"mean": pytest.approx(0.5), "max": pytest.approx(1.0)}
+    assert tradeoff.density_l1(SimpleNamespace(density=None), SimpleNamespace(density=truth)) is None
 
 
-def test_a_smoke_study_scores_density_on_the_coarse_grid_and_may_run_its_finest_once():
-    result = tradeoff.study("SingleSmoke", [SMOKE_COARSE], finest=SMOKE_FINE, frames=1, start=3, seeds=(0, 1),
-                            finest_seeds=(0,), **IMAGE)
-    coarse, fine = result["rows"]["smoke_coarse"], result["rows"]["smoke_fine"]
-    assert result["finest_seeds"] == [0] and fine["floor"] is None  # the finest ran once: no floor of its own
-    assert fine["error"]["density_l1_relative"] == {"mean": 0.0, "max": 0.0}
-    density = coarse["error"]["density_l1_relative"]
-    assert 0.0 < density["mean"] <= density["max"] < 1.0  # the same plume on a grid half as fine: close, not equal
-    # the density does not depend on the tracers' sampling: the second seed's density error is 0
-    assert coarse["floor"]["density_l1_relative"]["max"] == 0.0 and coarse["floor"]["td_m"] > 0
+def test_a_finest_run_made_once_has_no_floor_of_its_own(block_study):
+    result = tradeoff.study(block_scene(), [COARSE], finest=FINE, frames=1, seeds=(0, 1), finest_seeds=(0,), **IMAGE)
+    coarse, fine = result["rows"]["coarse"], result["rows"]["fine"]
+    assert result["finest_seeds"] == [0] and fine["floor"] is None and coarse["floor"]["td_m"] > 0
+    assert coarse["error"]["density_l1_relative"] is None  # no smoke in the block scene
     with pytest.raises(ValueError, match="finest_seeds must"):
-        tradeoff.study("SingleSmoke", [SMOKE_COARSE], finest=SMOKE_FINE, frames=1, seeds=(0, 1), finest_seeds=(1,))
+        tradeoff.study(block_scene(), [COARSE], finest=FINE, frames=1, seeds=(0, 1), finest_seeds=(1,))
