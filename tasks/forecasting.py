@@ -25,6 +25,7 @@ Example::
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -125,7 +126,7 @@ class ForecastTask:
         return cls(Trajectory.from_episode(episode), protocol, episode=episode)
 
     @classmethod
-    def simulate(cls, scene: str, *, seed: int, quality: str = "draft", protocol: str | ForecastProtocol = "state-context",
+    def simulate(cls, scene: str, *, seed: int, quality: str | Mapping = "draft", protocol: str | ForecastProtocol = "state-context",
                  params=None, simulator: Simulator | None = None) -> "ForecastTask":
         """A task on a fresh simulation (no rendering): particle protocols only."""
         protocol = forecast_protocol(protocol)
