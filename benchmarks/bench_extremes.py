@@ -54,13 +54,14 @@ import dataclasses
 import json
 import os
 import pathlib
-import resource
 import signal
 import subprocess
 import sys
 import time
 import warnings
 from dataclasses import dataclass, field
+
+from physgaia_env.allocation import peak_rss_mb
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "extremes.json"
 PRESET = "draft"
@@ -239,13 +240,13 @@ def run_child(case: Case) -> dict:
     result["warnings"] = [f"{w.category.__name__}: {str(w.message).splitlines()[0]}" for w in caught
                           if w.category.__module__.startswith("physgaia_env")]  # e.g. SlowFrameWarning
     result["child_wall_s"] = time.perf_counter() - started
-    result["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    result["peak_rss_mib"] = peak_rss_mb()
     return result
 
 
 def _progress(started: float, stage: str, **values) -> None:
     """One progress line: the stage reached, seconds since the start and the peak memory so far."""
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak = peak_rss_mb()
     print(PROGRESS + json.dumps({"stage": stage, "s": time.perf_counter() - started, "peak_rss_mib": peak, **values}), flush=True)
 
 

@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from physgaia_env.atomic import write_atomic
 from physgaia_env.scenes import SCENES
+from physgaia_env.tasks.results import save_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "oracle.json"
 PRESETS = ("draft", "default", "reference")
@@ -106,11 +106,6 @@ def _load(path: Path) -> dict:
         return json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise SystemExit(f"{path} is not valid JSON ({error}); delete it or pass another --out") from error
-
-
-def _save(board: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, (json.dumps(board, indent=2) + "\n").encode())
 
 
 def _error_line(output: str) -> str:
@@ -184,7 +179,8 @@ def main() -> None:
             board = _load(args.out)
             board["machine"] = f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)"
             board.setdefault("scenes", {}).setdefault(scene, {})[preset] = row
-            _save(board, args.out)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            save_json(board, args.out)
             if "not_run" in row:
                 print(f"{scene} {preset}: not run: {row['not_run']}", flush=True)
             else:

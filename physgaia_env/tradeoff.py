@@ -55,7 +55,6 @@ import hashlib
 import math
 import multiprocessing
 import os
-import resource
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
@@ -246,15 +245,13 @@ def simulate(scene: str | Scene, preset: QualityPreset, *, frames: int, start: i
     return runs
 
 
-def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kilobytes
-
-
 def _isolated_child(connection, scene, preset, kwargs) -> None:
     """Subprocess body: run `simulate` and send back the runs with this process's peak RSS."""
+    from .allocation import peak_rss_mb
+
     try:
         runs = simulate(scene, preset, **kwargs)  # the env starts Taichi (default backend) at its first reset
-        peak = _peak_rss_mb()
+        peak = peak_rss_mb()
         for run in runs:
             run.peak_rss_mb = peak
         connection.send(("ok", runs))
