@@ -73,6 +73,13 @@ Limits
   id order within a cell), so a run is bit-for-bit reproducible on one machine with any number of
   threads (the compiled code, and so the last bits, may differ between CPU models). On CUDA, P2G
   uses float atomics, whose order varies: runs agree statistically, not bitwise.
+- Scatter memory: a chunk's scatter grid is not a whole grid but a window, the slab of
+  x-planes its particles' stencils reach (all y and z), packed one after another into one pool.
+  Sorted chunks are consecutive slabs, so right after a sort the windows hold at most
+  nx - 1 + 3 * chunks planes; the pool holds `SCATTER_DRIFT_PLANES` more per chunk for the
+  particles' drift between sorts, and if the windows outgrow it within a frame the particles
+  are sorted again at once (deterministic: the sort depends on positions only). Node values and
+  summation order are those of whole per-chunk grids, so this saves memory without changing a bit.
 
 Performance
 -----------
@@ -112,6 +119,9 @@ CPU_SCATTER_GRIDS = 8
 #: a handful of chunks would run on one thread. Chunk loops therefore iterate over
 #: CHUNK_STRIDE * n_chunks lanes and let only every CHUNK_STRIDE-th lane work: one chunk a task.
 CHUNK_STRIDE = 512
+#: x-planes of slack per chunk in the scatter pool for the particles' drift between two sorts (see
+#: "Scatter memory" above); outgrowing it costs one extra sort, never a wrong result.
+SCATTER_DRIFT_PLANES = 2
 
 
 class SolverError(RuntimeError):
@@ -308,6 +318,19 @@ def _has_viscosity(table: MPMMaterialTable) -> bool:
     return bool(np.any(np.asarray(table.shear_viscosity_pa_s) > 0) or np.any(np.asarray(table.bulk_viscosity_pa_s) > 0))
 
 
+def scatter_pool_planes(nx: int, n_chunks: int) -> int:
+    """x-planes of the scatter pool: one grid on the GPU (atomics), else the windows' bound right
+    after a sort (nx - 1 + 3 per chunk) plus the drift slack, never more than a grid per chunk."""
+    if n_chunks == 0:
+        return nx
+    return min(n_chunks * nx, nx - 1 + (3 + SCATTER_DRIFT_PLANES) * n_chunks)
+
+
+def _index_mask(size: int) -> int:
+    """All-ones mask covering indices 0 .. size - 1 (see `MPMSolver._grid_index`)."""
+    return (1 << max(1, (size - 1).bit_length())) - 1
+
+
 def default_private_grids() -> int:
     """Number of scatter grids (particle chunks) on the CPU backend; 0 means atomics (GPU).
 
@@ -364,13 +387,17 @@ class MPMSolver:
         n_cells = nx * ny * nz
         self.cell_start = ti.field(ti.i32, n_cells + 1)
 
-        # Grid: per-chunk scatter targets (momentum, mass) and the resolved velocity.
-        # Flat node arrays, node (i, j, k) of chunk t at t * n_nodes + (i * ny + j) * nz + k; see `_node_index`.
+        # Grid: the chunks' scatter windows (momentum, mass) in one pool, and the resolved velocity.
+        # Flat node arrays: node (i, j, k) of grid_v at (i * ny + j) * nz + k (`_grid_index`), of
+        # chunk t's window at window_base[t] + ((i - chunk_lo[t].x) * ny + j) * nz + k (`_scatter_index`).
         self.n_nodes = nx * ny * nz
-        self.index_mask = (1 << max(1, (chunks * self.n_nodes - 1).bit_length())) - 1
-        if self.index_mask >= 1 << 30:
-            raise ValueError(f"grid of {self.n_nodes} nodes x {chunks} scatter grids is too large for 32-bit indices")
-        self.grid_mv = ti.Vector.field(4, ti.f32, chunks * self.n_nodes)
+        self.pool_planes = scatter_pool_planes(nx, self.n_chunks)
+        self.pool_nodes = self.pool_planes * ny * nz
+        self.grid_mask = _index_mask(self.n_nodes)
+        self.pool_mask = _index_mask(self.pool_nodes)
+        if self.pool_mask >= 1 << 30:
+            raise ValueError(f"a scatter pool of {self.pool_nodes} nodes ({self.pool_planes} planes of {ny}x{nz}) is too large for 32-bit indices")
+        self.grid_mv = ti.Vector.field(4, ti.f32, self.pool_nodes)
         self.grid_v = ti.Vector.field(4, ti.f32, self.n_nodes)  # (v, 0): 16-byte nodes for SIMD loads
         self.col_sdf = ti.field(ti.f32, (nx, ny, nz))
         self.col_n = ti.Vector.field(3, ti.f32, (nx, ny, nz))
@@ -380,6 +407,9 @@ class MPMSolver:
         self.chunk_lo = ti.Vector.field(3, ti.i32, chunks)
         self.chunk_hi = ti.Vector.field(3, ti.i32, chunks)
         self.chunk_vmax = ti.field(ti.f32, chunks)
+        self.window_base = ti.field(ti.i32, chunks)
+        self.window_overflow = ti.field(ti.i32, ())
+        self.resorts = 0  # sorts forced within a frame by windows that outgrew the pool
         self.box_lo = ti.Vector.field(3, ti.i32, ())
         self.box_size = ti.Vector.field(3, ti.i32, ())
         self.frame_vmax = ti.field(ti.f32, ())
@@ -562,12 +592,17 @@ class MPMSolver:
     def _run(self, dt: float, count: int) -> None:
         """`count` substeps of (P2G, grid update, G2P), three kernels each.
 
-        The chunk boxes P2G clears and scatters into come from the last sort or G2P.
+        The chunk boxes and windows P2G clears and scatters into come from the last sort or G2P;
+        on the CPU path, windows that outgrew the scatter pool are fixed by sorting again.
         """
         for _ in range(count):
             self._p2g(dt)
             self._grid_update(dt)
-            self._g2p(dt)
+            if not self.private:
+                self._g2p_atomic(dt)
+            elif self._g2p_chunks(dt):
+                self._sort()
+                self.resorts += 1
 
     def _stats(self, n_sub: int, dt: float) -> FrameStats:
         self._diagnostics()
@@ -682,15 +717,29 @@ class MPMSolver:
             base = ti.cast(g, ti.i32)
         return inside, base
 
+    def _sort(self) -> None:
+        """Sort the particles and place the chunks' windows (`_sort_kernel`); after a sort the
+        windows always fit the pool, so not fitting is a sizing bug, raised as such."""
+        if self._sort_kernel():
+            raise RuntimeError(
+                f"the scatter windows of a freshly sorted state do not fit the pool's {self.pool_planes} x-planes; "
+                "scatter_pool_planes must give at least nx - 1 + 3 planes per chunk"
+            )
+
     @ti.kernel
-    def _sort(self):
+    def _sort_kernel(self) -> ti.i32:
         """Counting-sort particles by cell (canonical order within a cell) when each chunk has its
-        own scatter grid, then record every chunk's stencil box; one kernel, run at every frame."""
+        own scatter grid, then record every chunk's stencil box and window; one kernel, run at
+        every frame. Returns 1 if the windows do not fit the pool."""
         if ti.static(self.private):
             self._count_cells()
             self._assign_slots()
             self._permute()
         self._chunk_boxes()
+        if ti.static(self.private):
+            for _ in range(1):
+                self.window_overflow[None] = self._place_windows()
+        return self.window_overflow[None]
 
     @ti.func
     def _count_cells(self):
@@ -760,6 +809,17 @@ class MPMSolver:
                     hi = ti.max(hi, base)
             self.chunk_lo[t] = lo
             self.chunk_hi[t] = hi
+
+    @ti.func
+    def _place_windows(self) -> ti.i32:
+        """Pack the chunks' scatter windows (x-slabs of their stencil boxes) into the pool, in chunk
+        order (serial: a few chunks); returns 1 if they do not fit, when the caller must sort."""
+        _, ny, nz = ti.static(self.grid_shape)
+        running = 0
+        for t in range(self.n_chunks):
+            self.window_base[t] = running
+            running += ti.max(self.chunk_hi[t][0] + 3 - self.chunk_lo[t][0], 0) * (ny * nz)
+        return ti.cast(running > ti.static(self.pool_nodes), ti.i32)
 
     @ti.func
     def _union_box(self):
@@ -872,7 +932,7 @@ class MPMSolver:
         A2 = ti.Vector([A[2, 0], A[2, 1], A[2, 2], A[2, 3]])
         v4 = vp + dt * self.body_accel[self.body[p]]
         P = m * ti.Vector([v4[0], v4[1], v4[2], 1.0]) - (fx[0] * A0 + fx[1] * A1 + fx[2] * A2)
-        b = self._node_index(t, base)
+        b = self._scatter_index(t, base)
         for i in ti.static(range(3)):
             P_i = w[i][0] * (P + i * A0)
             A1_i = w[i][0] * A1
@@ -889,15 +949,27 @@ class MPMSolver:
                         self.grid_mv[node] += contribution
 
     @ti.func
-    def _node_index(self, t, node):
-        """Flat index of `node` in scatter grid t (t = 0 for grid_v), masked to its known range.
+    def _grid_index(self, node):
+        """Flat index of `node` in grid_v (and in the single scatter grid of the GPU path), masked
+        to its known range.
 
         The mask is a no-op on valid indices; it tells the compiler that the index is small and
         non-negative, so index + constant stencil offset cannot overflow and the 27 stencil
         addresses become one base register plus constant displacements.
         """
         _, ny, nz = ti.static(self.grid_shape)
-        return (t * ti.static(self.n_nodes) + (node[0] * ny + node[1]) * nz + node[2]) & ti.static(self.index_mask)
+        return ((node[0] * ny + node[1]) * nz + node[2]) & ti.static(self.grid_mask)
+
+    @ti.func
+    def _scatter_index(self, t, node):
+        """Flat index of `node` in chunk t's scatter window (the node must lie in the chunk's
+        stencil box), masked like `_grid_index`; the y and z strides are the grid's, so stencil
+        offsets stay constants."""
+        index = self._grid_index(node)
+        if ti.static(self.private):
+            _, ny, nz = ti.static(self.grid_shape)
+            index = (self.window_base[t] + ((node[0] - self.chunk_lo[t][0]) * ny + node[1]) * nz + node[2]) & ti.static(self.pool_mask)
+        return index
 
     @ti.func
     def _clear_scatter_grid(self, t):
@@ -908,7 +980,7 @@ class MPMSolver:
         if ti.static(self.private):  # serial within the chunk's task: plain loops, rows contiguous in k
             for i in range(size[0]):
                 for j in range(size[1]):
-                    row = self._node_index(t, lo + ti.Vector([i, j, 0]))
+                    row = self._scatter_index(t, lo + ti.Vector([i, j, 0]))
                     for k in range(size[2]):
                         self.grid_mv[row + k] = zero
         else:  # top-level parallel loop on the GPU
@@ -916,7 +988,7 @@ class MPMSolver:
                 k = flat % size[2]
                 j = (flat // size[2]) % size[1]
                 i = flat // (size[1] * size[2])
-                self.grid_mv[self._node_index(t, lo + ti.Vector([i, j, k]))] = zero
+                self.grid_mv[self._scatter_index(t, lo + ti.Vector([i, j, k]))] = zero
 
     @ti.kernel
     def _p2g(self, dt: ti.f32):
@@ -949,13 +1021,13 @@ class MPMSolver:
             acc = ti.Vector([0.0, 0.0, 0.0, 0.0])
             for t in ti.static(range(max(self.n_chunks, 1))):  # only chunks whose stencils reach the node
                 if all(node >= self.chunk_lo[t]) and all(node <= self.chunk_hi[t] + 2):
-                    acc += self.grid_mv[self._node_index(t, node)]
+                    acc += self.grid_mv[self._scatter_index(t, node)]
             vel = ti.Vector([0.0, 0.0, 0.0])
             if acc[3] > 0.0:
                 vel = ti.Vector([acc[0], acc[1], acc[2]]) / acc[3] + dt * self.gravity[None]
                 if self.col_sdf[node] < 0.0:
                     vel = _collide(vel, self.col_n[node], self.col_mu[node])
-            self.grid_v[self._node_index(0, node)] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
+            self.grid_v[self._grid_index(node)] = ti.Vector([vel[0], vel[1], vel[2], 0.0])
 
     @ti.func
     def _inside_elastic_range(self, F, m):
@@ -990,7 +1062,7 @@ class MPMSolver:
             # v_p = sum w_ijk v_ijk and the first moments s_d = sum w_ijk v_ijk o_d of the stencil
             # offsets o = (i, j, k), summed along k, then j, then i (4-wide: grid_v is (v, 0)).
             fx, w = self._weights(xp, base)
-            b = self._node_index(0, base)
+            b = self._grid_index(base)
             zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
             v4, s0, s1, s2 = zero, zero, zero, zero
             for i in ti.static(range(3)):
@@ -1055,41 +1127,47 @@ class MPMSolver:
         return xp, vp
 
     @ti.kernel
-    def _g2p(self, dt: ti.f32):
-        """G2P and particle update; records each chunk's new stencil box (what the next P2G clears
-        and fills) and the frame's max speed."""
-        if ti.static(self.private):
-            for lane in range(CHUNK_STRIDE * self.n_chunks):
-                if lane % CHUNK_STRIDE != 0:
-                    continue
-                t = lane // CHUNK_STRIDE
-                lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
-                hi = ti.Vector([-1, -1, -1])
-                vmax2 = 0.0  # max |v|^2 (sqrt is monotonic: one square root a chunk)
-                start, end = self._chunk_range(t)
-                for p in range(start, end):
-                    xp, vp = self._gather(p, dt)
-                    vmax2 = ti.max(vmax2, vp.dot(vp))
-                    inside, base = self._cell_of(xp)
-                    if inside:
-                        lo = ti.min(lo, base)
-                        hi = ti.max(hi, base)
-                self.chunk_lo[t] = lo
-                self.chunk_hi[t] = hi
-                self.chunk_vmax[t] = ti.sqrt(vmax2)
-            for _ in range(1):
-                for t in range(self.n_chunks):
-                    self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
-        else:
-            self.chunk_lo[0] = ti.Vector([1 << 30, 1 << 30, 1 << 30])
-            self.chunk_hi[0] = ti.Vector([-1, -1, -1])
-            for p in range(self.n):
+    def _g2p_chunks(self, dt: ti.f32) -> ti.i32:
+        """G2P and particle update on the CPU path; records each chunk's new stencil box and scatter
+        window (what the next P2G clears and fills) and the frame's max speed. Returns 1 if the
+        windows outgrew the pool: the particles must be sorted before the next P2G."""
+        for lane in range(CHUNK_STRIDE * self.n_chunks):
+            if lane % CHUNK_STRIDE != 0:
+                continue
+            t = lane // CHUNK_STRIDE
+            lo = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+            hi = ti.Vector([-1, -1, -1])
+            vmax2 = 0.0  # max |v|^2 (sqrt is monotonic: one square root a chunk)
+            start, end = self._chunk_range(t)
+            for p in range(start, end):
                 xp, vp = self._gather(p, dt)
-                ti.atomic_max(self.frame_vmax[None], vp.norm())
+                vmax2 = ti.max(vmax2, vp.dot(vp))
                 inside, base = self._cell_of(xp)
                 if inside:
-                    ti.atomic_min(self.chunk_lo[0], base)
-                    ti.atomic_max(self.chunk_hi[0], base)
+                    lo = ti.min(lo, base)
+                    hi = ti.max(hi, base)
+            self.chunk_lo[t] = lo
+            self.chunk_hi[t] = hi
+            self.chunk_vmax[t] = ti.sqrt(vmax2)
+        for _ in range(1):
+            for t in range(self.n_chunks):
+                self.frame_vmax[None] = ti.max(self.frame_vmax[None], self.chunk_vmax[t])
+            self.window_overflow[None] = self._place_windows()
+        return self.window_overflow[None]
+
+    @ti.kernel
+    def _g2p_atomic(self, dt: ti.f32):
+        """G2P and particle update on the GPU path; records the particles' stencil box and the
+        frame's max speed with atomics."""
+        self.chunk_lo[0] = ti.Vector([1 << 30, 1 << 30, 1 << 30])
+        self.chunk_hi[0] = ti.Vector([-1, -1, -1])
+        for p in range(self.n):
+            xp, vp = self._gather(p, dt)
+            ti.atomic_max(self.frame_vmax[None], vp.norm())
+            inside, base = self._cell_of(xp)
+            if inside:
+                ti.atomic_min(self.chunk_lo[0], base)
+                ti.atomic_max(self.chunk_hi[0], base)
 
     @ti.kernel
     def _reduce_vmax(self):
