@@ -24,7 +24,7 @@ from .quality import PRESETS, QualityPreset
 from .scene import BodyForce, JetControl, Muscle, Scene, SourceControl, WindControl
 from .snapshot import Snapshot, concatenate
 from .solvers.family import Forcing
-from .solvers.mpm import DivergenceError, SubstepLimitError
+from .solvers.common import DivergenceError, SubstepLimitError
 
 #: Solver-family combinations World can simulate (a family's solvers, coupled inside it).
 IMPLEMENTED_SOLVER_SETS = (

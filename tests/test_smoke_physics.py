@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from physgaia_env.geometry import Box, Sphere, Transformed, grid_sdf
-from physgaia_env.solvers.mpm import DivergenceError, SubstepLimitError
+from physgaia_env.solvers.common import DivergenceError, SubstepLimitError
 from physgaia_env.solvers.smoke import LocalSdf, SmokeModel, SmokeParams, SmokeSolver, local_sdf
 
 N = 16

@@ -85,7 +85,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .mpm import CHUNK_STRIDE, DivergenceError, SubstepLimitError
+from .common import CHUNK_STRIDE, DivergenceError, SubstepLimitError
 from .pressure import PressureSolver
 from .viscosity import ImplicitViscosity
 
@@ -588,7 +588,7 @@ class FlipSolver:
                 self.window_length[t] = length
                 offset += length
         dims = ti.Vector([nx, ny, nz])
-        for lane in range(CHUNK_STRIDE * chunks):  # one chunk a thread-pool task (see mpm.CHUNK_STRIDE)
+        for lane in range(CHUNK_STRIDE * chunks):  # one chunk a thread-pool task (see common.CHUNK_STRIDE)
             if lane % CHUNK_STRIDE == 0:
                 t = lane // CHUNK_STRIDE
                 lo = self.window_lo[t]

@@ -105,44 +105,21 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
+from .common import CHUNK_STRIDE, DivergenceError, SubstepLimitError
+
 KIND_ELASTIC = 0
 KIND_VISCOUS = 1
 KIND_CHUNKY = 2
 
 #: Cap on nu in the volumetric (lambda) term; see `Material.lame_lambda_pa`.
 NU_CAP = 0.49
-#: Per-chunk scatter grids on the CPU backend. Fixed, not derived from the core count, so the
+#: Particle chunks, each with its own scatter window, on the CPU backend. Fixed, not derived from the core count, so the
 #: order of the floating-point sums (and so every bit of a run) does not depend on the machine's
 #: cores or Taichi's thread count; eight chunks also keep a few cores busy when one is loaded.
 CPU_SCATTER_GRIDS = 8
-#: Taichi's CPU backend gives each thread-pool task at least 512 loop iterations, so a loop over
-#: a handful of chunks would run on one thread. Chunk loops therefore iterate over
-#: CHUNK_STRIDE * n_chunks lanes and let only every CHUNK_STRIDE-th lane work: one chunk a task.
-CHUNK_STRIDE = 512
 #: x-planes of slack per chunk in the scatter pool for the particles' drift between two sorts (see
 #: "Scatter memory" above); outgrowing it costs one extra sort, never a wrong result.
 SCATTER_DRIFT_PLANES = 2
-
-
-class SolverError(RuntimeError):
-    """Base class of solver failures that the world reports with scene and frame context."""
-
-
-class DivergenceError(SolverError):
-    """The state became non-finite or physically implausible."""
-
-
-class SubstepLimitError(SolverError):
-    """The CFL rule asks for more substeps per frame than allowed.
-
-    `cause` names the term that set the step: "stiffness" (elastic wave speed), "viscosity"
-    (explicit viscous limit), "motion" (particles' current speed) or "forcing" (the speed gravity
-    and the frame's actuation can add), so that callers can advise the right fix.
-    """
-
-    def __init__(self, message: str, cause: str):
-        super().__init__(message)
-        self.cause = cause
 
 
 @dataclass(frozen=True)
@@ -332,7 +309,7 @@ def _index_mask(size: int) -> int:
 
 
 def default_private_grids() -> int:
-    """Number of scatter grids (particle chunks) on the CPU backend; 0 means atomics (GPU).
+    """Number of particle chunks (scatter windows) on the CPU backend; 0 means atomics (GPU).
 
     Chunks are spatial slabs (particles are sorted), so each writes and clears only its box.
     """
@@ -729,7 +706,7 @@ class MPMSolver:
     @ti.kernel
     def _sort_kernel(self) -> ti.i32:
         """Counting-sort particles by cell (canonical order within a cell) when each chunk has its
-        own scatter grid, then record every chunk's stencil box and window; one kernel, run at
+        own scatter window, then record every chunk's stencil box and window; one kernel, run at
         every frame. Returns 1 if the windows do not fit the pool."""
         if ti.static(self.private):
             self._count_cells()
@@ -914,7 +891,7 @@ class MPMSolver:
 
     @ti.func
     def _scatter(self, p, t, dt, xp, vp, Ct, FT, q, base):
-        """P2G of one particle (state passed in) into scatter grid t (atomics on the GPU path).
+        """P2G of one particle (state passed in) into chunk t's scatter window (atomics on the GPU path).
 
         Node base + (i, j, k) receives w_ijk (P + i A0 + j A1 + k A2) with P = (momentum, mass)
         and A_d = dx (column d of the affine matrix m C + scaled stress, 0), factored axis by
@@ -973,7 +950,7 @@ class MPMSolver:
 
     @ti.func
     def _clear_scatter_grid(self, t):
-        """Zero scatter grid t over its chunk's stencil box, the only nodes the grid update reads."""
+        """Zero chunk t's scatter window over its stencil box, the only nodes the grid update reads."""
         lo = self.chunk_lo[t]
         size = ti.max(self.chunk_hi[t] + 3 - lo, 0)
         zero = ti.Vector([0.0, 0.0, 0.0, 0.0])
@@ -992,7 +969,7 @@ class MPMSolver:
 
     @ti.kernel
     def _p2g(self, dt: ti.f32):
-        """P2G from the stored state into each chunk's scatter grid (atomics into one grid on the GPU)."""
+        """P2G from the stored state into each chunk's scatter window (atomics into one grid on the GPU)."""
         if ti.static(self.private):
             for lane in range(CHUNK_STRIDE * self.n_chunks):
                 if lane % CHUNK_STRIDE != 0:
@@ -1013,7 +990,7 @@ class MPMSolver:
 
     @ti.kernel
     def _grid_update(self, dt: ti.f32):
-        """Merge the chunks' scatter grids over the active box, then velocity, gravity, contact."""
+        """Merge the chunks' scatter windows over the active box, then velocity, gravity, contact."""
         self._union_box()
         n_box = self.box_size[None][0] * self.box_size[None][1] * self.box_size[None][2]
         for flat in range(n_box):

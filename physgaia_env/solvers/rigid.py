@@ -95,7 +95,7 @@ from ..geometry import (
     grid_sdf,
 )
 from ..geometry.rotation import quaternion_matrices
-from .mpm import DivergenceError, SubstepLimitError
+from .common import DivergenceError, SubstepLimitError
 
 __all__ = ["RigidFrameStats", "RigidModel", "RigidSolver", "make_rigid_model", "quaternion_matrices",
            "torus_capsule_count"]

@@ -80,7 +80,7 @@ import numpy as np
 import taichi as ti
 
 from .flip import FAR, MIN_OPEN_FRACTION, _square_fraction
-from .mpm import DivergenceError, SubstepLimitError
+from .common import DivergenceError, SubstepLimitError
 from .pressure import PressureSolver
 
 #: Ceiling on the pressure solver's iterations per substep.

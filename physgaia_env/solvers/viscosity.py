@@ -27,7 +27,7 @@ for any thread count.
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
 import taichi as ti
 
-from .mpm import DivergenceError
+from .common import DivergenceError
 
 #: Relative residual the viscous solve reaches.
 TOLERANCE = 1e-5

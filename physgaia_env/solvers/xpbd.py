@@ -149,7 +149,7 @@ from scipy.spatial import cKDTree
 from ..geometry import HalfSpace, Shape
 from ..geometry.rotation import quaternion_matrices
 from . import cloth_mesh, layout_cache
-from .mpm import DivergenceError, SubstepLimitError
+from .common import DivergenceError, SubstepLimitError
 
 __all__ = [
     "ClothFrameStats",
