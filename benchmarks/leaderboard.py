@@ -11,7 +11,9 @@ test seeds). Scores are means over the test seeds.
 Parameter inference (protocol ``state-observed/1``): episodes ``0 .. --inference-episodes - 1``
 of the ``test`` and ``ood`` splits; rows are the prior's centre and the simulation search
 (our simulator as forward model, scored by TD). Errors are means over episodes: log10 relative
-error of scale parameters (E, viscosity), absolute error of nu.
+error of scale parameters (E, viscosity), absolute error of nu. A search row records its
+``objective`` (`physgaia_env.tasks.baselines.parameter_search.OBJECTIVE`); the table names it where a
+row was made by another one (the earlier all-particle TD).
 
 Scenes without an inference task (`physgaia_env.tasks.inference.NOT_INFERABLE`: Ice) get no
 inference rows and the reason instead; ``--not-run MODEL REASON`` records why a model was left out
@@ -93,7 +95,9 @@ def inference_rows(scene: str, simulator: Simulator, models, episodes: int, poin
             per_split[split]["results"] = [r.to_dict() for r in results]
             print(f"  {scene} inference {model_name} {split}: log10 err {_cell(per_split[split]['log10_relative'])}, "
                   f"abs err {_cell(per_split[split]['absolute'])}", flush=True)
-        rows[model_name] = {"protocol": "state-observed/1", "quality": simulator.preset.name, "episodes": episodes, "seconds": time.perf_counter() - t0, **per_split}
+        objective = {"objective": model.objective} if model_name == "simulation-search" else {}
+        rows[model_name] = {"protocol": "state-observed/1", "quality": simulator.preset.name, "episodes": episodes,
+                            "seconds": time.perf_counter() - t0, **objective, **per_split}
     return rows
 
 
@@ -126,12 +130,19 @@ def markdown(board: dict) -> str:
         for model in [m for m in INFERENCE_MODELS if m in inference]:
             row = inference[model]
             lines.append(
-                f"| {scene} | {model} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
+                f"| {scene} | {_model_cell(model, row)} | | | {_cell(row['test']['log10_relative'])} | {_cell(row['test']['absolute'])} | "
                 f"{_cell(row['ood']['log10_relative'])} | {_cell(row['ood']['absolute'])} |"
             )
         for models, reason in _not_run(not_run, INFERENCE_MODELS, inference):
             lines.append(f"| {scene} | {models} | | | not run: {reason} | | | |")
     return "\n".join(lines)
+
+
+def _model_cell(model: str, row: dict) -> str:
+    """The model's name, with the objective that produced the row where it is not the search's current one
+    (rows from before the per-material objective say "all-particle")."""
+    objective = row.get("objective")
+    return model if objective in (None, SimulationSearch.objective) else f"{model} ({objective} objective)"
 
 
 def _not_run(not_run: dict, models, rows: dict) -> list[tuple[str, str]]:
