@@ -177,3 +177,20 @@ def test_a_growing_body_is_scored_from_its_first_points_and_an_unborn_one_is_lef
     never = dataclasses.replace(obs, alive=np.where(np.arange(12) >= 4, False, alive))
     with pytest.raises(ValueError, match="holds particles of flag_big, extra in both"):
         objective_scores(never, run, [big])
+
+
+# --------------------------------------------------------------------------- the leaderboard says which objective made a row
+def test_the_leaderboard_names_the_objective_of_a_search_row_made_by_another_one():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("leaderboard", Path(__file__).parents[1] / "benchmarks" / "leaderboard.py")
+    leaderboard = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(leaderboard)
+    errors = {"test": {"log10_relative": 0.1, "absolute": 0.02}, "ood": {"log10_relative": 1.3, "absolute": None}}
+    board = {"Pancake": {"inference": {"prior-centre": errors, "simulation-search": {"objective": "all-particle", **errors}}},
+             "Flags": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **errors}}}}
+    lines = leaderboard.markdown(board).splitlines()
+    assert "| Pancake | prior-centre | | | 0.100 | 0.020 | 1.300 | - |" in lines
+    assert "| Pancake | simulation-search (all-particle objective) | | | 0.100 | 0.020 | 1.300 | - |" in lines
+    assert "| Flags | simulation-search | | | 0.100 | 0.020 | 1.300 | - |" in lines
