@@ -42,8 +42,11 @@ match per body and candidate, small beside a simulation). Limits: the objective 
 informative as the observed motion of the material's own bodies (E hardly matters before the first
 contact; nu is weakly identifiable when the motion is mostly bending), and what a material does to
 the other bodies (the honey pressing on the pancakes, the ship displacing water) is not scored when
-its parameter is swept; it inherits the simulator's discretisation, so against ground truth from a
-finer preset it is biased; it needs particles (state protocols).
+its parameter is swept; a parameter swept while the others are still far off can settle on a value
+that makes up for them, which the refining sweeps, trying only neighbours, do not undo (Pancake's OOD
+honey, swept first with the pancakes at the prior's centre, goes to 8 Pa s against a true 0.021); it
+inherits the simulator's discretisation, so against ground truth from a finer preset it is biased;
+it needs particles (state protocols).
 """
 
 from __future__ import annotations
