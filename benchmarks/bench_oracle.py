@@ -112,7 +112,7 @@ def _error_line(output: str) -> str:
     """The raised error's line of a traceback (the last line naming an Error), else the last line."""
     lines = [line for line in output.strip().splitlines() if line.strip()] or ["no output"]
     errors = [line for line in lines if "Error" in line.split(":")[0] or "Exception" in line.split(":")[0]]
-    return (errors or lines)[-1][:300]
+    return (errors or lines)[-1]
 
 
 def _run_one(scene: str, preset: str, seeds: list[int], timeout_s: float) -> dict:
@@ -142,8 +142,8 @@ def markdown(board: dict) -> str:
     for scene in [s for s in SCENES if s in board["scenes"]]:
         for preset in [p for p in PRESETS if p in board["scenes"][scene]]:
             row = board["scenes"][scene][preset]
-            if "not_run" in row:
-                lines.append(f"| {scene} | {preset} | | not run: {row['not_run']} | | | | |")
+            if "not_run" in row:  # the reason up to its first "; " (the JSON keeps the whole error, with its advice)
+                lines.append(f"| {scene} | {preset} | | not run: {row['not_run'].split('; ')[0]} | | | | |")
                 continue
             o, s = row["oracle"], row["static"]
             lines.append(f"| {scene} | {preset} | {row['points']:,} | {100 * o['td_m']:.2f} | {100 * s['td_m']:.2f} | "

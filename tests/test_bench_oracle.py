@@ -46,7 +46,10 @@ def test_a_failed_scene_is_a_row_with_its_error(bench):
 
 def test_the_table_shows_the_ratio_and_why_a_row_is_missing(bench):
     row = {"points": 1892, "ratio_td": 0.5, "oracle": {"td_m": 0.01, "auop_mean": 30.0}, "static": {"td_m": 0.02, "auop_mean": 50.0}}
-    board = {"scenes": {"JellyParty": {"draft": row, "reference": {"quality": "reference", "not_run": "exceeded the 60 s budget"}}}}
+    failed = {"quality": "default", "not_run": "failed (exit 1): SimulationDivergedError: frame 39: extreme state; likely cause: ..."}
+    board = {"scenes": {"JellyParty": {"draft": row, "default": failed,
+                                       "reference": {"quality": "reference", "not_run": "exceeded the 60 s budget"}}}}
     table = bench.markdown(board).splitlines()
     assert table[2] == "| JellyParty | draft | 1,892 | 1.00 | 2.00 | 0.50 | 30.0 | 50.0 |"
-    assert "not run: exceeded the 60 s budget" in table[3]
+    assert "not run: failed (exit 1): SimulationDivergedError: frame 39: extreme state |" in table[3]  # up to the first "; "
+    assert "not run: exceeded the 60 s budget" in table[4]
