@@ -205,6 +205,40 @@ def test_singular_closed_box_converges_with_zero_mean():
     assert np.linalg.norm(b - apply_reference(mask, *coefs, p)) / np.linalg.norm(b) < 1.5e-5
 
 
+def test_a_closed_two_cell_pocket_is_pinned_and_the_open_liquid_is_solved_as_without_it():
+    """Two liquid cells walled in except towards each other, beside an open pool: a singular 2x2 block
+    that the global projection does not reach. Its rhs (1, 0) has no solution, so the first attempt
+    diverges; the retry pins the pocket and the open pool's pressure is the pocket-free solve's."""
+    n = 12
+    mask, coefs, rhs = pool(n)
+    cx, cy, cz = coefs
+    pocket = [(5, 2, 5), (6, 2, 5)]
+    for i, j, k in pocket:  # wall off both cells: every face but the one between them
+        cx[i, j, k] = cx[i + 1, j, k] = cy[i, j, k] = cy[i, j + 1, k] = cz[i, j, k] = cz[i, j, k + 1] = 0.0
+    cx[6, 2, 5] = 1.0
+    rhs[pocket[0]], rhs[pocket[1]] = 1.0, 0.0
+    solver = PressureSolver(mask.shape)
+    load(solver, mask, coefs, rhs)
+    stats = solver.solve(tolerance=1e-5, max_iterations=200, warm_start=False)
+    assert stats.converged and stats.pockets == 1 and stats.relative_residual < 1e-5
+    p = solver.p.to_numpy().astype(np.float64)
+    assert np.all(np.isfinite(p))
+    # the pinned (lowest-index) cell holds p = 0 towards its Dirichlet face: pocket rows are A p = b with
+    # the pin's diagonal doubled, i.e. 2 p0 - p1 = 1 and p1 - p0 = 0
+    np.testing.assert_allclose(p[pocket[0]], 1.0, rtol=1e-4)
+    np.testing.assert_allclose(p[pocket[1]], 1.0, rtol=1e-4)
+    open_mask = mask.copy()
+    for cell in pocket:
+        open_mask[cell] = 0
+    reference = PressureSolver(mask.shape)
+    load(reference, open_mask, coefs, rhs)
+    plain = reference.solve(tolerance=1e-7, max_iterations=200, warm_start=False)
+    assert plain.converged and plain.pockets == 0
+    open_cells = open_mask == 1
+    expected = reference.p.to_numpy().astype(np.float64)[open_cells]
+    assert np.abs(p[open_cells] - expected).max() < 1e-4 * np.abs(expected).max()
+
+
 def test_non_convergence_is_reported_with_a_finite_result(pool16_solver):
     mask, coefs, rhs = pool(16)
     solver = pool16_solver

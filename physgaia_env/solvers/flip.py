@@ -156,6 +156,7 @@ class LiquidFrameStats:
     max_cfl: float  # realised max |v| dt / dx
     pressure_iterations: int  # the frame's largest
     pressure_residual: float  # the frame's largest relative residual reached
+    pressure_pockets: int  # closed pockets pinned after a failed solve, summed over the frame's substeps
     viscosity_iterations: int
     particles: int  # alive
     liquid_volume_m3: float  # sum over cells of min(rho_c / rest, 1) dx^3
@@ -423,6 +424,7 @@ class FlipSolver:
         dt_max = frame_dt / substeps  # the frame's rule at its start (rigid contacts included)
         gravity_speed = math.sqrt(5.0 * self.dx * float(np.linalg.norm(self.gravity + self.accel)))
         worst_iterations, worst_residual, visc_iterations, worst_cfl = 0, 0.0, 0, 0.0
+        pockets = 0
         elapsed, taken = 0.0, 0
         while frame_dt - elapsed > 1e-9 * frame_dt:
             # the CFL rule again from this substep's speeds: a splash that speeds up within the
@@ -464,6 +466,7 @@ class FlipSolver:
                     "extreme state")
             worst_iterations = max(worst_iterations, stats.iterations)
             worst_residual = max(worst_residual, stats.relative_residual)
+            pockets += stats.pockets
             if n_rigid:
                 new_velocity = self._rigid_update(rigid, dt, predicted, wrench)
                 self._set_body_velocity(new_velocity)
@@ -481,7 +484,7 @@ class FlipSolver:
         if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
             raise DivergenceError(
                 f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})")
-        return self._stats(taken, frame_dt / taken, worst_iterations, worst_residual, visc_iterations, worst_cfl)
+        return self._stats(taken, frame_dt / taken, worst_iterations, worst_residual, pockets, visc_iterations, worst_cfl)
 
     # ------------------------------------------------------------------ jets
     def _emit(self, dt: float) -> None:
@@ -1080,13 +1083,14 @@ class FlipSolver:
         rho = self.density.to_numpy().astype(np.float64)
         return float(np.minimum(rho / PARTICLES_PER_CELL, 1.0).sum() * self.dx**3)
 
-    def _stats(self, substeps, dt, iterations, residual, visc_iterations, cfl) -> LiquidFrameStats:
+    def _stats(self, substeps, dt, iterations, residual, pockets, visc_iterations, cfl) -> LiquidFrameStats:
         alive = self.alive_rows()
         v = self.velocities()[alive].astype(np.float64)
         mass = self.model.density_kg_m3 * self.model.spacing_m**3
         return LiquidFrameStats(
             substeps=substeps, dt_s=dt, limiting_term=self.limiting_term, max_cfl=cfl,
-            pressure_iterations=iterations, pressure_residual=residual, viscosity_iterations=visc_iterations,
+            pressure_iterations=iterations, pressure_residual=residual, pressure_pockets=pockets,
+            viscosity_iterations=visc_iterations,
             particles=int(alive.sum()), liquid_volume_m3=self.liquid_volume_m3(),
             kinetic_energy_j=float(0.5 * mass * (v**2).sum()),
             momentum_kg_m_s=tuple(float(c) for c in mass * v.sum(axis=0)),

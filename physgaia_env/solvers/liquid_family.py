@@ -248,7 +248,7 @@ class LiquidFamily:
 
     def telemetry(self, stats: LiquidFrameStats | None) -> dict:
         if stats is None:
-            return {"substeps": 0, "dt_s": 0.0, "pressure_iterations": 0, "pressure_residual": 0.0,
+            return {"substeps": 0, "dt_s": 0.0, "pressure_iterations": 0, "pressure_residual": 0.0, "pressure_pockets": 0,
                     "liquid_volume_m3": self.solver.liquid_volume_m3(), "kinetic_energy_j": 0.0}
         out = asdict(stats)
         out.pop("limiting_term")

@@ -45,11 +45,22 @@ coefficients, non-finite right-hand side, mask values other than 0 / 1, invalid 
 
 Singular systems: if no unknown has a face with coef > 0 to a non-unknown or the outside (a closed
 box), A is singular with the constant as its null space. This is detected each solve; the mean is
-then removed from b, from each preconditioned residual and from the result (mean of p = 0). Limit:
-only the global constant is projected, so a closed pocket disconnected from an otherwise open
-domain is not handled; with rigid bodies in a closed box the projection assumes J_k^T 1 = 0 (a
-uniform pressure exerts no net force on a body enclosed by fluid). Either way the reported
-residual is the true one, so a violated assumption shows as converged=False, not as a wrong p.
+then removed from b, from each preconditioned residual and from the result (mean of p = 0). With
+rigid bodies in a closed box the projection assumes J_k^T 1 = 0 (a uniform pressure exerts no net
+force on a body enclosed by fluid). Either way the reported residual is the true one, so a
+violated assumption shows as converged=False, not as a wrong p.
+
+Closed pockets: a group of unknowns coupled only to one another, with no Dirichlet face (liquid
+trapped in a cavity of the solids, e.g. two cells between a torus and a bowl), is a singular block
+of its own; the global projection does not reach it and, if its right-hand side does not sum to
+zero, CG diverges. Such pockets are rare and the check for them costs a host-side labelling of the
+grid, so it runs only when a solve fails: the face-coupled components are labelled
+(scipy.sparse.csgraph), each component whose Dirichlet weight is below `POCKET_DIRICHLET_RATIO`
+of its diagonal gets one Dirichlet face on its lowest-index cell (weight = that cell's diagonal:
+p = 0 there, as if the pocket touched air at one face; its incompatible divergence leaves through
+it), and the solve is redone from p = 0 with the global projection off and a full iteration budget.
+``PressureStats.pockets`` counts the pinned components and ``iterations`` includes the failed attempt. A solve that
+converges the first time is computed exactly as if this step did not exist.
 
 Multigrid preconditioner
 ------------------------
@@ -102,12 +113,15 @@ Limits
 """
 
 # No `from __future__ import annotations`: Taichi reads kernel annotations at runtime.
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 #: Symmetric Gauss-Seidel sweeps (each red-black forward, then as many backward) on the coarsest level.
 BOTTOM_SWEEPS = 12
@@ -118,6 +132,8 @@ COARSE_SWEEPS = 2
 COARSEST_EXTENT = 4
 #: Scale of the coarse operator relative to Galerkin's P^T A P (see the module docstring).
 COARSE_SCALE = 0.65
+#: A face-coupled component whose Dirichlet weight is below this fraction of its diagonal is a closed pocket.
+POCKET_DIRICHLET_RATIO = 1e-5
 
 
 @dataclass(frozen=True)
@@ -126,7 +142,8 @@ class PressureStats:
 
     ``relative_residual`` and ``initial_residual`` are ||b - A_total x||_2 / ||b||_2 over the
     unknown cells at the end and at the start. ``breakdown`` is empty unless CG stopped on a
-    breakdown (then it says which), in which case ``converged`` is False.
+    breakdown (then it says which), in which case ``converged`` is False. ``pockets`` is the number
+    of closed pockets pinned after a failed first attempt (module docstring).
     """
 
     iterations: int
@@ -135,6 +152,7 @@ class PressureStats:
     converged: bool
     seconds: float
     breakdown: str = ""
+    pockets: int = 0
 
 
 def _level_shapes(shape):
@@ -238,7 +256,51 @@ class PressureSolver:
         self._singular = counts[1] == 0
         for level in range(self.n_levels - 1):
             self._coarsen(level)
+        stats = self._pcg(tolerance, max_iterations, start)
+        if stats.converged:
+            return stats
+        # Retry once with the closed pockets pinned (module docstring); b and x are rebuilt from scratch.
+        pins = self._closed_pockets()
+        if not len(pins):
+            return stats
+        self._setup(0)
+        self._pin_kernel(pins, len(pins))
+        self._singular = False
+        for level in range(self.n_levels - 1):
+            self._coarsen(level)
+        retry = self._pcg(tolerance, max_iterations, start)
+        return dataclasses.replace(retry, iterations=stats.iterations + retry.iterations,
+                                   initial_residual=stats.initial_residual, pockets=len(pins))
 
+    def _closed_pockets(self) -> np.ndarray:
+        """(n, 3) int32: the lowest-index cell of each closed face-coupled component of the level-0 operator."""
+        nx, ny, nz = self.shape
+        inner = (slice(1, nx + 1), slice(1, ny + 1), slice(1, nz + 1))
+        invd = self.invd[0].to_numpy()[inner]
+        unknown = invd > 0.0
+        index = np.full(self.shape, -1, np.int64)
+        index[unknown] = np.arange(int(unknown.sum()))
+        rows, cols = [], []
+        for axis, field in enumerate((self.cx[0], self.cy[0], self.cz[0])):
+            coupling = field.to_numpy()[inner]  # coupling of each cell to its lower neighbour along `axis`
+            lower = np.roll(index, 1, axis=axis)
+            linked = (coupling > 0.0) & (index >= 0) & (lower >= 0)
+            rows.append(index[linked])
+            cols.append(lower[linked])
+        n = int(unknown.sum())
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+        n_components, label = connected_components(graph, directed=False)
+        dirichlet = np.bincount(label, weights=self.dw[0].to_numpy()[inner][unknown].astype(np.float64), minlength=n_components)
+        diag = 1.0 / invd[unknown].astype(np.float64)
+        total = np.bincount(label, weights=diag, minlength=n_components)
+        closed = np.flatnonzero(dirichlet <= POCKET_DIRICHLET_RATIO * total)
+        first = np.full(n_components, n, np.int64)
+        np.minimum.at(first, label, np.arange(n))  # lowest flat index of each component: a deterministic choice
+        return np.ascontiguousarray(np.argwhere(unknown)[first[closed]], np.int32)
+
+    def _pcg(self, tolerance, max_iterations, start) -> PressureStats:
+        """PCG on the set-up system from the current x; copies the result to p."""
         if self._singular and self._n_unknown:
             self._remove_mean(self.b)
             self._remove_mean(self.x)
@@ -484,6 +546,14 @@ class PressureSolver:
                 self.invd[0][i, j, k] = invd
                 self.b[i, j, k] = bv
                 self.x[i, j, k] = xv
+
+    @ti.kernel
+    def _pin_kernel(self, cells: ti.types.ndarray(), n: ti.i32):
+        """Add a Dirichlet weight equal to its diagonal to each listed cell (closed pockets)."""
+        for c in range(n):
+            i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+            self.dw[0][i, j, k] += self._diag(0, i, j, k)
+            self.invd[0][i, j, k] = 1.0 / self._diag(0, i, j, k)
 
     @ti.kernel
     def _coarsen(self, l: ti.template()):

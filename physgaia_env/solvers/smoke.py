@@ -172,6 +172,7 @@ class SmokeFrameStats:
     max_cfl: float  # |u|max dt / dx at the end of the frame
     pressure_iterations: int  # the frame's largest
     pressure_residual: float  # the frame's largest relative residual reached
+    pressure_pockets: int  # closed pockets pinned after a failed solve, summed over the frame's substeps
     max_divergence_after_projection: float  # ||div u||_2 after / before projection, the worst substep
     smoke_mass: float  # sum of d dx^3 (concentration x m^3)
     max_temperature_k: float
@@ -538,6 +539,7 @@ class SmokeSolver:
         p = self.params
         m = self.model
         worst_iter, worst_res, worst_div, worst_cfl = 0, 0.0, 0.0, 0.0
+        pockets = 0
         decay_T = math.exp(-p.cooling_per_s * dt)
         decay_d = math.exp(-p.dissipation_per_s * dt)
         for n in range(substeps):
@@ -574,6 +576,7 @@ class SmokeSolver:
             after = self._divergence_norm()
             worst_iter = max(worst_iter, stats.iterations)
             worst_res = max(worst_res, stats.relative_residual)
+            pockets += stats.pockets
             worst_div = max(worst_div, math.sqrt(after / before) if before > 0 else 0.0)
             self.time_s = t + dt
         self._poses, self._velocities = end, velocities
@@ -585,7 +588,8 @@ class SmokeSolver:
         d = self.density().astype(np.float64)
         return SmokeFrameStats(
             substeps=substeps, dt_s=dt, limiting_term=self.limiting_term, max_cfl=worst_cfl,
-            pressure_iterations=worst_iter, pressure_residual=worst_res, max_divergence_after_projection=worst_div,
+            pressure_iterations=worst_iter, pressure_residual=worst_res, pressure_pockets=pockets,
+            max_divergence_after_projection=worst_div,
             smoke_mass=float(d.sum() * self.dx**3), max_temperature_k=float(self.temperature().max()),
             max_speed_m_s=speed, tracers_alive=int(self.tracer_alive().sum()),
         )

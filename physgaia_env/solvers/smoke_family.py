@@ -248,7 +248,7 @@ class SmokeFamily:
 
     def telemetry(self, stats: SmokeFrameStats | None) -> dict:
         if stats is None:
-            return {"substeps": 0, "dt_s": 0.0, "pressure_iterations": 0, "pressure_residual": 0.0,
+            return {"substeps": 0, "dt_s": 0.0, "pressure_iterations": 0, "pressure_residual": 0.0, "pressure_pockets": 0,
                     "smoke_mass": 0.0, "tracers_alive": int(self.solver.tracer_alive().sum())}
         out = asdict(stats)
         out.pop("limiting_term", None)
