@@ -12,8 +12,9 @@ Parameter inference (protocol ``state-observed/1``): episodes ``0 .. --inference
 of the ``test`` and ``ood`` splits; rows are the prior's centre and the simulation search
 (our simulator as forward model, scored by TD). Errors are means over episodes: log10 relative
 error of scale parameters (E, viscosity), absolute error of nu. A search row records its
-``objective`` (`physgaia_env.tasks.baselines.parameter_search.OBJECTIVE`); the table names it where a
-row was made by another one (the earlier all-particle TD).
+``objective`` and sweep ``schedule`` (`physgaia_env.tasks.baselines.parameter_search.OBJECTIVE`,
+``SCHEDULE``); the table names them where a row was made by another one (the earlier all-particle
+TD; the schedule without the full-band re-sweep, which rows without a ``schedule`` used).
 
 Scenes without an inference task (`physgaia_env.tasks.inference.NOT_INFERABLE`: Ice) get no
 inference rows and the reason instead; ``--not-run MODEL REASON`` records why a model was left out
@@ -40,6 +41,7 @@ import numpy as np
 
 from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
+from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULE, SCHEDULE
 from physgaia_env.tasks.inference import NOT_INFERABLE
 from physgaia_env.tasks.results import save_json, save_text
 
@@ -95,7 +97,7 @@ def inference_rows(scene: str, simulator: Simulator, models, episodes: int, poin
             per_split[split]["results"] = [r.to_dict() for r in results]
             print(f"  {scene} inference {model_name} {split}: log10 err {_cell(per_split[split]['log10_relative'])}, "
                   f"abs err {_cell(per_split[split]['absolute'])}", flush=True)
-        objective = {"objective": model.objective} if model_name == "simulation-search" else {}
+        objective = {"objective": model.objective, "schedule": model.schedule} if model_name == "simulation-search" else {}
         rows[model_name] = {"protocol": "state-observed/1", "quality": simulator.preset.name, "episodes": episodes,
                             "seconds": time.perf_counter() - t0, **objective, **per_split}
     return rows
@@ -139,10 +141,17 @@ def markdown(board: dict) -> str:
 
 
 def _model_cell(model: str, row: dict) -> str:
-    """The model's name, with the objective that produced the row where it is not the search's current one
-    (rows from before the per-material objective say "all-particle")."""
-    objective = row.get("objective")
-    return model if objective in (None, SimulationSearch.objective) else f"{model} ({objective} objective)"
+    """The model's name, with the objective and schedule that produced the row where they are not the
+    search's current ones (rows from before the per-material objective say "all-particle"; a search row
+    without a schedule predates the full-band re-sweep)."""
+    if model != "simulation-search":
+        return model
+    notes = []
+    if row.get("objective", SimulationSearch.objective) != SimulationSearch.objective:
+        notes.append(f"{row['objective']} objective")
+    if row.get("schedule", EARLIER_SCHEDULE) != SCHEDULE:
+        notes.append("no re-sweep")
+    return f"{model} ({', '.join(notes)})" if notes else model
 
 
 def _not_run(not_run: dict, models, rows: dict) -> list[tuple[str, str]]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from physgaia_env.tasks.baselines import SimulationSearch
-from physgaia_env.tasks.baselines.parameter_search import ALL_PARTICLES, objective_bodies, objective_scores
+from physgaia_env.tasks.baselines.parameter_search import ALL_PARTICLES, SCHEDULE, objective_bodies, objective_scores
 from physgaia_env.tasks.inference import InferenceTask, scene_prior
 from physgaia_env.tasks.metrics import trajectory_distance
 from physgaia_env.tasks.rollout import Trajectory
@@ -179,6 +179,83 @@ def test_a_growing_body_is_scored_from_its_first_points_and_an_unborn_one_is_lef
         objective_scores(never, run, [big])
 
 
+# --------------------------------------------------------------------------- the sweep schedule
+SMALL, BIG = scene_prior("Flags")
+COUPLED_TRUTH = (0.25, 0.75)  # search coordinates of flag_small's and flag_big's bend stiffness
+
+
+class CoupledFlagsStandIn:
+    """flag_small's points move 1 cm per unit of search coordinate from a best value that depends on flag_big's:
+    0.25 - 3 (c_big - 0.75), which with flag_big at the prior's centre (0.5) is the band's top. flag_big's points
+    move with its own error only. A trap for a parameter swept while the other is still far off."""
+
+    preset = SimpleNamespace(name="draft")
+    scene_name = "Flags"
+
+    def __init__(self, observed: Trajectory):
+        self.observed = observed
+        self.runs: list[Trajectory] = []
+
+    def run(self, frames, *, seed, params):
+        c_small = SMALL.search_coordinate(params["flag_small"][SMALL.parameter])
+        c_big = BIG.search_coordinate(params["flag_big"][BIG.parameter])
+        positions = self.observed.positions_m.copy()
+        small = self.observed.body_id == 0
+        positions[:, small, 1] += 0.01 * abs(c_small - (COUPLED_TRUTH[0] - 3.0 * (c_big - COUPLED_TRUTH[1])))
+        positions[:, ~small, 1] += 0.01 * abs(c_big - COUPLED_TRUTH[1])
+        run = dataclasses.replace(self.observed, positions_m=positions[:frames], frame_indices=np.arange(frames),
+                                  parameters=params)
+        self.runs.append(run)
+        return run
+
+
+def coupled_flags() -> Trajectory:
+    parameters = {"flag_small": {SMALL.parameter: SMALL.from_search_coordinate(COUPLED_TRUTH[0])},
+                  "flag_big": {BIG.parameter: BIG.from_search_coordinate(COUPLED_TRUTH[1])}}
+    return trajectory("Flags", parameters, [("flag_small", "flag_small", lattice(5, 0.0)), ("flag_big", "flag_big", lattice(5, 1.0))])
+
+
+def test_the_full_band_re_sweep_leaves_the_value_a_parameter_took_while_the_other_was_off():
+    observed = coupled_flags()
+    task = InferenceTask(observed, "state-observed/1")
+    search = SimulationSearch(points=5, sweeps=2, simulator=CoupledFlagsStandIn(observed))
+    errors = task.evaluate(search).errors["per_parameter"]
+    assert errors["flag_small"][SMALL.parameter]["error"] == pytest.approx(0.0, abs=1e-9)
+    assert errors["flag_big"][BIG.parameter]["error"] == pytest.approx(0.0, abs=1e-9)
+    points, sweeps, n = 5, 2, 2
+    assert len(search.history) <= n * (points + 2 * (sweeps - 1)) + n * (points - 1)
+    # without it: flag_small, swept first with flag_big at the centre, goes to the band's top; refining
+    # with the neighbours only moves it one half-step down
+    plain = SimulationSearch(points=5, sweeps=2, resweep=False, simulator=CoupledFlagsStandIn(observed))
+    predicted = plain.predict(task.observation())["flag_small"][SMALL.parameter]
+    assert SMALL.search_coordinate(predicted) == pytest.approx(0.875)
+
+
+def test_a_one_parameter_search_is_the_plain_one_and_simulates_no_candidate_twice():
+    (bend,) = scene_prior("SingleFlag")
+    observed = trajectory("SingleFlag", {"flag": {bend.parameter: bend.from_search_coordinate(0.3)}},
+                          [("flag", "flag", lattice(5, 0.0))])
+
+    class Shift:
+        preset = SimpleNamespace(name="draft")
+        scene_name = "SingleFlag"
+
+        def run(self, frames, *, seed, params):
+            c = bend.search_coordinate(params["flag"][bend.parameter])
+            positions = observed.positions_m.copy()
+            positions[..., 1] += 0.01 * abs(c - 0.3)
+            return dataclasses.replace(observed, positions_m=positions[:frames], frame_indices=np.arange(frames), parameters=params)
+
+    task = InferenceTask(observed, "state-observed/1")
+    runs = {}
+    for resweep in (True, False):
+        search = SimulationSearch(points=5, sweeps=3, resweep=resweep, simulator=Shift())
+        runs[resweep] = (search.predict(task.observation()), [c for c, _ in search.history])
+    assert runs[True] == runs[False]
+    keys = [bend.search_coordinate(c["flag"][bend.parameter]) for c in runs[True][1]]
+    assert len(keys) == len(set(keys)) == 5 + 2 * 2
+
+
 # --------------------------------------------------------------------------- the leaderboard says which objective made a row
 def test_the_leaderboard_names_the_objective_of_a_search_row_made_by_another_one():
     import importlib.util
@@ -188,9 +265,12 @@ def test_the_leaderboard_names_the_objective_of_a_search_row_made_by_another_one
     leaderboard = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(leaderboard)
     errors = {"test": {"log10_relative": 0.1, "absolute": 0.02}, "ood": {"log10_relative": 1.3, "absolute": None}}
-    board = {"Pancake": {"inference": {"prior-centre": errors, "simulation-search": {"objective": "all-particle", **errors}}},
-             "Flags": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **errors}}}}
+    current = {"objective": SimulationSearch.objective, "schedule": SCHEDULE}
+    board = {"Pancake": {"inference": {"prior-centre": errors, "simulation-search": {**current, "objective": "all-particle", **errors}}},
+             "Flags": {"inference": {"simulation-search": {**current, **errors}}},
+             "Basin": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **errors}}}}
     lines = leaderboard.markdown(board).splitlines()
     assert "| Pancake | prior-centre | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Pancake | simulation-search (all-particle objective) | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Flags | simulation-search | | | 0.100 | 0.020 | 1.300 | - |" in lines
+    assert "| Basin | simulation-search (no re-sweep) | | | 0.100 | 0.020 | 1.300 | - |" in lines

@@ -7,6 +7,8 @@ the cheapest scene.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -207,6 +209,7 @@ def test_simulation_search_recovers_parameters_on_its_grid(balls):
     task = InferenceTask(observed, "state-observed/1")
     search = SimulationSearch(points=3, sweeps=1, simulator=balls)
     result = task.evaluate(search)
-    assert len(search.history) == 6
+    candidates = [json.dumps(c, sort_keys=True) for c, _ in search.history]
+    assert len(candidates) == len(set(candidates)) <= 2 * 3 + 2 * (3 - 1)  # a sweep and a re-sweep, none simulated twice
     for name, entry in result.errors["per_parameter"]["ball"].items():
         assert entry["error"] == pytest.approx(0.0, abs=1e-9), name

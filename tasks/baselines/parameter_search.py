@@ -35,18 +35,22 @@ observed frames says nothing and is left out of its material's mean.
 The search is coordinate descent in each parameter's search coordinate (log10 for scale
 parameters) over the whole declared band, out-of-distribution part included: sweep 1 evaluates
 ``points`` values evenly spaced over the band for each parameter in turn (the others held at their
-current best); each later sweep tries the two neighbours of the best value at half the previous
-spacing. A candidate whose simulation diverges scores +inf. Cost:
-``n_params * (points + 2 * (sweeps - 1))`` simulations of F frames (plus one nearest-neighbour
-match per body and candidate, small beside a simulation). Limits: the objective is only as
-informative as the observed motion of the material's own bodies (E hardly matters before the first
-contact; nu is weakly identifiable when the motion is mostly bending), and what a material does to
-the other bodies (the honey pressing on the pancakes, the ship displacing water) is not scored when
-its parameter is swept; a parameter swept while the others are still far off can settle on a value
-that makes up for them, which the refining sweeps, trying only neighbours, do not undo (Pancake's OOD
-honey, swept first with the pancakes at the prior's centre, goes to 8 Pa s against a true 0.021); it
-inherits the simulator's discretisation, so against ground truth from a finer preset it is biased;
-it needs particles (state protocols).
+current best). With ``resweep`` (the default) and more than one parameter, each parameter's band is
+then swept once more, the others now at their new values: a parameter swept while the others were
+still far off can have settled on a value that made up for them, which a refinement, trying only
+neighbours, never undoes (Pancake's OOD honey, swept first with the pancakes at the prior's centre,
+went to 8 Pa s against a true 0.021, because with those pancakes the honey's own TD preferred it).
+Each later sweep tries the two neighbours of the best value at half the previous spacing. A
+candidate already simulated is not simulated again (its scores are kept): a parameter's re-sweep
+costs nothing where no other parameter moved since its last sweep, and a one-parameter search is
+the plain coordinate search. A candidate whose simulation diverges scores +inf. Cost: at most
+``n_params * (points + 2 * (sweeps - 1)) + n_params * (points - 1)`` simulations of F frames (plus one nearest-neighbour match per body and candidate, small beside a simulation).
+Limits: the objective is only as informative as the observed motion of the material's own bodies
+(E hardly matters before the first contact; nu is weakly identifiable when the motion is mostly
+bending), and what a material does to the other bodies (the honey pressing on the pancakes, the
+ship displacing water) is not scored when its parameter is swept; coordinate descent can still stop
+in a valley that no single parameter's sweep leaves; it inherits the simulator's discretisation, so
+against ground truth from a finer preset it is biased; it needs particles (state protocols).
 """
 
 from __future__ import annotations
@@ -61,6 +65,10 @@ from ..rollout import Simulator
 #: material, the equal-weight mean of its bodies' TDs (module docstring). The earlier one was
 #: "all-particle": one TD over every point, whatever parameter was swept.
 OBJECTIVE = "per-material"
+#: The sweep schedule (recorded with the leaderboard's rows): one full-band sweep, a full-band
+#: re-sweep (:class:`SimulationSearch` ``resweep``), then the refinements. The earlier one had no re-sweep.
+SCHEDULE = "full band, full-band re-sweep, refinements"
+EARLIER_SCHEDULE = "full band, refinements"
 ALL_PARTICLES = None  # the objective key of a parameter that belongs to no body
 
 
@@ -155,12 +163,15 @@ class SimulationSearch:
     name = "simulation-search"
     objective = OBJECTIVE
 
-    def __init__(self, *, points: int = 7, sweeps: int = 3, sampling_seed: int = 987_654, simulator: Simulator | None = None):
+    def __init__(self, *, points: int = 7, sweeps: int = 3, resweep: bool = True, sampling_seed: int = 987_654,
+                 simulator: Simulator | None = None):
         if points < 2 or sweeps < 1:
             raise ValueError(f"points must be >= 2 and sweeps >= 1, got points={points}, sweeps={sweeps}")
-        self.points, self.sweeps, self.sampling_seed = int(points), int(sweeps), int(sampling_seed)
+        self.points, self.sweeps, self.resweep, self.sampling_seed = int(points), int(sweeps), bool(resweep), int(sampling_seed)
+        self.schedule = SCHEDULE if self.resweep else EARLIER_SCHEDULE
         self._simulator = simulator
-        # (candidate, score under the objective of the parameter being swept) of the last predict, in order
+        # (candidate, score under the objective of the parameter being swept) of each simulation of the
+        # last predict, in order (a candidate met again is not simulated again and not repeated here)
         self.history: list[tuple[dict, float]] = []
 
     def _simulator_for(self, observation: InferenceObservation) -> Simulator:
@@ -195,19 +206,24 @@ class SimulationSearch:
             return out
 
         best: dict | None = None  # the incumbent's score under every objective (None: not simulated yet)
+        done: dict[tuple, dict] = {}  # scores of every candidate simulated, by its search coordinates
         spacing = 1.0 / (self.points - 1)
-        for sweep in range(self.sweeps):
+        full_band = np.linspace(0.0, 1.0, self.points)
+        schedule = [(0, full_band)] + ([(0, full_band)] if self.resweep and len(priors) > 1 else [])
+        schedule += [(sweep, None) for sweep in range(1, self.sweeps)]
+        for sweep, band in schedule:
             for i in range(len(priors)):
-                if sweep == 0:
-                    grid = np.linspace(0.0, 1.0, self.points)
-                else:  # refine: the two neighbours of the best value, at half the previous spacing
-                    grid = coords[i] + np.array([-1.0, 1.0]) * spacing / 2**sweep
+                # a full band, or the refinement: the two neighbours of the best value at half the previous spacing
+                grid = band if band is not None else coords[i] + np.array([-1.0, 1.0]) * spacing / 2**sweep
                 for value in np.clip(grid, 0.0, 1.0):
                     trial = coords.copy()
                     trial[i] = value
-                    candidate = params_at(trial)
-                    scores = self._scores(observation, simulator, candidate, set(groups))
-                    self.history.append((candidate, scores[groups[i]]))
+                    key = tuple(trial.tolist())
+                    if key not in done:
+                        candidate = params_at(trial)
+                        done[key] = self._scores(observation, simulator, candidate, set(groups))
+                        self.history.append((candidate, done[key][groups[i]]))
+                    scores = done[key]
                     if best is None or scores[groups[i]] < best[groups[i]]:
                         best, coords = scores, trial
         if not np.isfinite(best[groups[0]]):  # the incumbent diverged only if every candidate did
