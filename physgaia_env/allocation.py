@@ -41,8 +41,9 @@ from .scenes import load_scene
 
 #: Solver objects are walked this many attribute levels below a family (solver -> sub-solver -> list).
 WALK_DEPTH = 4
-#: The solvers' attributes holding their static colliders' signed distance (and normal, friction) on grid nodes.
-COLLIDER_FIELDS = ("col_sdf", "col_n", "col_mu", "static_sdf")
+#: The solvers' attributes holding their static colliders' signed distance (and normal, friction) on grid nodes,
+#: and the cloth's index of its stored blocks.
+COLLIDER_FIELDS = ("col_sdf", "col_n", "col_mu", "static_sdf", "col_block")
 #: A collider-grid node is "near" a collider when inside one or within this many cells of its surface:
 #: the nodes a contact can read. The others only say "far", as a point outside the grid does.
 NEAR_SURFACE_CELLS = 4
@@ -62,6 +63,7 @@ class Grid:
     serves: str
     serves_lo_m: tuple[float, float, float]
     serves_hi_m: tuple[float, float, float]
+    stored_nodes: int | None = None  # nodes held in memory where the grid is block-sparse (the cloth's collider grid)
 
     @property
     def padding_cells(self) -> float:
@@ -199,7 +201,8 @@ def _family(scene: Scene, family, fields) -> FamilyAllocation:
     points, grids, kind = _points_and_grids(scene, family)
     if rigid is not None:
         grids += _rigid_grids(rigid.model)
-    cells = int(np.prod(grids[0].shape)) if grids and grids[0].serves != "rigid body" else 0
+    main = grids[0] if grids and grids[0].serves != "rigid body" else None
+    cells = 0 if main is None else main.stored_nodes or int(np.prod(main.shape))
     sizes = [(path, tuple(int(n) for n in f.shape), field_bytes(f)) for path, f in fields]
     per_point = sum(b for _, shape, b in sizes if shape[:1] == (points,))
     per_grid = sum(b for _, shape, b in sizes if shape[:1] != (points,) and cells and np.prod(shape) >= cells)
@@ -229,7 +232,7 @@ def _collider_grid(solver, sizes) -> dict | None:
         sdf, dx = model.static_sdf_nodes, model.dx_m
     else:  # MPM: the grid's nodes; cloth: its own collider grid (None without a bounded collider)
         sdf, dx = model.collider_sdf_m, getattr(model, "collider_dx_m", getattr(model, "dx_m", 0.0))
-    nodes = int(np.prod(fields[0][0]))
+    nodes = int(np.prod(next(shape for path, shape, _ in sizes if path.endswith(("col_sdf", "static_sdf")))))
     near = 0.0 if sdf is None else float(np.count_nonzero(np.asarray(sdf) <= NEAR_SURFACE_CELLS * float(dx))) / nodes
     return {"nodes": nodes, "bytes": sum(size for _, size in fields), "near_surface_fraction": near}
 
@@ -255,12 +258,12 @@ def _points_and_grids(scene: Scene, family) -> tuple[int, list[Grid], str]:
     model, grids = solver.model, []
     if model.collider_sdf_m is not None:
         bounded = [c.shape.bounds() for c in scene.colliders if not isinstance(c.shape, HalfSpace)]
-        shape = tuple(int(n) for n in model.collider_sdf_m.shape)
+        shape = tuple(int(n) for n in model.collider_grid_shape)
         origin = np.asarray(model.collider_origin_m, np.float64)
         top = origin + (np.asarray(shape) - 1) * model.collider_dx_m
         grids.append(Grid("cloth collider sdf", shape, float(model.collider_dx_m), _tuple(origin), _tuple(top),
                           "bounded colliders", _tuple(np.min([b[0] for b in bounded], axis=0)),
-                          _tuple(np.max([b[1] for b in bounded], axis=0))))
+                          _tuple(np.max([b[1] for b in bounded], axis=0)), stored_nodes=int(model.collider_sdf_m.size)))
     return family.n_vertices, grids, "vertices"
 
 
@@ -311,7 +314,8 @@ def format_report(report: Allocation) -> str:
                      f"{f.grid_field_bytes * mb:.2f} MB grid-sized)")
         for g in f.grids:
             lines.append(f"    grid {g.name}: {'x'.join(map(str, g.shape))}, dx {g.dx_m:.4g} m, covers "
-                         f"{_box(g.covers_lo_m, g.covers_hi_m)} = its {g.serves} + {g.padding_cells:.1f} cells")
+                         f"{_box(g.covers_lo_m, g.covers_hi_m)} = its {g.serves} + {g.padding_cells:.1f} cells"
+                         + (f"; block-sparse, {g.stored_nodes} nodes stored" if g.stored_nodes else ""))
         volume = np.prod(np.subtract(f.bodies_hi_m, f.bodies_lo_m))
         if f.grids and f.grids[0].serves == "domain":
             grid = f.grids[0]

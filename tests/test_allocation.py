@@ -113,15 +113,18 @@ def test_field_bytes_agree_with_taichi_and_with_the_grid_and_point_counts(name):
         assert family.grid_field_bytes >= MIN_CELL_BYTES * family.grid_cells
         assert family.point_field_bytes + family.grid_field_bytes <= family.field_bytes
         if family.grid_cells:
-            assert family.grid_cells == int(np.prod(family.grids[0].shape))
+            assert family.grid_cells == (family.grids[0].stored_nodes or int(np.prod(family.grids[0].shape)))
         collider = family.collider_grid
         shape = np.array(family.grids[0].shape) if family.grids and family.grids[0].serves != "rigid body" else None
         if family.name == "mpm":  # sdf, normal and friction on every MPM node
             assert collider["nodes"] == family.grid_cells and collider["bytes"] == 20 * collider["nodes"]
         elif family.name in ("flip", "smoke"):  # the colliders' sdf on the cells' corners
             assert collider["nodes"] == int(np.prod(shape + 1)) and collider["bytes"] == 4 * collider["nodes"]
-        elif shape is not None:  # cloth with bounded colliders: its own grid
-            assert collider["nodes"] == int(np.prod(shape)) and collider["bytes"] == 20 * collider["nodes"]
+        elif shape is not None:  # cloth with bounded colliders: its own grid, stored in 4^3-node blocks near them
+            stored = family.grids[0].stored_nodes
+            blocks = int(np.prod(-(-shape // 4)))
+            assert collider["nodes"] == stored == family.grid_cells and stored % 64 == 0 and stored <= 64 * (blocks + 1)
+            assert collider["bytes"] == 20 * stored + 4 * blocks
         else:  # cloth without bounded colliders: a one-node placeholder
             assert collider["nodes"] == 1
 

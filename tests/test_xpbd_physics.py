@@ -133,6 +133,29 @@ def _box_drop_model(**kw):
     return box, vertices, make_cloth_model(vertices, tris, **params)
 
 
+def test_the_block_sparse_collider_grid_gives_the_dense_grids_bits(monkeypatch):
+    """The static-collider grid keeps only the blocks near or inside the box; a sheet thrown onto it
+    moves bit for bit as with one block holding the whole grid (dense storage)."""
+    import physgaia_env.solvers.xpbd as xpbd
+
+    _, vertices, sparse = _box_drop_model()
+    blocks = np.prod(sparse.collider_block_index.shape)
+    assert sparse.collider_sdf_m.shape[1:] == (xpbd.COLLIDER_BLOCK,) * 3
+    assert 1 < sparse.collider_sdf_m.shape[0] < blocks  # the far block and the blocks near or in the box, not all
+    monkeypatch.setattr(xpbd, "COLLIDER_BLOCK", max(sparse.collider_grid_shape))
+    _, _, dense = _box_drop_model()
+    assert dense.collider_sdf_m.shape[0] == 2 and dense.collider_grid_shape == sparse.collider_grid_shape
+    runs = []
+    for model in (sparse, dense):
+        solver = XPBDClothSolver(model)
+        solver.reset(velocities=np.tile(np.float32([0.0, -8.0, 0.0]), (len(vertices), 1)))
+        for _ in range(12):
+            stats = solver.advance(1.0 / FPS)
+        assert stats.collider_contacts > 0  # the sheet lies on the box
+        runs.append(solver.positions())
+    assert np.array_equal(runs[0], runs[1])
+
+
 @pytest.mark.parametrize("drop_speed", [0.0, 8.0])
 def test_cloth_dropped_on_a_box_does_not_tunnel_and_rests_on_it(drop_speed):
     """A sheet dropped on a box (top face at y = 0.65, floating 0.35 m above the ground): at every

@@ -107,7 +107,9 @@ Limits
   by an amount set by the substeps. The paper's 1e-4 N m is well inside the compliant range.
 - Static colliders are sampled on a grid (resolution `collider_dx_m`), rigid bodies on their
   body-frame grids (`rigid.make_rigid_model`): features thinner than two cells or than a
-  vertex's motion per substep are not resolved. Ground planes are exact. A vertex touching two
+  vertex's motion per substep are not resolved. The static grid is stored in blocks of
+  `COLLIDER_BLOCK`^3 nodes, only those within 4 cells + thickness of a collider (`_collider_blocks`):
+  Basin's box and frame keep about a fifth of the dense grid's nodes, with the same results. Ground planes are exact. A vertex touching two
   rigid bodies at once is pushed by each in turn (the last one wins where they disagree).
 - Self-contact is vertex-triangle only (no edge-edge) and frictionless. Its host-side pair search
   costs ~0.1 s per search on a 128 x 128 cloth (one core, loaded), and fast cloth needs a
@@ -167,6 +169,10 @@ WIND_MODES = 4
 #: `ClothModel` fields `XPBDClothSolver.set_physics` may change between frames (no recompilation).
 RUNTIME_PARAMETERS = ("stretch_stiffness_n", "bend_stiffness_nm", "stretch_damping_ratio", "bend_damping_ratio",
                       "wind", "air_density_kg_m3", "drag_normal", "drag_tangent", "lift", "gravity_m_s2")
+#: Edge (nodes) of the blocks the static-collider grid is stored in; only blocks near a collider are kept.
+COLLIDER_BLOCK = 4
+#: Signed distance (m) of the nodes of the shared far block, as of a point outside the grid.
+FAR_SDF_M = 1e6
 #: Interior edges with |rest dihedral| below this (rad) use isometric bending, the others dihedral.
 FLAT_REST_RAD = 1e-4
 #: Self-contact: barycentric slack past a triangle's edges within which a vertex still collides.
@@ -306,9 +312,11 @@ class ClothModel:
     ground_planes: tuple  # ((normal xyz), offset m, friction)
     collider_origin_m: np.ndarray | None  # (3,) node (0, 0, 0) of the collider grid
     collider_dx_m: float
-    collider_sdf_m: np.ndarray | None  # (nx, ny, nz) float32
-    collider_normal: np.ndarray | None  # (nx, ny, nz, 3) float32
-    collider_friction: np.ndarray | None  # (nx, ny, nz) float32
+    collider_grid_shape: tuple | None  # (nx, ny, nz) nodes of the collider grid
+    collider_block_index: np.ndarray | None  # (ceil(nx / B), ...) int32: each block's row in the pool (0: far)
+    collider_sdf_m: np.ndarray | None  # (blocks, B, B, B) float32, B = COLLIDER_BLOCK; block 0 is far
+    collider_normal: np.ndarray | None  # (blocks, B, B, B, 3) float32
+    collider_friction: np.ndarray | None  # (blocks, B, B, B) float32
     edge_color_offsets: tuple  # (n_colors + 1,) start of each colour in `edges` (sorted by colour)
     bend_color_offsets: tuple
     flat_color_offsets: tuple
@@ -393,10 +401,11 @@ def _sorted_by_color(items: np.ndarray, n_vertices: int, *extra: np.ndarray):
 
 
 def _collider_grid(colliders, dx: float, margin: float):
-    """Nearest-collider sdf / normal / friction on a grid covering the bounded colliders (None if none)."""
+    """Nearest-collider sdf / normal / friction on a grid covering the bounded colliders, block-sparse
+    (`_collider_blocks`): (origin, node shape, block index, sdf, normal, friction), or Nones if none is bounded."""
     bounded = [c for c in colliders if not isinstance(c.shape, HalfSpace)]
     if not bounded:
-        return None, None, None, None
+        return None, None, None, None, None, None
     lo = np.min([c.shape.bounds()[0] for c in bounded], axis=0) - margin
     hi = np.max([c.shape.bounds()[1] for c in bounded], axis=0) + margin
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
@@ -407,7 +416,47 @@ def _collider_grid(colliders, dx: float, margin: float):
 
     # sampling a statue or a frame of bars costs seconds: cached on disk like MPM's collider grids
     best, normal, friction = layout_cache.collider_fields(bounded, lo, float(dx), shape)
-    return lo.astype(np.float32), best, normal, friction
+    return (lo.astype(np.float32), shape) + _collider_blocks(best, normal, friction, margin)
+
+
+def _collider_blocks(sdf: np.ndarray, normal: np.ndarray, friction: np.ndarray, margin: float):
+    """Keep only the COLLIDER_BLOCK^3-node blocks that hold a corner of a cell some corner of which is
+    within `margin` of a collider (sdf < margin); the others read the shared far block 0 (sdf FAR_SDF_M).
+
+    Why the results do not change: a cell with a corner nearer than `margin` has all 8 corners stored,
+    so it interpolates the same values in the same order as the dense grid. A cell whose corners all
+    lie at `margin` or more interpolates at least `margin` (> 1.01 x thickness) from stored or far
+    corners alike, and nothing reads a sample that far: contact needs sdf < thickness and the contact
+    count sdf < 1.01 x thickness. Returns (block index, sdf, normal, friction) of the pool."""
+    b = COLLIDER_BLOCK
+    near = sdf < margin
+    cells = np.zeros(tuple(n - 1 for n in sdf.shape), bool)  # cells with a near corner
+    for ox in (0, 1):
+        for oy in (0, 1):
+            for oz in (0, 1):
+                cells |= near[ox:ox + cells.shape[0], oy:oy + cells.shape[1], oz:oz + cells.shape[2]]
+    needed = np.zeros(sdf.shape, bool)  # every corner of those cells
+    for ox in (0, 1):
+        for oy in (0, 1):
+            for oz in (0, 1):
+                needed[ox:ox + cells.shape[0], oy:oy + cells.shape[1], oz:oz + cells.shape[2]] |= cells
+    blocks = tuple(-(-n // b) for n in sdf.shape)
+    pad = [(0, nb * b - n) for nb, n in zip(blocks, sdf.shape)]
+
+    def blocked(a, fill):  # (bx, by, bz, B, B, B, ...) view of `a` padded to whole blocks
+        a = np.pad(a, pad + [(0, 0)] * (a.ndim - 3), constant_values=fill)
+        a = a.reshape(blocks[0], b, blocks[1], b, blocks[2], b, *a.shape[3:])
+        return a.transpose(0, 2, 4, 1, 3, 5, *range(6, a.ndim))
+
+    kept = blocked(needed, False).reshape(*blocks, -1).any(axis=-1)
+    index = np.zeros(blocks, np.int32)
+    index[kept] = np.arange(1, int(kept.sum()) + 1)  # C order: a deterministic layout
+    pools = []
+    for a, far in ((sdf, FAR_SDF_M), (normal, 0.0), (friction, 0.0)):
+        block_data = blocked(a, far)[kept]
+        far_block = np.full((1,) + block_data.shape[1:], far, np.float32)
+        pools.append(np.ascontiguousarray(np.concatenate([far_block, block_data]), np.float32))
+    return (index, *pools)
 
 
 def make_cloth_model(
@@ -531,7 +580,7 @@ def make_cloth_model(
     planes = tuple((tuple(float(v) for v in c.shape.normal), float(c.shape.offset), float(c.friction))
                    for c in colliders if isinstance(c.shape, HalfSpace))
     margin = 4 * float(collider_dx_m) + thickness_m
-    origin, sdf, normal, col_mu = _collider_grid(colliders, float(collider_dx_m), margin)
+    origin, grid_shape, block_index, sdf, normal, col_mu = _collider_grid(colliders, float(collider_dx_m), margin)
     return ClothModel(
         rest_positions_m=x, triangles=tris, vertex_mass_kg=mass.astype(np.float32),
         areal_density_kg_m2=float(areal_density_kg_m2), edges=edges, edge_rest_m=rest,
@@ -544,7 +593,8 @@ def make_cloth_model(
         drag_normal=float(drag_normal), drag_tangent=float(drag_tangent), lift=float(lift),
         self_collision=bool(self_collision), attachments=bool(attachments and len(pins) > 0),
         lra_anchor=anchor, lra_distance_m=distance, ground_planes=planes, collider_origin_m=origin,
-        collider_dx_m=float(collider_dx_m), collider_sdf_m=sdf, collider_normal=normal,
+        collider_dx_m=float(collider_dx_m), collider_grid_shape=grid_shape, collider_block_index=block_index,
+        collider_sdf_m=sdf, collider_normal=normal,
         collider_friction=col_mu, edge_color_offsets=edge_offsets, bend_color_offsets=bend_offsets,
         flat_color_offsets=flat_offsets,
         diameter_edges=max(diameter, 1), vertex_group=groups, n_groups=n_groups, edge_group=edge_group,
@@ -674,11 +724,13 @@ class XPBDClothSolver:
         self._vt_list_np = (vt_order // 3).astype(np.int32)
         self.wind_u = ti.Vector.field(3, ti.f32, ())
         self.wind_modes = ti.Vector.field(8, ti.f32, WIND_MODES)
-        grid_shape = m.collider_sdf_m.shape if self.has_grid else (1, 1, 1)
-        self.grid_shape = tuple(int(s) for s in grid_shape)
-        self.col_sdf = ti.field(ti.f32, grid_shape)
-        self.col_n = ti.Vector.field(3, ti.f32, grid_shape)
-        self.col_mu = ti.field(ti.f32, grid_shape)
+        self.grid_shape = tuple(int(s) for s in m.collider_grid_shape) if self.has_grid else (1, 1, 1)
+        pool = m.collider_sdf_m.shape if self.has_grid else (1, 1, 1, 1)
+        self.col_block_edge = int(pool[1])  # COLLIDER_BLOCK when the model was made
+        self.col_block = ti.field(ti.i32, m.collider_block_index.shape if self.has_grid else (1, 1, 1))
+        self.col_sdf = ti.field(ti.f32, pool)
+        self.col_n = ti.Vector.field(3, ti.f32, pool)
+        self.col_mu = ti.field(ti.f32, pool)
         self.col_origin = ti.Vector.field(3, ti.f32, ())
         self.gravity = ti.Vector.field(3, ti.f32, ())
         self.params = ti.Vector.field(8, ti.f32, ())  # runtime constants, see `_upload_physics`
@@ -770,6 +822,7 @@ class XPBDClothSolver:
         self.vt_list.from_numpy(self._vt_list_np)
         self._upload_physics()
         if self.has_grid:
+            self.col_block.from_numpy(m.collider_block_index)
             self.col_sdf.from_numpy(m.collider_sdf_m)
             self.col_n.from_numpy(m.collider_normal)
             self.col_mu.from_numpy(m.collider_friction)
@@ -1266,6 +1319,13 @@ class XPBDClothSolver:
                     self.x[ids[3]] += w4 * dl * d4
 
     @ti.func
+    def _grid_node(self, node):
+        """(pool block, index inside it) of a collider-grid node (`_collider_blocks`)."""
+        b = ti.static(self.col_block_edge)
+        block = node // b
+        return self.col_block[block], node - block * b
+
+    @ti.func
     def _sample_grid(self, p):
         """(signed distance, unit normal, friction) of the collider grid at p; far outside the grid."""
         sdf = 1e6
@@ -1283,10 +1343,11 @@ class XPBDClothSolver:
                 for ox, oy, oz in ti.static(ti.ndrange(2, 2, 2)):
                     wgt = ((ox * f[0] + (1 - ox) * (1.0 - f[0])) * (oy * f[1] + (1 - oy) * (1.0 - f[1]))
                            * (oz * f[2] + (1 - oz) * (1.0 - f[2])))
-                    node = base + ti.Vector([ox, oy, oz])
-                    sdf += wgt * self.col_sdf[node]
-                    nrm += wgt * self.col_n[node]
-                mu = self.col_mu[base + ti.cast(ti.round(f), ti.i32)]
+                    blk, local = self._grid_node(base + ti.Vector([ox, oy, oz]))
+                    sdf += wgt * self.col_sdf[blk, local[0], local[1], local[2]]
+                    nrm += wgt * self.col_n[blk, local[0], local[1], local[2]]
+                blk, local = self._grid_node(base + ti.cast(ti.round(f), ti.i32))
+                mu = self.col_mu[blk, local[0], local[1], local[2]]
                 ln = nrm.norm()
                 if ln > 1e-9:
                     nrm /= ln
