@@ -949,7 +949,7 @@ class MPMSolver:
         return index
 
     @ti.func
-    def _clear_scatter_grid(self, t):
+    def _clear_scatter_window(self, t):
         """Zero chunk t's scatter window over its stencil box, the only nodes the grid update reads."""
         lo = self.chunk_lo[t]
         size = ti.max(self.chunk_hi[t] + 3 - lo, 0)
@@ -975,14 +975,14 @@ class MPMSolver:
                 if lane % CHUNK_STRIDE != 0:
                     continue
                 t = lane // CHUNK_STRIDE
-                self._clear_scatter_grid(t)
+                self._clear_scatter_window(t)
                 start, end = self._chunk_range(t)
                 for p in range(start, end):
                     inside, base = self._cell_of(self.x[p])
                     if inside:
                         self._scatter(p, t, dt, self.x[p], self.v[p], self.Ct[p], self.FT[p], self.q[p], base)
         else:
-            self._clear_scatter_grid(0)
+            self._clear_scatter_window(0)
             for p in range(self.n):
                 inside, base = self._cell_of(self.x[p])
                 if inside:
