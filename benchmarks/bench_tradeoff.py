@@ -5,8 +5,7 @@ run, with the short horizon `HORIZONS` gives it (frames recorded after ``start``
 seeds 0 and 1 (the second is the sampling floor), every preset in its own subprocess (peak RSS),
 rendering timed at 160 x 180 on every rig camera. The finest run is ``reference`` where this
 2-core machine affords it and ``default`` for the scenes whose reference costs 40 - 115 s per
-frame (Cow, Pancake and the liquids: README) and for BouncingBalls (3.7 s per frame unloaded, about 30 under
-the load these were measured at); a scene's JSON says which. The smoke scenes' finest is reference, run
+frame (Cow, Pancake and the liquids: README); a scene's JSON says which. The smoke scenes' finest is reference, run
 once (seed 0, `FINEST_ONCE`): their rows also give the density L1 error. After each scene the
 merged study is written (atomically) to ``benchmarks/results/tradeoff.json``, to the package's
 stored study ``physgaia_env/studies/tradeoff.json`` (what ``quality={"max_error": ...}`` reads),
@@ -37,7 +36,7 @@ SHIPPED = ROOT / "physgaia_env" / "studies" / "tradeoff.json"
 #: others from reset. Scenes not listed get DEFAULT_HORIZON.
 HORIZONS = {
     "JellyParty": (8, 0, "reference"),
-    "BouncingBalls": (6, 0, "default"),
+    "BouncingBalls": (24, 0, "reference"),
     "Flags": (12, 0, "reference"),
     "SingleFlag": (12, 0, "reference"),
     "Tube": (12, 0, "reference"),

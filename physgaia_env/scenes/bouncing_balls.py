@@ -1,7 +1,10 @@
 """Bouncing balls: elastic balls (E = 1e5 Pa, nu = 0.5) dropped into a static glass fish bowl.
 
 PhysGaia's ``bouncing_balls`` (MPM, 360-degree rig). The balls enter through the bowl's
-opening off-centre, rebound off its curved wall and off each other. nu = 0.5 is exactly
+opening off-centre, rebound off its curved wall and off each other. The bowl's neck (opening
+0.27 m above its centre, 0.24 m wide in radius) keeps them in: with a wider opening (0.18 m up,
+0.31 m radius) the near-elastic top ball, rebounding off the pile at reference resolution, was
+thrown sideways over the rim and out of the simulated domain. nu = 0.5 is exactly
 incompressible; the solver's volumetric penalty uses nu capped at 0.49 (see
 ``physgaia_env.solvers.mpm``). Action: an extra acceleration of the first ball.
 """
@@ -27,8 +30,8 @@ def default_config() -> SceneConfig:
         ball_radius_m=0.07,
         bowl_radius_m=0.36,
         bowl_thickness_m=0.04,
-        bowl_opening_height_m=0.18,
-        lowest_drop_height_m=0.62,
+        bowl_opening_height_m=0.27,
+        lowest_drop_height_m=0.71,  # the lowest ball clears the rim (0.63 m)
         height_step_m=0.12,
         duration_s=5.0,
         bowl_friction=0.2,
