@@ -58,9 +58,10 @@ grid, so it runs only when a solve fails: the face-coupled components are labell
 (scipy.sparse.csgraph), each component whose Dirichlet weight is below `POCKET_DIRICHLET_RATIO`
 of its diagonal gets one Dirichlet face on its lowest-index cell (weight = that cell's diagonal:
 p = 0 there, as if the pocket touched air at one face; its incompatible divergence leaves through
-it), and the solve is redone from p = 0 with the global projection off and a full iteration budget.
-``PressureStats.pockets`` counts the pinned components and ``iterations`` includes the failed attempt. A solve that
-converges the first time is computed exactly as if this step did not exist.
+it), and the solve is redone from p = 0 with the global projection off and a full iteration
+budget. ``PressureStats.pockets`` counts the pinned components and ``iterations`` includes the
+failed attempt. A solve that converges the first time is computed exactly as if this step did not
+exist.
 
 Multigrid preconditioner
 ------------------------

@@ -108,9 +108,11 @@ Limits
 - Static colliders are sampled on a grid (resolution `collider_dx_m`), rigid bodies on their
   body-frame grids (`rigid.make_rigid_model`): features thinner than two cells or than a
   vertex's motion per substep are not resolved. The static grid is stored in blocks of
-  `COLLIDER_BLOCK`^3 nodes, only those within 4 cells + thickness of a collider (`_collider_blocks`):
-  Basin's box and frame keep about 15 % of the dense grid's nodes, with the same results. Ground planes are exact. A vertex touching two
-  rigid bodies at once is pushed by each in turn (the last one wins where they disagree).
+  `COLLIDER_BLOCK`^3 nodes, only the blocks holding a corner of a cell within 4 cells + thickness
+  of a collider or inside one (`_collider_blocks`): Basin's box and frame keep about 15 % of the
+  dense grid's nodes, and contact reads the same values as from the dense grid. Ground planes are
+  exact. A vertex touching two rigid bodies at once is pushed by each in turn (the last one wins
+  where they disagree).
 - Self-contact is vertex-triangle only (no edge-edge) and frictionless. Its host-side pair search
   costs ~0.1 s per search on a 128 x 128 cloth (one core, loaded), and fast cloth needs a
   search every few substeps: seconds per frame there. It suits cloth of a few thousand vertices;

@@ -44,7 +44,8 @@ Each later sweep tries the two neighbours of the best value at half the previous
 candidate already simulated is not simulated again (its scores are kept): a parameter's re-sweep
 costs nothing where no other parameter moved since its last sweep, and a one-parameter search is
 the plain coordinate search. A candidate whose simulation diverges scores +inf. Cost: at most
-``n_params * (points + 2 * (sweeps - 1)) + n_params * (points - 1)`` simulations of F frames (plus one nearest-neighbour match per body and candidate, small beside a simulation).
+``n_params * (points + 2 * (sweeps - 1)) + n_params * (points - 1)`` simulations of F frames
+(plus one nearest-neighbour match per body and candidate, small beside a simulation).
 Limits: the objective is only as informative as the observed motion of the material's own bodies
 (E hardly matters before the first contact; nu is weakly identifiable when the motion is mostly
 bending), and what a material does to the other bodies (the honey pressing on the pancakes, the
