@@ -147,6 +147,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 import taichi as ti
 from scipy.spatial import cKDTree
 
@@ -431,17 +432,9 @@ def _collider_blocks(sdf: np.ndarray, normal: np.ndarray, friction: np.ndarray, 
     corners alike, and nothing reads a sample that far: contact needs sdf < thickness and the contact
     count sdf < 1.01 x thickness. Returns (block index, sdf, normal, friction) of the pool."""
     b = COLLIDER_BLOCK
-    near = sdf < margin
-    cells = np.zeros(tuple(n - 1 for n in sdf.shape), bool)  # cells with a near corner
-    for ox in (0, 1):
-        for oy in (0, 1):
-            for oz in (0, 1):
-                cells |= near[ox:ox + cells.shape[0], oy:oy + cells.shape[1], oz:oz + cells.shape[2]]
-    needed = np.zeros(sdf.shape, bool)  # every corner of those cells
-    for ox in (0, 1):
-        for oy in (0, 1):
-            for oz in (0, 1):
-                needed[ox:ox + cells.shape[0], oy:oy + cells.shape[1], oz:oz + cells.shape[2]] |= cells
+    corners = (2, 2, 2)
+    cells = sliding_window_view(sdf < margin, corners).any(axis=(-3, -2, -1))  # cells with a near corner
+    needed = sliding_window_view(np.pad(cells, 1), corners).any(axis=(-3, -2, -1))  # every corner of those cells
     blocks = tuple(-(-n // b) for n in sdf.shape)
     pad = [(0, nb * b - n) for nb, n in zip(blocks, sdf.shape)]
 

@@ -38,8 +38,9 @@ parameters) over the whole declared band, out-of-distribution part included: swe
 current best). With ``resweep`` (the default) and more than one parameter, each parameter's band is
 then swept once more, the others now at their new values: a parameter swept while the others were
 still far off can have settled on a value that made up for them, which a refinement, trying only
-neighbours, never undoes (Pancake's OOD honey, swept first with the pancakes at the prior's centre,
-went to 8 Pa s against a true 0.021, because with those pancakes the honey's own TD preferred it).
+neighbours, never undoes. (It does not free Pancake's OOD honey: swept first with the pancakes at the
+prior's centre it goes to 8 Pa s against a true 0.021, and at the re-sweep, with the pancakes' nu
+still at its grid value, the honey's own TD still prefers 8 Pa s.)
 Each later sweep tries the two neighbours of the best value at half the previous spacing. A
 candidate already simulated is not simulated again (its scores are kept): a parameter's re-sweep
 costs nothing where no other parameter moved since its last sweep, and a one-parameter search is
@@ -169,11 +170,15 @@ class SimulationSearch:
         if points < 2 or sweeps < 1:
             raise ValueError(f"points must be >= 2 and sweeps >= 1, got points={points}, sweeps={sweeps}")
         self.points, self.sweeps, self.resweep, self.sampling_seed = int(points), int(sweeps), bool(resweep), int(sampling_seed)
-        self.schedule = SCHEDULE if self.resweep else EARLIER_SCHEDULE
         self._simulator = simulator
         # (candidate, score under the objective of the parameter being swept) of each simulation of the
         # last predict, in order (a candidate met again is not simulated again and not repeated here)
         self.history: list[tuple[dict, float]] = []
+
+    @property
+    def schedule(self) -> str:
+        """The sweep schedule this search runs (recorded with the leaderboard's rows)."""
+        return SCHEDULE if self.resweep else EARLIER_SCHEDULE
 
     def _simulator_for(self, observation: InferenceObservation) -> Simulator:
         sim = self._simulator
