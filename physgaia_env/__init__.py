@@ -16,7 +16,7 @@ override longer than the default also needs ``max_episode_steps=`` in ``gym.make
 
 from gymnasium.envs.registration import register, registry
 
-from .scenes import SCENES, load_scene
+from .scenes import SCENES, episode_frames
 
 __version__ = "0.1.0"
 ENV_IDS = tuple(f"PhysGaia/{name}-v0" for name in SCENES)
@@ -28,7 +28,7 @@ for _name in SCENES:
             id=_id,
             entry_point="physgaia_env.env:PhysGaiaEnv",
             kwargs={"scene": _name},
-            max_episode_steps=load_scene(_name).n_frames,  # building a scene description starts no simulator
+            max_episode_steps=episode_frames(_name),
             nondeterministic=False,  # same seed, same trajectory (CPU backend, fixed thread count)
         )
 

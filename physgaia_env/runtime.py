@@ -12,6 +12,14 @@ milliseconds; a process killed in between leaves it behind, and every later proc
 take it and recompiles all its kernels (warning "Lock ... failed"). A lock older than
 `STALE_CACHE_LOCK_S` is removed, with a warning, before Taichi starts.
 
+Taichi turns every kernel's Python into its IR again in every process (its offline cache skips
+only the compile), and for every syntax node it builds a caret-marked source excerpt, word-wrapped
+by ``textwrap``, that only a compile error would print: 40 % of that front-end time on this
+package's kernels (Ice's first reset: 1.3 of 5.5 s). For kernels and functions defined in this package
+or in Taichi's own library (`lighten_kernel_debug_info`) the excerpt is the node's first source
+line, no carets; those of other files, a user's own, keep Taichi's. ``PHYSGAIA_TAICHI_FULL_DEBUG_INFO=1`` keeps
+Taichi's everywhere (for someone editing a kernel here).
+
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
 reset), so a parent that only made envs to read their spaces (as Gymnasium's async vector env
@@ -60,6 +68,35 @@ def clear_stale_cache_lock(cache_dir: str) -> bool:
     return True
 
 
+def lighten_kernel_debug_info() -> bool:
+    """Give the kernels and functions of this package and of Taichi's library a one-line source
+    excerpt per syntax node instead of Taichi's caret-marked, word-wrapped one (module
+    docstring); returns whether it did. A Taichi without the
+    private hook this replaces (``ASTTransformerContext.get_pos_info``, Taichi 1.x) is left as is."""
+    if os.environ.get("PHYSGAIA_TAICHI_FULL_DEBUG_INFO") == "1":
+        return False
+    try:
+        from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
+    except ImportError:
+        return False
+    full = getattr(ASTTransformerContext, "get_pos_info", None)
+    if full is None or getattr(full, "_physgaia_light", False):
+        return False
+    import taichi
+
+    light = tuple(os.path.dirname(os.path.abspath(module.__file__)) + os.sep for module in (sys.modules[__package__], taichi))
+
+    def get_pos_info(self, node):
+        if not os.path.abspath(str(self.file)).startswith(light):
+            return full(self, node)
+        line = self.src[node.lineno - 1] if 0 < node.lineno <= len(self.src) else ""
+        return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n{line}\n'
+
+    get_pos_info._physgaia_light = True
+    ASTTransformerContext.get_pos_info = get_pos_info
+    return True
+
+
 def check_arch(arch: str | None = None) -> str:
     """The backend `arch` asks for, validated against this process's Taichi runtime (initialises nothing)."""
     wanted = arch or os.environ.get("PHYSGAIA_ARCH", "cpu")
@@ -96,6 +133,7 @@ def ensure_taichi(arch: str | None = None) -> str:
     if cache:
         options["offline_cache_file_path"] = cache
     clear_stale_cache_lock(cache or ti.lang.impl.default_cfg().offline_cache_file_path)
+    lighten_kernel_debug_info()
     ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
     _initialised_arch = wanted
     return wanted

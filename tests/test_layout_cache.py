@@ -68,6 +68,33 @@ def test_collider_grid_hit_equals_miss_bit_for_bit(cache, monkeypatch):
         mpm_scene.collider_fields(other, origin, dx, shape)  # another bowl: another key
 
 
+def test_rigid_body_grid_hit_equals_miss_bit_for_bit(cache, monkeypatch):
+    """A rigid body's body-frame sdf grid (`make_rigid_model`) comes from the cache once sampled."""
+    from physgaia_env.geometry import Box, Transformed
+    from physgaia_env.materials import RigidMaterial
+    from physgaia_env.scene import RigidBody
+    from physgaia_env.solvers.rigid import make_rigid_model
+
+    def model(half=0.1):
+        body = RigidBody("box", Transformed(Box((half, 0.05, 0.08)), translation=(0.0, 0.5, 0.0)), "wood")
+        return make_rigid_model([body], {"wood": RigidMaterial(density_kg_m3=300.0, friction=0.3)}, (), (0.0, -9.81, 0.0),
+                                timestep_s=0.002)
+
+    miss = model()
+    assert len(entries(cache)) == 1
+
+    def fail(*args, **kwargs):
+        raise AssertionError("sampled although the body's grid is cached")
+
+    monkeypatch.setattr(layout_cache, "grid_sdf", fail)
+    hit = model()
+    for a, b in zip(hit.sdf_m + hit.sdf_normal, miss.sdf_m + miss.sdf_normal):
+        assert a.dtype == b.dtype == np.float32
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(AssertionError, match="sampled"):
+        model(half=0.12)  # another box: another key
+
+
 def test_corrupt_entry_is_ignored_and_rewritten(cache, make_block_scene, monkeypatch):
     scene, preset = make_block_scene(), get_preset("draft")
     reference = mpm_scene.particle_layout(scene, preset)
@@ -183,3 +210,30 @@ def test_a_kernel_cache_lock_left_by_a_killed_process_is_removed_and_a_fresh_one
         assert runtime.clear_stale_cache_lock(str(tmp_path))
     assert not lock.exists()
     assert not runtime.clear_stale_cache_lock(str(tmp_path))  # none there: nothing to do
+
+
+def test_kernel_debug_info_is_one_line_for_this_package_and_full_for_other_files(tmp_path):
+    """`runtime.lighten_kernel_debug_info`: this package's (and Taichi's) kernels get a one-line
+    source excerpt per syntax node; a kernel defined elsewhere keeps Taichi's caret-marked one."""
+    import ast
+    import types
+
+    from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
+
+    from physgaia_env import runtime
+
+    runtime.ensure_taichi()  # applies it (idempotent: a second call changes nothing)
+    assert getattr(ASTTransformerContext.get_pos_info, "_physgaia_light", False)
+    assert not runtime.lighten_kernel_debug_info()
+
+    def context(file):
+        ctx = types.SimpleNamespace(file=file, lineno_offset=9, indent=0, src=["    y = x + 1.0"],
+                                    func=types.SimpleNamespace(func=types.SimpleNamespace(__name__="k")))
+        node = ast.parse("y = x + 1.0").body[0]
+        node.col_offset, node.end_col_offset = 4, 15
+        return ASTTransformerContext.get_pos_info(ctx, node)
+
+    ours = context(runtime.__file__)
+    assert ours == f'File "{runtime.__file__}", line 10, in k:\n    y = x + 1.0\n'
+    theirs = context(str(tmp_path / "user_kernels.py"))
+    assert "^" in theirs and theirs.startswith(f'File "{tmp_path / "user_kernels.py"}", line 10, in k:')

@@ -67,7 +67,6 @@ import math
 
 import numpy as np
 import taichi as ti
-from scipy import ndimage
 
 from .primitives import MIN_LIGHT_DISTANCE_M
 from .rasterizer import (
@@ -491,6 +490,8 @@ def buried_particles(positions: np.ndarray, cell_m: float) -> np.ndarray:
     shape = tuple(shape.astype(np.int64))
     linear = np.ravel_multi_index(tuple(cells.astype(np.int64).T), shape)
     full = np.bincount(linear, minlength=int(np.prod(shape))).reshape(shape) >= FULL_CELL_PARTICLES
+    from scipy import ndimage  # here: a scene without liquid never needs it, and importing it takes 0.3 s
+
     deep = ndimage.minimum_filter(full, size=2 * BURIED_CELLS + 1, mode="constant", cval=False)
     buried[finite] = deep.reshape(-1)[linear]
     return buried

@@ -610,7 +610,7 @@ class Renderer:
                 centre_x = ti.cast(ti.floor(ti.math.clamp(screen.x, -2.0, view.width + 2.0)), ti.i32)
                 centre_y = ti.cast(ti.floor(ti.math.clamp(screen.y, -2.0, view.height + 2.0)), ti.i32)
                 lit = 0.0
-                for dy, dx in ti.static(ti.ndrange((-1, 2), (-1, 2))):
+                for dy, dx in ti.ndrange((-1, 2), (-1, 2)):
                     x, y = centre_x + dx, centre_y + dy
                     texel_lit = 1.0
                     if 0 <= x < view.width and 0 <= y < view.height:

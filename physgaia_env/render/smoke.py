@@ -236,18 +236,14 @@ class SmokeVolumes:
         if volumes:
             self._upload_density(np.concatenate([np.ascontiguousarray(v.density, np.float32).ravel() for v in volumes]))
         pad = self.max_volumes - len(volumes)
-        self.v_origin.from_numpy(np.array([v.origin_m for v in volumes] + [(0.0, 0.0, 0.0)] * pad, np.float32))
-        self.v_cell.from_numpy(np.array([v.cell_m for v in volumes] + [1.0] * pad, np.float32))
-        self.v_shape.from_numpy(np.array([v.density.shape for v in volumes] + [(1, 1, 1)] * pad, np.int32))
-        self.v_offset.from_numpy(np.array(list(offsets[:-1]) + [0] * pad, np.int32))
-        self.v_albedo.from_numpy(np.array([v.color for v in volumes] + [(0.0, 0.0, 0.0)] * pad, np.float32))
-        self.v_extinction.from_numpy(np.array([v.extinction_per_m for v in volumes] + [0.0] * pad, np.float32))
-        self.v_body.from_numpy(np.array([v.body_id for v in volumes] + [-1] * pad, np.int32))
         boxes = [active_box(v) for v in volumes]
-        self.v_active_low.from_numpy(np.array([b[0] for b in boxes] + [(1.0, 1.0, 1.0)] * pad, np.float32))
-        self.v_active_high.from_numpy(np.array([b[1] for b in boxes] + [(0.0, 0.0, 0.0)] * pad, np.float32))
         blocks = np.cumsum([0] + [int(np.prod(np.asarray(v.density.shape) // BLOCK + 1)) for v in volumes])
-        self.v_block_offset.from_numpy(np.array(list(blocks[:-1]) + [0] * pad, np.int32))
+        unused = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0)  # an empty active box
+        reals = np.array([(*v.origin_m, v.cell_m, *v.color, v.extinction_per_m, *box[0], *box[1])
+                          for v, box in zip(volumes, boxes)] + [unused] * pad, np.float32).reshape(self.max_volumes, 14)
+        ints = np.array([(*v.density.shape, offsets[i], v.body_id, blocks[i]) for i, v in enumerate(volumes)]
+                        + [(1, 1, 1, 0, -1, 0)] * pad, np.int32).reshape(self.max_volumes, 6)
+        self._upload_volumes(reals, ints)
         for v, volume in enumerate(volumes):
             self._fill_blocks(v, *(int(n) // BLOCK + 1 for n in volume.density.shape))
         self.volumes = volumes
@@ -291,6 +287,23 @@ class SmokeVolumes:
     def _upload_density(self, values: ti.types.ndarray(dtype=ti.f32, ndim=1)):
         for i in range(values.shape[0]):
             self.density[i] = values[i]
+
+    @ti.kernel
+    def _upload_volumes(self, reals: ti.types.ndarray(dtype=ti.f32, ndim=2), ints: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+        """Every volume's placement and material in one launch (a `from_numpy` per field would compile
+        a kernel for each): `reals` rows are origin xyz, cell, albedo rgb, extinction, active box
+        low xyz and high xyz; `ints` rows shape abc, offset, body, block offset."""
+        for v in range(reals.shape[0]):
+            self.v_origin[v] = ti.Vector([reals[v, 0], reals[v, 1], reals[v, 2]])
+            self.v_cell[v] = reals[v, 3]
+            self.v_albedo[v] = ti.Vector([reals[v, 4], reals[v, 5], reals[v, 6]])
+            self.v_extinction[v] = reals[v, 7]
+            self.v_active_low[v] = ti.Vector([reals[v, 8], reals[v, 9], reals[v, 10]])
+            self.v_active_high[v] = ti.Vector([reals[v, 11], reals[v, 12], reals[v, 13]])
+            self.v_shape[v] = ti.Vector([ints[v, 0], ints[v, 1], ints[v, 2]])
+            self.v_offset[v] = ints[v, 3]
+            self.v_body[v] = ints[v, 4]
+            self.v_block_offset[v] = ints[v, 5]
 
     @ti.func
     def _flat(self, v, index):

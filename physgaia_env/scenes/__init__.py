@@ -55,6 +55,14 @@ def default_config(name: str) -> SceneConfig:
     return scene_module(name).default_config()
 
 
+def episode_frames(name: str) -> int:
+    """Frames of scene `name`'s default episode (`Scene.n_frames`), from its config alone: building
+    all 17 scenes' geometry to read it would add 0.3 s to ``import physgaia_env``."""
+    from ..scene import Scene
+
+    return int(round(default_config(name).duration_s * Scene.fps))
+
+
 def load_scene(name: str, config_overrides: Mapping[str, Any] | None = None):
     """Build scene `name` with its locked default config and `config_overrides` applied."""
     module = scene_module(name)

@@ -13,8 +13,6 @@ Every function is deterministic: the same mesh gives the same arrays and colours
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 
 class ClothMeshError(ValueError):
@@ -153,6 +151,9 @@ def geodesic_distances(x: np.ndarray, edges: np.ndarray, sources: np.ndarray) ->
 
     Returns (distance (V,) float64, inf where unreachable; nearest source vertex (V,) int32, -1 there).
     """
+    from scipy.sparse import coo_matrix  # here: `physgaia_env.scene` imports this module, and scipy.sparse takes 0.2 s
+    from scipy.sparse.csgraph import dijkstra
+
     n = len(x)
     length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
     graph = coo_matrix((np.concatenate([length, length]),

@@ -1,8 +1,8 @@
 """On-disk cache of a scene's sampled geometry: particle layouts and collider grids.
 
 Filling a body with particles (the cow's smooth union of ellipsoids) and sampling the colliders'
-signed distance on every grid node are the slowest parts of building a world, and both depend
-only on the scene's geometry and the quality preset.
+(and the rigid bodies') signed distance on every grid node are the slowest parts of building a
+world, and all depend only on the scene's geometry and the quality preset.
 
 An entry is one ``.npz`` file of numpy arrays, named by a SHA-256 key over everything the
 arrays are computed from (for a layout: the particle spacing, every body's shape, material,
@@ -274,3 +274,21 @@ def collider_fields(colliders, origin: np.ndarray, dx: float, shape: tuple[int, 
 
     inputs = ("collider_fields", [(c.shape, c.friction) for c in colliders], origin, dx, shape)
     return cached(inputs, sample, accept)
+
+
+def shape_fields(shape, origin: np.ndarray, dx: float, counts: tuple[int, int, int]):
+    """`geometry.grid_sdf` of one `shape` (signed distance and outward normal on the nodes of a grid),
+    cached on disk like `collider_fields`: a rigid body's body-frame grid is sampled once per geometry."""
+    counts = tuple(int(n) for n in counts)
+    expected = {"sdf": counts, "normal": counts + (3,)}
+
+    def sample() -> dict[str, np.ndarray]:
+        sdf, normal = grid_sdf(shape, origin, dx, counts)
+        return {"sdf": sdf, "normal": normal}
+
+    def accept(arrays):
+        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
+            return None
+        return arrays["sdf"], arrays["normal"]
+
+    return cached(("shape_fields", shape, np.asarray(origin, np.float64), float(dx), counts), sample, accept)

@@ -121,8 +121,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 #: Symmetric Gauss-Seidel sweeps (each red-black forward, then as many backward) on the coarsest level.
 BOTTOM_SWEEPS = 12
@@ -290,6 +288,9 @@ class PressureSolver:
             cols.append(lower[linked])
         n = int(unknown.sum())
         rows, cols = np.concatenate(rows), np.concatenate(cols)
+        from scipy.sparse import coo_matrix  # here: only a failed solve needs it, and importing it takes 0.2 s
+        from scipy.sparse.csgraph import connected_components
+
         graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
         n_components, label = connected_components(graph, directed=False)
         dirichlet = np.bincount(label, weights=self.dw[0].to_numpy()[inner][unknown].astype(np.float64), minlength=n_components)

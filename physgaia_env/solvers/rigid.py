@@ -92,10 +92,10 @@ from ..geometry import (
     Torus,
     Transformed,
     Union,
-    grid_sdf,
 )
 from ..geometry.rotation import quaternion_matrices
 from .common import DivergenceError, SubstepLimitError
+from .layout_cache import shape_fields
 
 __all__ = ["RigidFrameStats", "RigidModel", "RigidSolver", "make_rigid_model", "quaternion_matrices",
            "torus_capsule_count"]
@@ -476,7 +476,7 @@ def make_rigid_model(bodies: Sequence, materials: Mapping, colliders: Sequence, 
         if int(np.prod(shape_n)) > MAX_SDF_NODES:
             raise ValueError(f"RigidBody {body.name!r}: its sdf grid {shape_n} at sdf_dx_m={dx:g} is too large; "
                              "raise sdf_dx_m")
-        sdf, nrm = grid_sdf(Transformed(body.shape, translation=tuple(-com)), origin, dx, shape_n)
+        sdf, nrm = shape_fields(Transformed(body.shape, translation=tuple(-com)), origin, dx, shape_n)
         sdf_o.append(origin)
         sdf_dx.append(dx)
         sdfs.append(sdf)

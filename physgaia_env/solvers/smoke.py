@@ -339,31 +339,85 @@ class SmokeSolver:
         self._ghost_extents = faces + (cells, cells)
 
     def _upload_static(self) -> None:
+        """The model's static arrays, in one kernel launch (each `from_numpy` would compile its own
+        kernel per field: about 25 ms of every process's first reset apiece)."""
         m = self.model
         self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
-        self.static_sdf.from_numpy(np.asarray(m.static_sdf_nodes, np.float32))
         grids = list(m.body_sdf) + list(m.source_sdf)
+        k, b, s, n = self.sdf_meta.shape[0], self.body_radius.shape[0], self.src_body.shape[0], self.t_birth.shape[0]
+        store = np.zeros(self.sdf_store.shape[0], np.float32)
+        meta = np.zeros((k, 4), np.float32)
+        dims = np.zeros((k, 4), np.int32)
         if grids:
-            self.sdf_store.from_numpy(np.concatenate([np.asarray(g.values, np.float32).ravel() for g in grids]))
-            meta = np.zeros((len(grids), 4), np.float32)
-            dims = np.zeros((len(grids), 4), np.int32)
+            store[:] = np.concatenate([np.asarray(g.values, np.float32).ravel() for g in grids])
             for i, g in enumerate(grids):
                 meta[i, :3] = g.origin_m
                 meta[i, 3] = g.dx_m
                 dims[i, :3] = g.values.shape
                 dims[i, 3] = self._sdf_offset[i]
-            self.sdf_meta.from_numpy(meta)
-            self.sdf_dims.from_numpy(dims)
         self._body_radius = np.array([g.bound_radius_m() for g in m.body_sdf])
-        if self.n_bodies:
-            self.body_radius.from_numpy(self._body_radius.astype(np.float32))
-        if self.n_sources:
-            self.src_body.from_numpy(np.asarray(m.source_body, np.int32))
+        radius = np.zeros(b, np.float32)
+        radius[: self.n_bodies] = self._body_radius
+        src_body = np.zeros(s, np.int32)
+        src_body[: self.n_sources] = np.asarray(m.source_body, np.int32)
+        local, source, birth = np.zeros((n, 3), np.float32), np.zeros(n, np.int32), np.zeros(n, np.float64)
         if self.n_tracers:
-            self.t_local.from_numpy(np.asarray(m.tracer_birth_local_m, np.float32).reshape(-1, 3))
-            self.t_source.from_numpy(np.asarray(m.tracer_source, np.int32))
-            self.t_birth.from_numpy(np.asarray(m.tracer_birth_time_s, np.float64))
-        self.pressure.mask.fill(1)  # every cell may hold air; a cell with all faces closed has an empty row
+            local[:] = np.asarray(m.tracer_birth_local_m, np.float32).reshape(-1, 3)
+            source[:] = np.asarray(m.tracer_source, np.int32)
+            birth[:] = np.asarray(m.tracer_birth_time_s, np.float64)
+        self._upload_static_arrays(np.asarray(m.static_sdf_nodes, np.float32), store, meta, dims, radius, src_body,
+                                   local, source, birth)
+
+    @ti.kernel
+    def _upload_static_arrays(self, static_sdf: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                              store: ti.types.ndarray(dtype=ti.f32, ndim=1), meta: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                              dims: ti.types.ndarray(dtype=ti.i32, ndim=2), radius: ti.types.ndarray(dtype=ti.f32, ndim=1),
+                              src_body: ti.types.ndarray(dtype=ti.i32, ndim=1), local: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                              source: ti.types.ndarray(dtype=ti.i32, ndim=1), birth: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        for I in ti.grouped(self.static_sdf):
+            self.static_sdf[I] = static_sdf[I]
+        for i in self.sdf_store:
+            self.sdf_store[i] = store[i]
+        for e in self.sdf_meta:
+            for c in ti.static(range(4)):
+                self.sdf_meta[e][c] = meta[e, c]
+                self.sdf_dims[e][c] = dims[e, c]
+        for b in self.body_radius:
+            self.body_radius[b] = radius[b]
+        for e in self.src_body:
+            self.src_body[e] = src_body[e]
+        for t in self.t_local:
+            for c in ti.static(range(3)):
+                self.t_local[t][c] = local[t, c]
+            self.t_source[t] = source[t]
+            self.t_birth[t] = birth[t]
+        for I in ti.grouped(self.pressure.mask):
+            self.pressure.mask[I] = ti.cast(1, ti.i8)  # every cell may hold air; a cell with all faces closed has an empty row
+
+    @ti.kernel
+    def _clear_state(self, ambient_k: ti.f32):
+        """Air at rest at `ambient_k`, no smoke, no tracer alive, pressure 0 (one launch; see `_upload_static`)."""
+        for f in ti.static(self.vel):
+            for I in ti.grouped(f):
+                f[I] = 0.0
+        for I in ti.grouped(self.d):
+            self.d[I] = 0.0
+            self.T[I] = ambient_k
+        for t in self.tx:
+            self.tx[t] = ti.Vector([0.0, 0.0, 0.0])
+            self.tv[t] = ti.Vector([0.0, 0.0, 0.0])
+            self.t_alive[t] = 0
+        for I in ti.grouped(self.pressure.p):
+            self.pressure.p[I] = 0.0
+
+    @ti.kernel
+    def _read_tracers(self, x: ti.types.ndarray(dtype=ti.f32, ndim=2), v: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                      alive: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for t in range(self.n_tracers):
+            for c in ti.static(range(3)):
+                x[t, c] = self.tx[t][c]
+                v[t, c] = self.tv[t][c]
+            alive[t] = self.t_alive[t]
 
     # ------------------------------------------------------------------ host API
     def reset(self, params: SmokeParams, body_poses: np.ndarray) -> None:
@@ -373,14 +427,7 @@ class SmokeSolver:
         self._set_params(params)
         self._poses = self._check_poses(body_poses, "body_poses")
         self._velocities = np.zeros((self.n_bodies, 6))
-        for f in self.vel:
-            f.fill(0.0)
-        self.d.fill(0.0)
-        self.T.fill(self.params.ambient_temperature_k)
-        self.tx.fill(0.0)
-        self.tv.fill(0.0)
-        self.t_alive.fill(0)
-        self.pressure.p.fill(0.0)
+        self._clear_state(self.params.ambient_temperature_k)
         self.time_s = 0.0
         self.omega_max = 0.0
         self._upload_bodies(self._poses, self._poses, self._velocities)
@@ -432,14 +479,23 @@ class SmokeSolver:
         """(nx, ny, nz) temperature, K."""
         return _interior(self.T)
 
+    def tracers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T, 3) positions, (T, 3) velocities and (T,) alive flags of the tracers, in one launch."""
+        x = np.empty((self.n_tracers, 3), np.float32)
+        v = np.empty((self.n_tracers, 3), np.float32)
+        alive = np.empty(self.n_tracers, np.int32)
+        if self.n_tracers:
+            self._read_tracers(x, v, alive)
+        return x, v, alive.astype(bool)
+
     def tracer_positions(self) -> np.ndarray:
-        return self.tx.to_numpy()[: self.n_tracers]
+        return self.tracers()[0]
 
     def tracer_velocities(self) -> np.ndarray:
-        return self.tv.to_numpy()[: self.n_tracers]
+        return self.tracers()[1]
 
     def tracer_alive(self) -> np.ndarray:
-        return self.t_alive.to_numpy()[: self.n_tracers].astype(bool)
+        return self.tracers()[2]
 
     def velocity_at(self, points) -> np.ndarray:
         """(M, 3) velocity interpolated from the faces at world points (M, 3) (the wind outside open sides)."""

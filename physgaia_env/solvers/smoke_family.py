@@ -231,15 +231,16 @@ class SmokeFamily:
         model = self.solver.model
         volume = SmokeVolume(self.smoke_id, self.solver.density(), np.asarray(model.origin_m, np.float64), model.dx_m,
                              smoke.color, smoke.extinction_per_m)
+        positions, velocities, alive = self.solver.tracers()
         part = Snapshot(
-            positions_m=self.solver.tracer_positions(),
-            velocities_m_s=self.solver.tracer_velocities(),
+            positions_m=positions,
+            velocities_m_s=velocities,
             body_id=np.full(n, self.smoke_id, np.int32),
             material_id=np.full(n, self._material_id, np.int32),
             colors=np.tile(np.float32(smoke.color), (n, 1)),
             radius_m=0.5 * model.dx_m,
             point_kind=np.full(n, POINT_SMOKE_TRACER, np.uint8),
-            alive=self.solver.tracer_alive(),
+            alive=alive,
             volumes=(volume,),
         )
         if self.rigid is None:
