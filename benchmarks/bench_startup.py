@@ -2,9 +2,11 @@
 
 Each measurement runs in a fresh Python process, as a user's script would; "cold" points
 ``PHYSGAIA_KERNEL_CACHE`` at an empty folder (which also holds the particle-layout cache, so both
-are empty), "warm" reuses the folder the cold run filled.
+are empty), "warm" reuses the folder the cold run filled. The warm start is measured
+``--warm-repeats`` times (default 3) and its median recorded with the range: on this shared
+machine one run in a few takes twice as long as the others.
 
-    python benchmarks/bench_startup.py [--scenes JellyParty Cow] [--quality default]
+    python benchmarks/bench_startup.py [--scenes JellyParty Cow] [--quality default] [--warm-repeats 3]
 
 Every row is also merged into ``benchmarks/results/startup.json`` (written atomically) with the
 load average when it was measured.
@@ -20,6 +22,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+import numpy as np
 
 from physgaia_env.atomic import write_atomic
 
@@ -62,18 +66,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", nargs="+", default=["JellyParty", "BouncingBalls", "Cow", "Pancake"])
     parser.add_argument("--quality", default="default")
+    parser.add_argument("--warm-repeats", type=int, default=3, help="warm starts measured (the median is recorded)")
     args = parser.parse_args()
+    if args.warm_repeats < 1:
+        parser.error(f"--warm-repeats must be at least 1, got {args.warm_repeats}")
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (1, 5, 15 min) at start")
-    print(f"{'scene':<14} {'cache':<5} {'make+reset s':>12} {'make s':>7} {'reset s':>8} {'1st step s':>10}")
+    print(f"{'scene':<14} {'cache':<5} {'make+reset s':>12} {'make s':>7} {'reset s':>8} {'1st step s':>10} {'range s':>11}")
     for scene in args.scenes:
         with tempfile.TemporaryDirectory() as cache:
-            for label in ("cold", "warm"):
-                t = measure(scene, args.quality, cache)
+            runs = {"cold": [measure(scene, args.quality, cache)]}
+            runs["warm"] = [measure(scene, args.quality, cache) for _ in range(args.warm_repeats)]
+            for label, measured in runs.items():
+                totals = [t["make_s"] + t["reset_s"] for t in measured]
+                t = measured[int(np.argsort(totals)[len(totals) // 2])]  # the median run (the upper one of an even count)
                 total = t["make_s"] + t["reset_s"]
-                print(f"{scene:<14} {label:<5} {total:12.2f} {t['make_s']:7.2f} {t['reset_s']:8.2f} {t['first_step_s']:10.2f}",
-                      flush=True)
-                save(f"{scene}/{args.quality}/{label}", {**t, "make_reset_s": total})
+                spread = f"{min(totals):.2f}-{max(totals):.2f}" if len(totals) > 1 else ""
+                print(f"{scene:<14} {label:<5} {total:12.2f} {t['make_s']:7.2f} {t['reset_s']:8.2f} {t['first_step_s']:10.2f} "
+                      f"{spread:>11}", flush=True)
+                save(f"{scene}/{args.quality}/{label}", {**t, "make_reset_s": total, "runs": len(measured),
+                                                         "make_reset_s_range": [min(totals), max(totals)]})
 
 
 if __name__ == "__main__":

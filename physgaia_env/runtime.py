@@ -125,6 +125,7 @@ def ensure_taichi(arch: str | None = None) -> str:
         return _initialised_arch
     import taichi as ti
 
+    lighten_kernel_debug_info()
     if ti.lang.impl.get_runtime().prog is not None:  # the application initialised Taichi itself
         _initialised_arch = "cpu" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "cuda"
         return _initialised_arch
@@ -133,7 +134,6 @@ def ensure_taichi(arch: str | None = None) -> str:
     if cache:
         options["offline_cache_file_path"] = cache
     clear_stale_cache_lock(cache or ti.lang.impl.default_cfg().offline_cache_file_path)
-    lighten_kernel_debug_info()
     ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
     _initialised_arch = wanted
     return wanted

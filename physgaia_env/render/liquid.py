@@ -192,7 +192,7 @@ class LiquidSurface:
         # Front to back, a nearer sphere is usually in the z-buffer before a farther one reaches its
         # pixels, so fewer fragments pass the depth test and store. The image does not depend on
         # this order: the nearest key wins in any order.
-        rotation, translation = view.rotation.to_numpy(), view.translation.to_numpy()
+        rotation, translation = view.host_pose
         camera_z = self._positions @ rotation[2].astype(np.float32) + np.float32(translation[2])
         order = np.zeros(self.max_particles, np.int32)
         order[: self.count] = np.lexsort((camera_z, self._buried))  # exposed ones first

@@ -245,6 +245,7 @@ class _PinholeView:
         rotation = world_to_camera[:3, :3]
         translation = world_to_camera[:3, 3]
         k = intrinsics
+        self.host_pose = (np.asarray(rotation, np.float32), np.asarray(translation, np.float32))  # as the fields store it
         self._store_pose(
             ti.Matrix(rotation.tolist()),
             ti.Vector(translation.tolist()),

@@ -288,24 +288,38 @@ class FlipSolver:
         self.viscosity = ImplicitViscosity(self, SURFACE_DENSITY) if self.model.kinematic_viscosity_m2_s > 0.0 else None
 
     def _upload_static(self) -> None:
+        """The model's static arrays in one launch: a `from_numpy` per field is a kernel instance per
+        field, each turned into IR and loaded from the cache again in every process."""
         m = self.model
         self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
-        self.static_sdf.from_numpy(np.asarray(m.static_sdf_nodes, np.float32))
-        if self.n > 0:
-            self.birth.from_numpy(np.asarray(m.birth_position_m, np.float32))
+        k = max(self.n_bodies, 1)
+        store = np.zeros(1, np.float32)
+        meta, dims, radius = np.zeros((k, 4), np.float32), np.zeros((k, 4), np.int32), np.zeros(k, np.float32)
         if self.n_bodies:
             rigid = m.rigid
-            self.body_sdf.from_numpy(np.concatenate([s.ravel() for s in rigid.sdf_m]).astype(np.float32))
-            meta = np.zeros((self.n_bodies, 4), np.float32)
-            dims = np.zeros((self.n_bodies, 4), np.int32)
+            store = np.concatenate([s.ravel() for s in rigid.sdf_m]).astype(np.float32)
             for b, grid in enumerate(rigid.sdf_m):
                 meta[b, :3] = rigid.sdf_origin_m[b]
                 meta[b, 3] = rigid.sdf_dx_m[b]
                 dims[b, :3] = grid.shape
                 dims[b, 3] = self.sdf_offset[b]
-            self.body_sdf_meta.from_numpy(meta)
-            self.body_sdf_dims.from_numpy(dims)
-            self.body_radius.from_numpy(np.asarray(rigid.bound_radius_m, np.float32))
+            radius[:] = rigid.bound_radius_m
+        self._upload_static_arrays(np.asarray(m.static_sdf_nodes, np.float32), store, meta, dims, radius)
+
+    @ti.kernel
+    def _upload_static_arrays(self, static_sdf: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                              store: ti.types.ndarray(dtype=ti.f32, ndim=1), meta: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                              dims: ti.types.ndarray(dtype=ti.i32, ndim=2), radius: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+        for I in ti.grouped(self.static_sdf):
+            self.static_sdf[I] = static_sdf[I]
+        if ti.static(self.n_bodies > 0):
+            for i in self.body_sdf:
+                self.body_sdf[i] = store[i]
+            for b in range(self.n_bodies):
+                for c in ti.static(range(4)):
+                    self.body_sdf_meta[b][c] = meta[b, c]
+                    self.body_sdf_dims[b][c] = dims[b, c]
+                self.body_radius[b] = radius[b]
 
     # ------------------------------------------------------------------ host API
     def reset(self, jitter_m: np.ndarray, velocity_m_s=(0.0, 0.0, 0.0)) -> None:
@@ -324,19 +338,46 @@ class FlipSolver:
         self.jet_layers = np.zeros(len(self.model.jet_rows), np.int64)
         self.time_s = 0.0
         self.capacity_reached = False
-        for f in self.vel:
-            f.fill(0.0)
-        self.pressure.p.fill(0.0)  # the solves' warm start: part of the state, cleared with it
+        self._clear_grid()  # the pressure is the solves' warm start: part of the state, cleared with it
+
+    @ti.kernel
+    def _clear_grid(self):
+        for f in ti.static(self.vel):
+            for I in ti.grouped(f):
+                f[I] = 0.0
+        for I in ti.grouped(self.pressure.p):
+            self.pressure.p[I] = 0.0
 
     def _load(self, x, v, C, alive) -> None:
         if self.n == 0:
             return
-        self.x.from_numpy(np.asarray(x, np.float32))
-        self.v.from_numpy(np.asarray(v, np.float32))
-        self.C.from_numpy(np.asarray(C, np.float32))
-        self.alive.from_numpy(np.asarray(alive, np.int32))
-        if len(self._birth_now):
-            self.birth.from_numpy(np.asarray(self._birth_now, np.float32))
+        birth = self._birth_now if len(self._birth_now) else np.zeros((self.n, 3), np.float32)
+        self._load_particles(np.asarray(x, np.float32), np.asarray(v, np.float32), np.asarray(C, np.float32),
+                             np.asarray(alive, np.int32), np.asarray(birth, np.float32), int(len(self._birth_now) > 0))
+
+    @ti.kernel
+    def _load_particles(self, x: ti.types.ndarray(dtype=ti.f32, ndim=2), v: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                        C: ti.types.ndarray(dtype=ti.f32, ndim=3), alive: ti.types.ndarray(dtype=ti.i32, ndim=1),
+                        birth: ti.types.ndarray(dtype=ti.f32, ndim=2), with_birth: ti.i32):
+        """Every row's state (and birth point, if `with_birth`) in one launch (see `_upload_static`)."""
+        for p in range(self.n):
+            for i in ti.static(range(3)):
+                self.x[p][i] = x[p, i]
+                self.v[p][i] = v[p, i]
+                if with_birth != 0:
+                    self.birth[p][i] = birth[p, i]
+                for j in ti.static(range(3)):
+                    self.C[p][i, j] = C[p, i, j]
+            self.alive[p] = alive[p]
+
+    @ti.kernel
+    def _read_particles(self, x: ti.types.ndarray(dtype=ti.f32, ndim=2), v: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                        alive: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for p in range(self.n):
+            for i in ti.static(range(3)):
+                x[p, i] = self.x[p][i]
+                v[p, i] = self.v[p][i]
+            alive[p] = self.alive[p]
 
     def refresh_density(self, rigid=None) -> None:
         """Sort and P2G once without stepping, so the density (and `liquid_volume_m3`) describes
@@ -355,14 +396,21 @@ class FlipSolver:
         self.accel = np.asarray(accel_m_s2, np.float64)
         self.jet_scale = float(jet_scale)
 
+    def particles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 3) positions, (N, 3) velocities and (N,) alive flags of every row, in one launch."""
+        x, v, alive = np.empty((self.n, 3), np.float32), np.empty((self.n, 3), np.float32), np.empty(self.n, np.int32)
+        if self.n:
+            self._read_particles(x, v, alive)
+        return x, v, alive.astype(bool)
+
     def positions(self) -> np.ndarray:
-        return self.x.to_numpy()[: self.n]
+        return self.particles()[0]
 
     def velocities(self) -> np.ndarray:
-        return self.v.to_numpy()[: self.n]
+        return self.particles()[1]
 
     def alive_rows(self) -> np.ndarray:
-        return self.alive.to_numpy()[: self.n].astype(bool)
+        return self.particles()[2]
 
     def get_state(self) -> dict:
         return {"x": self.positions(), "v": self.velocities(), "C": self.C.to_numpy()[: self.n],
@@ -848,16 +896,29 @@ class FlipSolver:
         if wrench is not None:
             predicted[:, :3] += dt * wrench[:, :3] / self.model.rigid.mass_kg[:, None]
             predicted[:, 3:] += dt * np.linalg.solve(self._inertia_world(rigid), wrench[:, 3:, None])[..., 0]
-        self._upload_poses(poses)
-        self.body_lin.from_numpy(predicted[:, :3].astype(np.float32))
-        self.body_ang.from_numpy(predicted[:, 3:].astype(np.float32))
+        self._upload_poses(poses, predicted)
         return predicted
 
-    def _upload_poses(self, poses: np.ndarray) -> None:
+    def _upload_poses(self, poses: np.ndarray, velocities: np.ndarray | None = None) -> None:
+        """Bodies' COM positions and rotations (and predicted velocities, if given) in one launch."""
         from ..geometry.rotation import quaternion_matrices
 
-        self.body_pos.from_numpy(poses[:, :3].astype(np.float32))
-        self.body_rot.from_numpy(quaternion_matrices(poses[:, 3:]).astype(np.float32))
+        with_velocity = velocities is not None
+        velocities = velocities if with_velocity else np.zeros((len(poses), 6))
+        rows = np.concatenate([poses[:, :3], quaternion_matrices(poses[:, 3:]).reshape(-1, 9), velocities[:, :6]], axis=1)
+        self._upload_body_rows(rows.astype(np.float32), int(with_velocity))
+
+    @ti.kernel
+    def _upload_body_rows(self, rows: ti.types.ndarray(dtype=ti.f32, ndim=2), with_velocity: ti.i32):
+        """Each body's row: position (3), rotation (9, row-major), linear and angular velocity (3 + 3)."""
+        for b in range(rows.shape[0]):
+            for i in ti.static(range(3)):
+                self.body_pos[b][i] = rows[b, i]
+                if with_velocity != 0:
+                    self.body_lin[b][i] = rows[b, 12 + i]
+                    self.body_ang[b][i] = rows[b, 15 + i]
+                for j in ti.static(range(3)):
+                    self.body_rot[b][i, j] = rows[b, 3 + 3 * i + j]
 
     def _set_poses(self, rigid) -> None:
         self._upload_poses(rigid.poses())
@@ -1084,8 +1145,8 @@ class FlipSolver:
         return float(np.minimum(rho / PARTICLES_PER_CELL, 1.0).sum() * self.dx**3)
 
     def _stats(self, substeps, dt, iterations, residual, pockets, visc_iterations, cfl) -> LiquidFrameStats:
-        alive = self.alive_rows()
-        v = self.velocities()[alive].astype(np.float64)
+        _, v, alive = self.particles()
+        v = v[alive].astype(np.float64)
         mass = self.model.density_kg_m3 * self.model.spacing_m**3
         return LiquidFrameStats(
             substeps=substeps, dt_s=dt, limiting_term=self.limiting_term, max_cfl=cfl,

@@ -232,15 +232,16 @@ class LiquidFamily:
     def snapshot(self) -> Snapshot:
         n = self.solver.n
         liquid = self.scene.bodies[self.liquid_id]
+        positions, velocities, alive = self.solver.particles()
         part = Snapshot(
-            positions_m=self.solver.positions(),
-            velocities_m_s=self.solver.velocities(),
+            positions_m=positions,
+            velocities_m_s=velocities,
             body_id=np.full(n, self.liquid_id, np.int32),
             material_id=np.full(n, self._material_id, np.int32),
             colors=np.tile(np.float32(liquid.color), (n, 1)),
             radius_m=self.solver.model.spacing_m,
             point_kind=np.full(n, POINT_LIQUID, np.uint8),
-            alive=self.solver.alive_rows(),
+            alive=alive,
         )
         if self.rigid is None:
             return part

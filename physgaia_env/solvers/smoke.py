@@ -339,8 +339,8 @@ class SmokeSolver:
         self._ghost_extents = faces + (cells, cells)
 
     def _upload_static(self) -> None:
-        """The model's static arrays, in one kernel launch (each `from_numpy` would compile its own
-        kernel per field: about 25 ms of every process's first reset apiece)."""
+        """The model's static arrays, in one kernel launch: a `from_numpy` per field is a kernel
+        instance per field, each turned into IR and loaded from the cache again in every process."""
         m = self.model
         self.origin[None] = ti.Vector(np.asarray(m.origin_m, np.float32).tolist())
         grids = list(m.body_sdf) + list(m.source_sdf)
@@ -678,12 +678,23 @@ class SmokeSolver:
 
         self._mid_pos = mid[:, :3].astype(np.float32).astype(np.float64)
         self._mid_rot = quaternion_matrices(mid[:, 3:]).astype(np.float32).astype(np.float64)
-        self.body_pos.from_numpy(self._mid_pos.astype(np.float32))
-        self.body_rot.from_numpy(self._mid_rot.astype(np.float32))
-        self.body_pos0.from_numpy(begin[:, :3].astype(np.float32))
-        self.body_rot0.from_numpy(quaternion_matrices(begin[:, 3:]).astype(np.float32))
-        self.body_lin.from_numpy(velocities[:, :3].astype(np.float32))
-        self.body_ang.from_numpy(velocities[:, 3:].astype(np.float32))
+        rows = np.concatenate([self._mid_pos, self._mid_rot.reshape(-1, 9), begin[:, :3],
+                               quaternion_matrices(begin[:, 3:]).reshape(-1, 9), velocities[:, :6]], axis=1)
+        self._upload_body_rows(rows.astype(np.float32))
+
+    @ti.kernel
+    def _upload_body_rows(self, rows: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        """Each body's row: mid-substep position (3) and rotation (9, row-major), substep-start
+        position and rotation, linear and angular velocity (3 + 3); one launch for all six fields."""
+        for b in range(rows.shape[0]):
+            for i in ti.static(range(3)):
+                self.body_pos[b][i] = rows[b, i]
+                self.body_pos0[b][i] = rows[b, 12 + i]
+                self.body_lin[b][i] = rows[b, 24 + i]
+                self.body_ang[b][i] = rows[b, 27 + i]
+                for j in ti.static(range(3)):
+                    self.body_rot[b][i, j] = rows[b, 3 + 3 * i + j]
+                    self.body_rot0[b][i, j] = rows[b, 15 + 3 * i + j]
 
     def _apply_source(self, s: int, dt: float) -> None:
         """Stamp source s over the cells its posed sdf box covers."""
