@@ -4,7 +4,9 @@ Each measurement runs in a fresh Python process, as a user's script would; "cold
 ``PHYSGAIA_KERNEL_CACHE`` at an empty folder (which also holds the particle-layout cache, so both
 are empty), "warm" reuses the folder the cold run filled. The warm start is measured
 ``--warm-repeats`` times (default 3) and its median recorded with the range: on this shared
-machine one run in a few takes twice as long as the others.
+machine one run in a few takes twice as long as the others. Each row also records the share of CPU
+time the hypervisor gave to other machines while it was measured (``steal`` in ``/proc/stat``,
+Linux only): at 50 % steal every figure here doubles.
 
     python benchmarks/bench_startup.py [--scenes JellyParty Cow] [--quality default] [--warm-repeats 3]
 
@@ -54,6 +56,22 @@ def measure(scene: str, quality: str, cache: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) CPU ticks since boot from ``/proc/stat``; None where it is not available."""
+    try:
+        with open("/proc/stat") as stat:
+            fields = [int(v) for v in stat.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_share(start: tuple[int, int] | None, end: tuple[int, int] | None) -> float | None:
+    if start is None or end is None or end[1] <= start[1]:
+        return None
+    return (end[0] - start[0]) / (end[1] - start[1])
+
+
 def save(key: str, row: dict) -> None:
     """Merge one row into `RESULTS` (a rerun replaces its rows, keeps the others)."""
     data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
@@ -72,20 +90,24 @@ def main() -> None:
         parser.error(f"--warm-repeats must be at least 1, got {args.warm_repeats}")
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (1, 5, 15 min) at start")
-    print(f"{'scene':<14} {'cache':<5} {'make+reset s':>12} {'make s':>7} {'reset s':>8} {'1st step s':>10} {'range s':>11}")
+    print(f"{'scene':<14} {'cache':<5} {'make+reset s':>12} {'make s':>7} {'reset s':>8} {'1st step s':>10} {'range s':>11} {'steal':>7}")
     for scene in args.scenes:
         with tempfile.TemporaryDirectory() as cache:
+            start = cpu_ticks()
             runs = {"cold": [measure(scene, args.quality, cache)]}
             runs["warm"] = [measure(scene, args.quality, cache) for _ in range(args.warm_repeats)]
+            steal = steal_share(start, cpu_ticks())
             for label, measured in runs.items():
                 totals = [t["make_s"] + t["reset_s"] for t in measured]
                 t = measured[int(np.argsort(totals)[len(totals) // 2])]  # the median run (the upper one of an even count)
                 total = t["make_s"] + t["reset_s"]
                 spread = f"{min(totals):.2f}-{max(totals):.2f}" if len(totals) > 1 else ""
+                stolen = "" if steal is None else f"{100 * steal:.0f} %"
                 print(f"{scene:<14} {label:<5} {total:12.2f} {t['make_s']:7.2f} {t['reset_s']:8.2f} {t['first_step_s']:10.2f} "
-                      f"{spread:>11}", flush=True)
+                      f"{spread:>11} {stolen:>7}", flush=True)
                 save(f"{scene}/{args.quality}/{label}", {**t, "make_reset_s": total, "runs": len(measured),
-                                                         "make_reset_s_range": [min(totals), max(totals)]})
+                                                         "make_reset_s_range": [min(totals), max(totals)],
+                                                         "cpu_steal_share": steal})
 
 
 if __name__ == "__main__":
