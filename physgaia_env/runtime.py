@@ -12,13 +12,14 @@ milliseconds; a process killed in between leaves it behind, and every later proc
 take it and recompiles all its kernels (warning "Lock ... failed"). A lock older than
 `STALE_CACHE_LOCK_S` is removed, with a warning, before Taichi starts.
 
-Taichi turns every kernel's Python into its IR again in every process (its offline cache skips
-only the compile), and for every syntax node it builds a caret-marked source excerpt, word-wrapped
-by ``textwrap``, that only a compile error would print: 40 % of that front-end time on this
-package's kernels (Ice's first reset: 1.3 of 5.5 s). For kernels and functions defined in this package
-or in Taichi's own library (`lighten_kernel_debug_info`) the excerpt is the node's first source
-line, no carets; those of other files, a user's own, keep Taichi's. ``PHYSGAIA_TAICHI_FULL_DEBUG_INFO=1`` keeps
-Taichi's everywhere (for someone editing a kernel here).
+Taichi turns every kernel's Python into its IR again in every process (its offline cache keeps the
+optimised LLVM IR, so it skips only the optimisation), and for every syntax node it builds a
+caret-marked source excerpt, word-wrapped by ``textwrap``, that only a compile error would print:
+40 % of that front-end time on this package's kernels (Ice's first reset: 1.3 of 5.5 s). For
+kernels and functions defined in this package or in Taichi's own library
+(`lighten_kernel_debug_info`) the excerpt is the node's first source line, no carets; those of
+other files, a user's own, keep Taichi's. ``PHYSGAIA_TAICHI_FULL_DEBUG_INFO=1`` keeps Taichi's
+everywhere (for someone editing a kernel here).
 
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
