@@ -63,19 +63,16 @@ DRIVER = textwrap.dedent('''
     from physgaia_env.data import generate
 
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    generate("JellyParty", episodes=4, seed=0, frames=FRAMES, quality="draft", width=16, height=18, cameras=["train_0"],
+    generate("JellyParty", episodes=4, seed=0, frames=12, quality="draft", width=16, height=18, cameras=["train_0"],
              out=sys.argv[1], executor="ray", progress=False)
 ''')
-#: Episode length: long enough that the episodes after the first cannot all finish between the first file appearing
-#: and the interrupt arriving (with 12 frames the driver once exited 0, having finished, on a loaded machine).
-FRAMES = 36
 
 
 def test_an_interrupted_ray_run_resumes(local_ray, tmp_path):
     out = tmp_path / "interrupted"
-    driver = DRIVER.replace("FRAMES", str(FRAMES))
-    process = subprocess.Popen([sys.executable, "-c", driver, str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               start_new_session=True)
+    # A shell that starts the tests in the background may ignore SIGINT, and children inherit that: restore it.
+    process = subprocess.Popen([sys.executable, "-c", DRIVER, str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not list(out.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -86,7 +83,7 @@ def test_an_interrupted_ray_run_resumes(local_ray, tmp_path):
     finished = {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")}
     assert 1 <= len(finished) < 4 and all(validate(out / name).ok for name in finished)
 
-    paths = generate("JellyParty", episodes=4, seed=0, frames=FRAMES, quality="draft", width=16, height=18, cameras=["train_0"],
+    paths = generate("JellyParty", episodes=4, seed=0, frames=12, quality="draft", width=16, height=18, cameras=["train_0"],
                      out=out, executor="ray", progress=False)
     assert len(paths) == 4 and all(validate(path).ok for path in paths)
     assert {name: (out / name).stat().st_mtime_ns for name in finished} == finished  # finished episodes were skipped
