@@ -83,12 +83,18 @@ def lighten_kernel_debug_info() -> bool:
     full = getattr(ASTTransformerContext, "get_pos_info", None)
     if full is None or getattr(full, "_physgaia_light", False):
         return False
+    import functools
+
     import taichi
 
     light = tuple(os.path.dirname(os.path.abspath(module.__file__)) + os.sep for module in (sys.modules[__package__], taichi))
 
+    @functools.lru_cache(maxsize=None)
+    def is_light(file: str) -> bool:  # asked once per syntax node: tens of thousands of times per reset
+        return os.path.abspath(file).startswith(light)
+
     def get_pos_info(self, node):
-        if not os.path.abspath(str(self.file)).startswith(light):
+        if not is_light(str(self.file)):
             return full(self, node)
         line = self.src[node.lineno - 1] if 0 < node.lineno <= len(self.src) else ""
         return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n{line}\n'

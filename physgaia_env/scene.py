@@ -589,6 +589,12 @@ Actuator = BodyForce | Muscle | WindControl | JetControl | SourceControl
 AnyBody = Body | Cloth | RigidBody | Liquid | Smoke
 
 
+def frame_count(duration_s: float, fps: float) -> int:
+    """Frames in an episode of `duration_s` at `fps` (`Scene.n_frames`; also the env ids'
+    ``max_episode_steps``, read from a scene's config without building it)."""
+    return int(round(duration_s * fps))
+
+
 @dataclass(frozen=True)
 class Scene:
     """A complete, validated scene. `domain_*` bound the region the grid solvers simulate.
@@ -734,7 +740,7 @@ class Scene:
     @property
     def n_frames(self) -> int:
         """Frames in an episode (the env truncates after this many steps)."""
-        return int(round(self.duration_s * self.fps))
+        return frame_count(self.duration_s, self.fps)
 
     @property
     def action_size(self) -> int:

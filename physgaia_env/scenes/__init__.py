@@ -58,9 +58,9 @@ def default_config(name: str) -> SceneConfig:
 def episode_frames(name: str) -> int:
     """Frames of scene `name`'s default episode (`Scene.n_frames`), from its config alone: building
     all 17 scenes' geometry to read it would add 0.3 s to ``import physgaia_env``."""
-    from ..scene import Scene
+    from ..scene import Scene, frame_count
 
-    return int(round(default_config(name).duration_s * Scene.fps))
+    return frame_count(default_config(name).duration_s, Scene.fps)
 
 
 def load_scene(name: str, config_overrides: Mapping[str, Any] | None = None):

@@ -244,6 +244,11 @@ def cached(parts, compute: Callable[[], dict[str, np.ndarray]], accept: Callable
     return result
 
 
+def _float32_arrays(arrays: Mapping[str, np.ndarray], shapes: Mapping[str, tuple[int, ...]]) -> bool:
+    """Whether `arrays` are exactly the float32 arrays named in `shapes`, of those shapes."""
+    return set(arrays) == set(shapes) and all(arrays[k].dtype == np.float32 and arrays[k].shape == v for k, v in shapes.items())
+
+
 def collider_fields(colliders, origin: np.ndarray, dx: float, shape: tuple[int, int, int]):
     """Nearest-collider signed distance, normal and friction of `colliders` (objects with `shape`
     and `friction`) on the nodes of a grid (node (0, 0, 0) at `origin`, spacing `dx`); None for
@@ -268,9 +273,7 @@ def collider_fields(colliders, origin: np.ndarray, dx: float, shape: tuple[int, 
         return {"sdf": best, "normal": normal, "friction": friction}
 
     def accept(arrays):
-        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
-            return None
-        return arrays["sdf"], arrays["normal"], arrays["friction"]
+        return (arrays["sdf"], arrays["normal"], arrays["friction"]) if _float32_arrays(arrays, expected) else None
 
     inputs = ("collider_fields", [(c.shape, c.friction) for c in colliders], origin, dx, shape)
     return cached(inputs, sample, accept)
@@ -287,8 +290,6 @@ def shape_fields(shape, origin: np.ndarray, dx: float, counts: tuple[int, int, i
         return {"sdf": sdf, "normal": normal}
 
     def accept(arrays):
-        if set(arrays) != set(expected) or any(arrays[k].dtype != np.float32 or arrays[k].shape != v for k, v in expected.items()):
-            return None
-        return arrays["sdf"], arrays["normal"]
+        return (arrays["sdf"], arrays["normal"]) if _float32_arrays(arrays, expected) else None
 
     return cached(("shape_fields", shape, np.asarray(origin, np.float64), float(dx), counts), sample, accept)
