@@ -12,6 +12,14 @@ milliseconds; a process killed in between leaves it behind, and every later proc
 take it and recompiles all its kernels (warning "Lock ... failed"). A lock older than
 `STALE_CACHE_LOCK_S` is removed, with a warning, before Taichi starts.
 
+Taichi caps its kernel cache at 100 MB by default, and at the exit of every process that finds
+it above the cap it deletes a quarter of the kernels, least recently used first. The 17 scenes at
+three presets need more than that (this machine's cache held 225 MB), so a scene not made for a
+while lost its kernels and its next reset compiled them again (Ice: 25 s instead of 4 s). The cap
+is `kernel_cache_max_bytes`: ``PHYSGAIA_KERNEL_CACHE_MAX_MB`` megabytes (default
+`DEFAULT_KERNEL_CACHE_MAX_MB`); Taichi's own ``TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES``, where set,
+wins.
+
 Taichi turns every kernel's Python into its IR again in every process (its offline cache keeps the
 optimised LLVM IR, so it skips only the optimisation), and for every syntax node it builds a
 caret-marked source excerpt, word-wrapped by ``textwrap``, that only a compile error would print:
@@ -38,6 +46,10 @@ import warnings
 _ARCHES = ("cpu", "cuda", "gpu")
 #: Seconds after which Taichi's kernel-cache lock counts as left behind by a killed process.
 STALE_CACHE_LOCK_S = 60.0
+#: Default cap of Taichi's kernel cache, in megabytes (module docstring).
+DEFAULT_KERNEL_CACHE_MAX_MB = 1024
+#: Taichi stores the cap in a C ``int`` of bytes.
+_MAX_KERNEL_CACHE_MB = (2**31 - 1) // 2**20
 _initialised_arch: str | None = None
 _forked_from: int | None = None  # pid of the parent whose initialised Taichi runtime this process inherited
 
@@ -67,6 +79,25 @@ def clear_stale_cache_lock(cache_dir: str) -> bool:
     with contextlib.suppress(FileNotFoundError):
         os.remove(lock)
     return True
+
+
+def kernel_cache_max_bytes() -> int | None:
+    """The kernel cache's size cap to give Taichi, in bytes: ``PHYSGAIA_KERNEL_CACHE_MAX_MB``
+    megabytes (default `DEFAULT_KERNEL_CACHE_MAX_MB`); None where Taichi's own
+    ``TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES`` is set (it then applies)."""
+    if os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"):
+        return None
+    text = os.environ.get("PHYSGAIA_KERNEL_CACHE_MAX_MB")
+    if text is None:
+        return DEFAULT_KERNEL_CACHE_MAX_MB * 2**20
+    try:
+        megabytes = int(text)
+    except ValueError:
+        raise ValueError(f"PHYSGAIA_KERNEL_CACHE_MAX_MB must be a whole number of megabytes, got {text!r}") from None
+    if not 1 <= megabytes <= _MAX_KERNEL_CACHE_MB:
+        raise ValueError(f"PHYSGAIA_KERNEL_CACHE_MAX_MB must lie in 1 .. {_MAX_KERNEL_CACHE_MB} (Taichi keeps the cap "
+                         f"in a 32-bit count of bytes), got {text!r}")
+    return megabytes * 2**20
 
 
 def lighten_kernel_debug_info() -> bool:
@@ -140,6 +171,9 @@ def ensure_taichi(arch: str | None = None) -> str:
     cache = os.environ.get("PHYSGAIA_KERNEL_CACHE")
     if cache:
         options["offline_cache_file_path"] = cache
+    cap = kernel_cache_max_bytes()
+    if cap is not None:
+        options["offline_cache_max_size_of_files"] = cap
     clear_stale_cache_lock(cache or ti.lang.impl.default_cfg().offline_cache_file_path)
     ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
     _initialised_arch = wanted

@@ -237,3 +237,36 @@ def test_kernel_debug_info_is_one_line_for_this_package_and_full_for_other_files
     assert ours == f'File "{runtime.__file__}", line 10, in k:\n    y = x + 1.0\n'
     theirs = context(str(tmp_path / "user_kernels.py"))
     assert "^" in theirs and theirs.startswith(f'File "{tmp_path / "user_kernels.py"}", line 10, in k:')
+
+
+def test_kernel_cache_cap_reaches_taichi_and_taichis_own_setting_wins(tmp_path):
+    """Taichi's default 100 MB cap evicts the kernels of scenes not made for a while at every exit
+    (`physgaia_env.runtime`): the package's cap (1 GiB, or ``PHYSGAIA_KERNEL_CACHE_MAX_MB``) is what
+    Taichi runs with, unless ``TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES`` is set."""
+    import subprocess
+    import sys
+
+    probe = ("from physgaia_env import runtime; import taichi as ti; runtime.ensure_taichi('cpu'); "
+             "print(ti.lang.impl.current_cfg().offline_cache_max_size_of_files)")
+
+    def cap(**env):
+        environ = {k: v for k, v in os.environ.items()
+                   if k not in ("PHYSGAIA_KERNEL_CACHE_MAX_MB", "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES")}
+        environ.update(env, PHYSGAIA_KERNEL_CACHE=str(tmp_path))
+        done = subprocess.run([sys.executable, "-c", probe], env=environ, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        return int(done.stdout.split()[-1])
+
+    assert cap() == 1024 * 2**20
+    assert cap(PHYSGAIA_KERNEL_CACHE_MAX_MB="64") == 64 * 2**20
+    assert cap(PHYSGAIA_KERNEL_CACHE_MAX_MB="64", TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES="5000") == 5000
+
+
+@pytest.mark.parametrize("bad", ["lots", "0", "2.5", "4096"])
+def test_a_bad_kernel_cache_cap_is_refused_with_its_range(monkeypatch, bad):
+    from physgaia_env import runtime
+
+    monkeypatch.delenv("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", raising=False)
+    monkeypatch.setenv("PHYSGAIA_KERNEL_CACHE_MAX_MB", bad)
+    with pytest.raises(ValueError, match="PHYSGAIA_KERNEL_CACHE_MAX_MB must"):
+        runtime.kernel_cache_max_bytes()
