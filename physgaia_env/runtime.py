@@ -27,7 +27,12 @@ caret-marked source excerpt, word-wrapped by ``textwrap``, that only a compile e
 kernels and functions defined in this package or in Taichi's own library
 (`lighten_kernel_debug_info`) the excerpt is the node's first source line, no carets; those of
 other files, a user's own, keep Taichi's. ``PHYSGAIA_TAICHI_FULL_DEBUG_INFO=1`` keeps Taichi's
-everywhere (for someone editing a kernel here).
+everywhere (for someone editing a kernel here). Taichi also reads a function's source again
+(``inspect``, which tokenises the file and searches ``sys.modules``), re-wraps each of its lines
+and re-dedents it at every call site that inlines it: Ice's reset did that 779 times for about 150
+functions. For this package's and Taichi's functions the source is read once per process
+(`memoise_kernel_sources`), and the line wrapping and dedenting, pure functions, are memoised;
+the IR, and so the cache keys, are unchanged.
 
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
@@ -38,9 +43,11 @@ does) forks safely; a child of a parent that did run Taichi is refused at once, 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
 import time
+import types
 import warnings
 
 _ARCHES = ("cpu", "cuda", "gpu")
@@ -100,6 +107,57 @@ def kernel_cache_max_bytes() -> int | None:
     return megabytes * 2**20
 
 
+@functools.lru_cache(maxsize=None)
+def _is_ours_or_taichis(file: str) -> bool:
+    """Whether `file` is a module of this package or of Taichi's library (asked once per syntax
+    node: tens of thousands of times per reset)."""
+    import taichi
+
+    folders = tuple(os.path.dirname(os.path.abspath(module.__file__)) + os.sep for module in (sys.modules[__package__], taichi))
+    return os.path.abspath(file).startswith(folders)
+
+
+def memoise_kernel_sources() -> bool:
+    """Read the source of each kernel and function of this package and of Taichi's library once
+    per process (module docstring); returns whether it did. A Taichi without the private names
+    this wraps (``kernel_impl.getsourcelines`` and ``getsourcefile``, ``kernel_impl.textwrap``,
+    Taichi 1.x) is left as is."""
+    try:
+        from taichi.lang import kernel_impl
+        from taichi.lang.ast import checkers
+    except ImportError:
+        return False
+    lines_of, file_of = getattr(kernel_impl, "getsourcelines", None), getattr(kernel_impl, "getsourcefile", None)
+    wrap = getattr(kernel_impl, "textwrap", None)
+    if lines_of is None or file_of is None or getattr(wrap, "fill", None) is None:
+        return False
+    if getattr(lines_of, "_physgaia_memo", False):
+        return False
+    memo_lines = functools.lru_cache(maxsize=None)(lines_of)
+    memo_file = functools.lru_cache(maxsize=None)(file_of)
+
+    def ours(function) -> bool:
+        code = getattr(function, "__code__", None)
+        return code is not None and _is_ours_or_taichis(code.co_filename)
+
+    def getsourcelines(function):
+        if not ours(function):
+            return lines_of(function)
+        lines, first = memo_lines(function)
+        return list(lines), first
+
+    def getsourcefile(function):
+        return memo_file(function) if ours(function) else file_of(function)
+
+    getsourcelines._physgaia_memo = True
+    kernel_impl.getsourcelines = checkers.getsourcelines = getsourcelines
+    kernel_impl.getsourcefile = checkers.getsourcefile = getsourcefile
+    # Taichi re-wraps every source line and re-dedents every source at every call site: pure functions, memoised.
+    kernel_impl.textwrap = types.SimpleNamespace(fill=functools.lru_cache(maxsize=None)(wrap.fill),
+                                                 dedent=functools.lru_cache(maxsize=None)(wrap.dedent))
+    return True
+
+
 def lighten_kernel_debug_info() -> bool:
     """Give the kernels and functions of this package and of Taichi's library a one-line source
     excerpt per syntax node instead of Taichi's caret-marked, word-wrapped one (module
@@ -114,18 +172,8 @@ def lighten_kernel_debug_info() -> bool:
     full = getattr(ASTTransformerContext, "get_pos_info", None)
     if full is None or getattr(full, "_physgaia_light", False):
         return False
-    import functools
-
-    import taichi
-
-    light = tuple(os.path.dirname(os.path.abspath(module.__file__)) + os.sep for module in (sys.modules[__package__], taichi))
-
-    @functools.lru_cache(maxsize=None)
-    def is_light(file: str) -> bool:  # asked once per syntax node: tens of thousands of times per reset
-        return os.path.abspath(file).startswith(light)
-
     def get_pos_info(self, node):
-        if not is_light(str(self.file)):
+        if not _is_ours_or_taichis(str(self.file)):
             return full(self, node)
         line = self.src[node.lineno - 1] if 0 < node.lineno <= len(self.src) else ""
         return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n{line}\n'
@@ -164,6 +212,7 @@ def ensure_taichi(arch: str | None = None) -> str:
     import taichi as ti
 
     lighten_kernel_debug_info()
+    memoise_kernel_sources()
     if ti.lang.impl.get_runtime().prog is not None:  # the application initialised Taichi itself
         _initialised_arch = "cpu" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "cuda"
         return _initialised_arch

@@ -270,3 +270,36 @@ def test_a_bad_kernel_cache_cap_is_refused_with_its_range(monkeypatch, bad):
     monkeypatch.setenv("PHYSGAIA_KERNEL_CACHE_MAX_MB", bad)
     with pytest.raises(ValueError, match="PHYSGAIA_KERNEL_CACHE_MAX_MB must"):
         runtime.kernel_cache_max_bytes()
+
+
+def test_kernel_sources_are_read_once_for_this_package_and_each_time_for_other_files(tmp_path):
+    """`runtime.memoise_kernel_sources`: Taichi reads a function's source at every call site that
+    inlines it; for this package's functions it is read once (the same lines, a fresh list each
+    time), while a user's file is read again, so an edited user kernel is seen."""
+    import importlib.util
+
+    from taichi.lang import kernel_impl
+
+    import inspect
+    import linecache
+
+    from physgaia_env import runtime
+
+    runtime.ensure_taichi()
+    assert not runtime.memoise_kernel_sources()  # applied once
+    function = runtime.check_arch
+    first, again = kernel_impl.getsourcelines(function), kernel_impl.getsourcelines(function)
+    assert first == again and first[0] is not again[0]
+    assert first == inspect.getsourcelines(function)
+    assert kernel_impl.getsourcefile(function) == inspect.getsourcefile(function)
+    assert kernel_impl.textwrap.fill("\tx = 1  ", tabsize=4, width=9999) == "    x = 1"
+
+    user = tmp_path / "user_module.py"
+    user.write_text("def k():\n    return 1\n")
+    spec = importlib.util.spec_from_file_location("user_module", user)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert kernel_impl.getsourcelines(module.k)[0][1] == "    return 1\n"
+    user.write_text("def k():\n    return 2\n")
+    linecache.checkcache(str(user))
+    assert kernel_impl.getsourcelines(module.k)[0][1] == "    return 2\n"
