@@ -303,3 +303,22 @@ def test_kernel_sources_are_read_once_for_this_package_and_each_time_for_other_f
     user.write_text("def k():\n    return 2\n")
     linecache.checkcache(str(user))
     assert kernel_impl.getsourcelines(module.k)[0][1] == "    return 2\n"
+
+
+def test_liquid_initial_particles_hit_equals_miss_bit_for_bit(cache, monkeypatch):
+    """The FLIP pool's particles (a lattice in the liquid's shape, clear of the bowl and the
+    cereal pieces) come from the cache once sampled; another rigid body is another key."""
+    from physgaia_env.solvers.liquid_family import LiquidFamily
+
+    preset = get_preset("draft")
+    miss = LiquidFamily(load_scene("Cereal"), preset).solver.model.birth_position_m
+
+    def fail(*args, **kwargs):
+        raise AssertionError("sampled although the pool is cached")
+
+    monkeypatch.setattr(LiquidFamily, "_outside_solids", fail)
+    hit = LiquidFamily(load_scene("Cereal"), preset).solver.model.birth_position_m
+    assert hit.dtype == miss.dtype == np.float32 and len(hit) > 1000
+    np.testing.assert_array_equal(hit, miss)
+    with pytest.raises(AssertionError, match="sampled"):
+        LiquidFamily(load_scene("Cereal", {"water_level_above_centre_m": 0.04}), preset)

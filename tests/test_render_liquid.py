@@ -340,6 +340,19 @@ def test_buried_particles_are_those_two_full_cells_deep():
     assert not buried_particles(np.concatenate([points, [[1e20, 0, 0], [np.nan, 0, 0]]]), 2 * spacing).any()
 
 
+@pytest.mark.parametrize("shape", [(9, 7, 8), (3, 12, 1), (1, 1, 1)])
+def test_erosion_equals_scipys_minimum_filter(shape):
+    from scipy import ndimage
+
+    from physgaia_env.render.liquid import eroded
+
+    full = np.random.default_rng(sum(shape)).random(shape) < 0.85
+    for radius in (1, 2):
+        expected = ndimage.minimum_filter(full, size=2 * radius + 1, mode="constant", cval=False)
+        np.testing.assert_array_equal(eroded(full, radius), expected)
+    np.testing.assert_array_equal(eroded(np.ones((7, 7, 7), bool), 2)[2:5, 2:5, 2:5], True)
+
+
 def test_gpu_band_layout_gives_the_same_image(block):
     """A GPU splats the depth with one row per thread (the CPU with bands of rows): same keys, same image."""
     gpu_like = liquid_renderer()

@@ -490,8 +490,18 @@ def buried_particles(positions: np.ndarray, cell_m: float) -> np.ndarray:
     shape = tuple(shape.astype(np.int64))
     linear = np.ravel_multi_index(tuple(cells.astype(np.int64).T), shape)
     full = np.bincount(linear, minlength=int(np.prod(shape))).reshape(shape) >= FULL_CELL_PARTICLES
-    from scipy import ndimage  # here: a scene without liquid never needs it, and importing it takes 0.3 s
-
-    deep = ndimage.minimum_filter(full, size=2 * BURIED_CELLS + 1, mode="constant", cval=False)
-    buried[finite] = deep.reshape(-1)[linear]
+    buried[finite] = eroded(full, BURIED_CELLS).reshape(-1)[linear]
     return buried
+
+
+def eroded(full: np.ndarray, radius: int) -> np.ndarray:
+    """The cells of boolean 3-D `full` whose (2 radius + 1)^3 box lies inside it, cells outside
+    the array counting as empty: scipy.ndimage's ``minimum_filter`` (mode "constant", cval
+    False), as three 1-D window minima in numpy, because importing scipy.ndimage (0.2 - 0.3 s)
+    was most of a liquid scene's first render's cost for it."""
+    out = np.asarray(full, bool)
+    for axis in range(out.ndim):
+        padding = [(radius, radius) if a == axis else (0, 0) for a in range(out.ndim)]
+        windows = np.lib.stride_tricks.sliding_window_view(np.pad(out, padding), 2 * radius + 1, axis=axis)
+        out = windows.all(axis=-1)
+    return out

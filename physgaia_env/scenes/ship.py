@@ -11,6 +11,8 @@ Actions: a push on the ship (`BodyForce`) and a push on the water (a slosh).
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..config import SceneConfig
 from ..geometry import Box, Transformed, Union, rotation_from_euler_deg
 from ..geometry.ship import SHIP_COLOR, ship
@@ -50,10 +52,24 @@ def _rim(length: float, width: float, height: float) -> Collider:
     return Collider("pool", Union(*parts), friction=0.3, color=(0.72, 0.74, 0.76))
 
 
+def _waterline(boat, density_ratio: float) -> float:
+    """`Ship.waterline_y`, cached on disk like the sampled geometry (`layout_cache`): solving it
+    imports scipy.optimize and integrates the hull a dozen times, 0.65 s of this scene's 0.9 s
+    ``gym.make``."""
+    from ..solvers.layout_cache import cached
+
+    def accept(arrays):
+        y = arrays.get("y")
+        return float(y) if set(arrays) == {"y"} and y.shape == () and y.dtype == np.float64 else None
+
+    return cached(("ship_waterline", boat, float(density_ratio)),
+                  lambda: {"y": np.array(boat.waterline_y(density_ratio), np.float64)}, accept)
+
+
 def build(config: SceneConfig) -> Scene:
     length, width, depth = config.pool_length_m, config.pool_width_m, config.water_depth_m
     boat = ship(config.ship_length_m)
-    waterline = boat.waterline_y(config.ship_density_kg_m3 / config.water_density_kg_m3)
+    waterline = _waterline(boat, config.ship_density_kg_m3 / config.water_density_kg_m3)
     lift = depth - waterline + config.initial_lift_m  # the ship's frame origin (its deck) above the pool floor
     placed = Transformed(boat, (0.0, lift, 0.0), rotation_from_euler_deg(config.initial_heel_deg))
     water = Transformed(Box((length / 2 + 0.1, depth / 2, width / 2 + 0.1)), (0.0, depth / 2, 0.0))

@@ -26,7 +26,7 @@ from ..snapshot import POINT_LIQUID, Snapshot, concatenate
 from .family import Forcing
 from .family_state import checkpoint, restore, rigid_telemetry
 from .flip import FAR, FlipModel, FlipSolver, LiquidFrameStats
-from .layout_cache import collider_fields
+from .layout_cache import cached, collider_fields
 from .rigid_snapshot import RigidSnapshot
 
 #: Initial particles and jet samples are jittered by up to this fraction of their spacing.
@@ -111,14 +111,7 @@ class LiquidFamily:
         sdf, _, _ = collider_fields(scene.colliders, origin, dx, nodes)
         if sdf is None:
             sdf = np.full(nodes, FAR, np.float32)
-        initial = np.zeros((0, 3))
-        if liquid.shape is not None:
-            s_lo, s_hi = liquid.shape.bounds()
-            top = origin + np.asarray(shape) * dx
-            initial = _lattice(np.maximum(s_lo, origin), np.minimum(s_hi, top), origin, h)
-            inside = liquid.shape.sdf(initial) < 0.0
-            inside &= self._outside_solids(initial, sdf, origin, dx, h)
-            initial = initial[inside]
+        initial = np.zeros((0, 3)) if liquid.shape is None else self._initial_particles(liquid, origin, dx, shape, sdf)
         rows = [initial]
         jet_rows, centres, directions, speeds, windows = [], [], [], [], []
         start = len(initial)
@@ -153,6 +146,29 @@ class LiquidFamily:
             jet_speed_m_s=np.asarray(speeds, np.float64), jet_window_s=np.asarray(windows, np.float64).reshape(-1, 2),
             static_sdf_nodes=sdf, n_initial=len(initial), rigid=self.rigid_model,
         )
+
+    def _initial_particles(self, liquid: Liquid, origin: np.ndarray, dx: float, shape: tuple, sdf: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 lattice points (spacing dx / 2) inside the liquid's shape and the grid, clear
+        of colliders and rigid bodies; cached on disk like the MPM layouts (`layout_cache`), keyed by
+        the shapes and the grid."""
+        h = dx / 2
+
+        def compute() -> dict[str, np.ndarray]:
+            s_lo, s_hi = liquid.shape.bounds()
+            top = origin + np.asarray(shape) * dx
+            points = _lattice(np.maximum(s_lo, origin), np.minimum(s_hi, top), origin, h)
+            inside = liquid.shape.sdf(points) < 0.0
+            inside &= self._outside_solids(points, sdf, origin, dx, h)
+            return {"points": points[inside]}
+
+        def accept(arrays):
+            points = arrays.get("points")
+            valid = set(arrays) == {"points"} and points.dtype == np.float64 and points.ndim == 2 and points.shape[1] == 3
+            return points if valid else None
+
+        solids = ([c.shape for c in self.scene.colliders], [self.scene.bodies[i].shape for i in self.rigid_ids])
+        return cached(("flip_initial_particles", liquid.shape, solids, np.asarray(origin, np.float64), float(dx), shape),
+                      compute, accept)
 
     def _outside_solids(self, points: np.ndarray, sdf: np.ndarray, origin, dx: float, h: float) -> np.ndarray:
         """Points at least a quarter of a particle spacing outside every collider and rigid body
