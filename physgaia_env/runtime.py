@@ -29,7 +29,7 @@ kernels and functions defined in this package or in Taichi's own library
 other files, a user's own, keep Taichi's. ``PHYSGAIA_TAICHI_FULL_DEBUG_INFO=1`` keeps Taichi's
 everywhere (for someone editing a kernel here). Taichi also reads a function's source again
 (``inspect``, which tokenises the file and searches ``sys.modules``), re-wraps each of its lines
-and re-dedents it at every call site that inlines it: Ice's reset did that 779 times for about 150
+and re-dedents it at every call site that inlines it: Ice's reset did that 779 times for about 80
 functions. For this package's and Taichi's functions the source is read once per process
 (`memoise_kernel_sources`), and the line wrapping and dedenting, pure functions, are memoised;
 the IR, and so the cache keys, are unchanged.
