@@ -2,7 +2,9 @@
 
 Filling a body with particles (the cow's smooth union of ellipsoids) and sampling the colliders'
 (and the rigid bodies') signed distance on every grid node are the slowest parts of building a
-world, and all depend only on the scene's geometry and the quality preset.
+world, and all depend only on the scene's geometry and the quality preset. Other geometry that is
+slow to compute and depends only on the scene uses the same `cached` (the FLIP pool's particles,
+the Ship's waterline).
 
 An entry is one ``.npz`` file of numpy arrays, named by a SHA-256 key over everything the
 arrays are computed from (for a layout: the particle spacing, every body's shape, material,
