@@ -277,11 +277,10 @@ def test_kernel_sources_are_read_once_for_this_package_and_each_time_for_other_f
     inlines it; for this package's functions it is read once (the same lines, a fresh list each
     time), while a user's file is read again, so an edited user kernel is seen."""
     import importlib.util
-
-    from taichi.lang import kernel_impl
-
     import inspect
     import linecache
+
+    from taichi.lang import kernel_impl
 
     from physgaia_env import runtime
 
@@ -307,7 +306,7 @@ def test_kernel_sources_are_read_once_for_this_package_and_each_time_for_other_f
 
 def test_liquid_initial_particles_hit_equals_miss_bit_for_bit(cache, monkeypatch):
     """The FLIP pool's particles (a lattice in the liquid's shape, clear of the bowl and the
-    cereal pieces) come from the cache once sampled; another rigid body is another key."""
+    cereal pieces) come from the cache once sampled; another water level is another key."""
     from physgaia_env.solvers.liquid_family import LiquidFamily
 
     preset = get_preset("draft")
@@ -322,3 +321,18 @@ def test_liquid_initial_particles_hit_equals_miss_bit_for_bit(cache, monkeypatch
     np.testing.assert_array_equal(hit, miss)
     with pytest.raises(AssertionError, match="sampled"):
         LiquidFamily(load_scene("Cereal", {"water_level_above_centre_m": 0.04}), preset)
+
+
+def test_ship_waterline_hit_equals_miss(cache, monkeypatch):
+    """The Ship's waterline (a root solve over the hull's volume) comes from the cache once solved."""
+    from physgaia_env.geometry.ship import ShipHull
+
+    miss = load_scene("Ship").bodies[1].shape.translation
+
+    def fail(*args, **kwargs):
+        raise AssertionError("solved although the waterline is cached")
+
+    monkeypatch.setattr(ShipHull, "volume_below", fail)
+    assert load_scene("Ship").bodies[1].shape.translation == miss
+    with pytest.raises(AssertionError, match="solved"):
+        load_scene("Ship", {"ship_density_kg_m3": 350.0})
