@@ -27,7 +27,6 @@ import numpy as np
 from ..geometry import HalfSpace
 from ..scene import Liquid, Scene
 from .camera import Camera
-from .liquid import LiquidSurface
 from .primitives import GroundPlane, Mesh, WallPlane
 from .rasterizer import Renderer
 from .smoke import SmokeVolumes, validated_volumes, volume_cells
@@ -83,6 +82,8 @@ class SceneRenderer:
         )
         self.liquid = None
         if liquid_particle_spacing_m is not None:
+            from .liquid import LiquidSurface  # here: a scene without liquid never imports it
+
             turbidity = [body.turbidity_per_m if isinstance(body, Liquid) else 0.0 for body in scene.bodies]
             self.liquid = LiquidSurface(self.renderer, max(max_particles, 1), liquid_particle_spacing_m, turbidity)
         if isinstance(smoke_downsample, bool) or not isinstance(smoke_downsample, (int, np.integer)) or not 1 <= smoke_downsample <= 16:
