@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 
@@ -89,3 +90,11 @@ def run_pythons(*argvs: list[str], timeout: float = 1200.0) -> list[subprocess.C
                 process.communicate()
     return [subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
             for process, (stdout, stderr) in zip(processes, outputs)]
+
+
+def start_in_own_session(command: list[str]) -> subprocess.Popen:
+    """Start `command` in a session of its own (output piped, stderr into stdout) with SIGINT at its
+    default action: a shell that starts the tests in the background ignores SIGINT, and children
+    would inherit that, so an interrupt test's child would run to the end."""
+    return subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

@@ -12,6 +12,7 @@ import time
 import types
 
 import pytest
+from conftest import start_in_own_session
 
 from physgaia_env.data import Episode, GenerationError, generate, validate
 from physgaia_env.data.cli import add_subcommands, main
@@ -42,9 +43,7 @@ def test_interrupted_generation_leaves_only_complete_files(tmp_path):
     command = [sys.executable, "-m", "physgaia_env.data.cli", "generate", "JellyParty", "--episodes", str(episodes),
                "--frames", "40", "--quality", "draft", "--width", "32", "--height", "36", "--workers", "1", "--quiet",
                "--out", str(tmp_path)]
-    # A shell that starts the tests in the background may ignore SIGINT, and children inherit that: restore it.
-    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    process = start_in_own_session(command)
     deadline = time.monotonic() + 240
     while not list(tmp_path.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -13,6 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import start_in_own_session
 
 from physgaia_env.data import Episode, generate, validate
 from physgaia_env.data.locking import EpisodeLock, EpisodeLockedError, lock_path
@@ -30,8 +31,7 @@ def _command(out: Path) -> list[str]:
 
 def _start(out: Path) -> subprocess.Popen:
     """The command in its own session, once its worker has finished the first episode."""
-    process = subprocess.Popen(_command(out), start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    process = start_in_own_session(_command(out))
     deadline = time.monotonic() + 240
     while not list(out.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -12,6 +12,7 @@ import time
 import h5py
 import numpy as np
 import pytest
+from conftest import start_in_own_session
 
 from physgaia_env.data import generate, validate
 
@@ -70,9 +71,7 @@ DRIVER = textwrap.dedent('''
 
 def test_an_interrupted_ray_run_resumes(local_ray, tmp_path):
     out = tmp_path / "interrupted"
-    # A shell that starts the tests in the background may ignore SIGINT, and children inherit that: restore it.
-    process = subprocess.Popen([sys.executable, "-c", DRIVER, str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    process = start_in_own_session([sys.executable, "-c", DRIVER, str(out)])
     deadline = time.monotonic() + 120
     while not list(out.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
