@@ -70,6 +70,8 @@ bit for bit.
 from __future__ import annotations
 
 import copy
+import gc
+import weakref
 from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
@@ -79,13 +81,28 @@ from gymnasium import spaces
 from . import env_pool
 from .quality import QualityPreset, resolve_quality
 from .render.tracks import query_points, smoke_tracer_visibility, smoke_transmittance, tolerances, track_points
-from .runtime import check_arch, ensure_taichi
+from .runtime import before_restart, check_arch, ensure_taichi
 from .scene import Scene, describe_actions
 from .scenes import load_scene
 from .snapshot import POINT_SMOKE_TRACER
 
 OBSERVATION_KINDS = ("rgb", "depth", "mask")
 FULL_WIDTH, FULL_HEIGHT = 640, 720  # PhysGaia's render size (width x height)
+#: Envs whose World and renderer are built and not yet handed back by close().
+_holding: weakref.WeakSet = weakref.WeakSet()
+
+
+def _refuse_restart_while_open() -> None:
+    """`physgaia_env.runtime.restart_taichi`'s check: no env may hold a simulation; then the
+    pool's closed Worlds and renderers go with the runtime."""
+    gc.collect()  # an env dropped without close() holds its parts until it is collected
+    if _holding:
+        raise RuntimeError(f"{len(_holding)} PhysGaia env(s) still hold a simulation; close() them before "
+                           "restarting Taichi (their fields would be lost)")
+    env_pool.clear()
+
+
+before_restart(_refuse_restart_while_open)
 
 
 class PhysGaiaEnv(gym.Env):
@@ -199,6 +216,7 @@ class PhysGaiaEnv(gym.Env):
             else:  # a closed env's parts: put them in the state a new World starts in
                 parts[0].reset(self.base_scene, 0)
             self._parts = parts
+            _holding.add(self)
         return self._parts
 
     def _check_open(self) -> None:
@@ -213,6 +231,7 @@ class PhysGaiaEnv(gym.Env):
         if self._parts is not None:
             env_pool.give_back(self._pool_key, *self._parts)
             self._parts = None
+            _holding.discard(self)
         self._frame_obs = None
         self._closed = True
         super().close()

@@ -67,3 +67,8 @@ def give_back(key: str | None, world: Any, renderer: Any) -> None:
     with _lock:
         _free.setdefault(key, []).append((world, renderer))
 
+
+def clear() -> None:
+    """Drop every stored pair (before Taichi restarts: their fields go with the runtime)."""
+    with _lock:
+        _free.clear()

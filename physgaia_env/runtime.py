@@ -1,10 +1,11 @@
 """One Taichi runtime per process, initialised on first use with the offline kernel cache.
 
-``ti.init`` resets every field in the process, so PhysGaia-Env calls it exactly once. The
-backend comes from the first env's ``arch`` argument, else the ``PHYSGAIA_ARCH`` environment
-variable, else ``cpu`` (the backend on which runs are bit-for-bit reproducible). Compiled
-kernels are cached on disk (Taichi's offline cache, ``PHYSGAIA_KERNEL_CACHE`` to move it), so
-only the first ``gym.make`` of a scene on a machine pays the compile time. Sampled particle
+``ti.init`` resets every field in the process, so PhysGaia-Env calls it once (and again only in
+`restart_taichi`). The backend comes from the first env's ``arch`` argument, else the
+``PHYSGAIA_ARCH`` environment variable, else ``cpu`` (the backend on which runs are bit-for-bit
+reproducible). Compiled kernels are cached on disk (Taichi's offline cache,
+``PHYSGAIA_KERNEL_CACHE`` to move it), so only the first ``gym.make`` of a scene on a machine
+pays the compile time. Sampled particle
 layouts and collider grids are cached next to it (``physgaia_env.solvers.layout_cache``).
 
 Taichi's cache takes a lock file (``ticache.lock``) while it reads or writes its index, for
@@ -34,6 +35,14 @@ functions. For this package's and Taichi's functions the source is read once per
 (`memoise_kernel_sources`), and the line wrapping and dedenting, pure functions, are memoised;
 the IR, and so the cache keys, are unchanged.
 
+Taichi's cache key of a kernel includes the id of every field it touches, and the ids count the
+fields the process allocated before (Taichi's SNode and SNode-tree counters). So only a process
+that allocates in the same order finds its kernels again: Cereal's reset, 5 s in a fresh process,
+compiled 116 kernels (34 s) when JellyParty had been made before it in the same process.
+`restart_taichi` gives every field back and starts the runtime afresh on the same backend, so
+the next scene's kernels are those of a fresh process; a driver that runs several scenes in one
+process calls it between them (the test suite does, before each test module).
+
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
 reset), so a parent that only made envs to read their spaces (as Gymnasium's async vector env
@@ -49,6 +58,7 @@ import sys
 import time
 import types
 import warnings
+from collections.abc import Callable
 
 _ARCHES = ("cpu", "cuda", "gpu")
 #: Seconds after which Taichi's kernel-cache lock counts as left behind by a killed process.
@@ -58,6 +68,9 @@ DEFAULT_KERNEL_CACHE_MAX_MB = 1024
 #: Taichi stores the cap in a C ``int`` of bytes.
 _MAX_KERNEL_CACHE_MB = (2**31 - 1) // 2**20
 _initialised_arch: str | None = None
+#: Called by `restart_taichi` before the runtime goes; each gives back what it holds, or raises to refuse.
+_we_initialised = False  # whether `ensure_taichi` called ti.init (not the application)
+_before_restart: list[Callable[[], None]] = []
 _forked_from: int | None = None  # pid of the parent whose initialised Taichi runtime this process inherited
 
 
@@ -198,7 +211,7 @@ def check_arch(arch: str | None = None) -> str:
 
 def ensure_taichi(arch: str | None = None) -> str:
     """Initialise Taichi once (returns the backend in use); a conflicting request raises."""
-    global _initialised_arch
+    global _initialised_arch, _we_initialised
     wanted = check_arch(arch)
     if _forked_from is not None:
         raise RuntimeError(
@@ -215,6 +228,7 @@ def ensure_taichi(arch: str | None = None) -> str:
     memoise_kernel_sources()
     if ti.lang.impl.get_runtime().prog is not None:  # the application initialised Taichi itself
         _initialised_arch = "cpu" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "cuda"
+        _we_initialised = False
         return _initialised_arch
     options = {"offline_cache": True, "default_fp": ti.f32, "random_seed": 0, "log_level": ti.WARN}
     cache = os.environ.get("PHYSGAIA_KERNEL_CACHE")
@@ -225,5 +239,35 @@ def ensure_taichi(arch: str | None = None) -> str:
         options["offline_cache_max_size_of_files"] = cap
     clear_stale_cache_lock(cache or ti.lang.impl.default_cfg().offline_cache_file_path)
     ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "gpu": ti.gpu}[wanted], **options)
-    _initialised_arch = wanted
+    _initialised_arch, _we_initialised = wanted, True
     return wanted
+
+
+def before_restart(hook: Callable[[], None]) -> None:
+    """Have `restart_taichi` call `hook` first: it gives back the Taichi objects its module keeps,
+    or raises (with the fix) while they are in use."""
+    if hook not in _before_restart:
+        _before_restart.append(hook)
+
+
+def restart_taichi() -> str | None:
+    """Give back every Taichi field and kernel instance, and start Taichi again on the same backend,
+    so that the kernels compiled next have a fresh process's cache keys (module docstring); returns
+    the backend, or None where Taichi had not been started.
+
+    Refused while an env is open (close it first). Any World, Simulator or solver made before is
+    unusable afterwards. Also refused where the application initialised Taichi itself: its own
+    fields would go too (call ``ti.init`` yourself)."""
+    global _initialised_arch
+    if _initialised_arch is None:
+        return None
+    import taichi as ti
+
+    if not _we_initialised:
+        raise RuntimeError("the application initialised Taichi itself, so PhysGaia-Env does not restart it "
+                           "(its own fields would be lost); call ti.init(...) yourself between scenes")
+    for hook in _before_restart:
+        hook()
+    arch, _initialised_arch = _initialised_arch, None
+    ti.reset()  # writes this runtime's new kernels to the cache
+    return ensure_taichi(arch)

@@ -10,6 +10,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import run_pythons
 
 import physgaia_env
 
@@ -129,3 +130,76 @@ def test_pickled_env_keeps_its_random_generator_and_episode():
     assert never_reset.reset(seed=1)[1]["positions"].shape == a["positions"].shape
     for e in (env, copied, never_reset):
         e.close()
+
+
+# Allocates fields of the sizes given in argv[2] ("8,restart,16": a field of 8, `restart_taichi`, one
+# of 16), filling each with a template kernel, on the kernel cache folder argv[1]; "tiinit" first
+# initialises Taichi as an application would. Run from a file: Taichi reads a kernel's source.
+CACHE_KEYS = """
+import os, sys
+os.environ["PHYSGAIA_KERNEL_CACHE"] = sys.argv[1]
+import taichi as ti
+from physgaia_env import runtime
+
+@ti.kernel
+def fill(x: ti.template(), value: ti.f32):
+    for i in x:
+        x[i] = value
+
+kept = []
+for step in sys.argv[2].split(","):
+    if step == "tiinit":
+        ti.init(arch=ti.cpu, offline_cache=True, log_level=ti.WARN)
+    elif step == "restart":
+        runtime.restart_taichi()
+    else:
+        runtime.ensure_taichi("cpu")
+        kept.append(ti.field(ti.f32, int(step)))
+        fill(kept[-1], 1.0)
+"""
+
+
+def cache_keys_script(folder) -> str:
+    script = folder / "cache_keys.py"
+    script.write_text(CACHE_KEYS)
+    return str(script)
+
+
+def test_after_a_restart_kernels_have_a_fresh_processs_cache_keys(tmp_path):
+    """A kernel's cache key counts the fields allocated before it: a field of 16 allocated after one
+    of 8 misses the entry that a fresh process's field of 16 made. After `restart_taichi` it hits."""
+    def kernels(folder):
+        return sorted(p.name for p in folder.rglob("*.tic"))
+
+    script = cache_keys_script(tmp_path)
+    restarted, control = tmp_path / "restarted", tmp_path / "control"
+    first = run_pythons([script, str(restarted), "8,restart,16"], [script, str(control), "8,16"])
+    assert all(p.returncode == 0 for p in first), [p.stderr[-2000:] for p in first]
+    after_first = {folder: kernels(folder) for folder in (restarted, control)}
+    fresh = run_pythons([script, str(restarted), "16"], [script, str(control), "16"])
+    assert all(p.returncode == 0 for p in fresh), [p.stderr[-2000:] for p in fresh]
+    assert after_first[restarted] and kernels(restarted) == after_first[restarted]  # a fresh process hits
+    assert len(kernels(control)) > len(after_first[control])  # without the restart it had missed
+
+
+def test_restart_is_refused_while_an_env_holds_a_simulation_and_a_new_env_runs_the_same_after():
+    env = gym.make("PhysGaia/JellyParty-v0", **TINY)
+    env.reset(seed=5)
+    before = run(env, 2)["positions"]
+    with pytest.raises(RuntimeError, match=r"1 PhysGaia env\(s\) still hold a simulation; close\(\)"):
+        physgaia_env.runtime.restart_taichi()
+    env.reset(seed=5)  # untouched by the refusal
+    np.testing.assert_array_equal(run(env, 2)["positions"], before)
+    env.close()
+    assert physgaia_env.runtime.restart_taichi() == "cpu"
+    assert not physgaia_env.env_pool._free  # the closed env's World went with the runtime
+    again = gym.make("PhysGaia/JellyParty-v0", **TINY)
+    again.reset(seed=5)
+    np.testing.assert_array_equal(run(again, 2)["positions"], before)
+    again.close()
+
+
+def test_restart_leaves_an_applications_own_taichi_alone(tmp_path):
+    (out,) = run_pythons([cache_keys_script(tmp_path), str(tmp_path / "cache"), "tiinit,8,restart"])
+    assert out.returncode != 0
+    assert "the application initialised Taichi itself" in out.stderr and "call ti.init(...) yourself" in out.stderr
