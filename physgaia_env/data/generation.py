@@ -8,8 +8,9 @@ rerun of an interrupted command resume where it stopped), one recorded with othe
 an error, an unreadable or damaged one is recorded again.
 
 Executors: ``"process"`` runs episodes in a pool of spawned worker processes (``workers=0``
-runs them in this process); each worker builds its env once and reuses it for all its
-episodes, so Taichi compiles once per worker. ``"ray"`` submits one task per episode to a Ray
+runs them in this process); each episode closes its env, and the next env of the same settings
+in that worker takes over its World and renderer (`physgaia_env.env_pool`), so a worker builds
+them and Taichi compiles once per worker. ``"ray"`` submits one task per episode to a Ray
 cluster (``ray.init()`` joins the cluster named by ``RAY_ADDRESS``, else starts a local one);
 the output folder must then be on storage all nodes share. Ray is an optional extra.
 
@@ -93,31 +94,23 @@ class EpisodeTask:
         settings["observations"] = list(self.observations)
         return settings
 
-    @property
-    def env_key(self) -> tuple:
-        return (self.scene, self.quality, self.width, self.height, self.cameras, self.observations, self.volumes,
-                self.quality_budget)
-
 
 def episode_file_name(scene: str, quality: str, seed: int) -> str:
     return f"{scene}_{quality}_seed{seed:06d}.h5"
 
 
 # ---------------------------------------------------------------------------------- worker side
-_ENVS: dict[tuple, object] = {}
+def _make_env(task: EpisodeTask):
+    """An env for the task's scene and render settings. Each episode closes its env, and the next
+    one of the same settings takes over its World and renderer (`physgaia_env.env_pool`), so a
+    worker builds them once and keeps no env open between episodes."""
+    from ..env import PhysGaiaEnv
 
-
-def _env_for(task: EpisodeTask):
-    """This process's env for the task's scene and render settings (built once, then reused)."""
-    if task.env_key not in _ENVS:
-        from ..env import PhysGaiaEnv
-
-        quality = task.quality if task.quality_budget is None else json.loads(task.quality_budget)  # info says why
-        _ENVS[task.env_key] = PhysGaiaEnv(
-            task.scene, quality=quality, width=task.width, height=task.height, cameras=task.cameras, observations=task.observations,
-            volumes=task.volumes,
-        )
-    return _ENVS[task.env_key]
+    quality = task.quality if task.quality_budget is None else json.loads(task.quality_budget)  # info says why
+    return PhysGaiaEnv(
+        task.scene, quality=quality, width=task.width, height=task.height, cameras=task.cameras, observations=task.observations,
+        volumes=task.volumes,
+    )
 
 
 def record_episode(task: EpisodeTask) -> str:
@@ -125,7 +118,7 @@ def record_episode(task: EpisodeTask) -> str:
     from ..wrappers.recording import RecordEpisode
 
     path = Path(task.path)
-    recorder = RecordEpisode(_env_for(task), path.parent, name=path.name, metadata={"generator": task.settings()})
+    recorder = RecordEpisode(_make_env(task), path.parent, name=path.name, metadata={"generator": task.settings()})
     rng = np.random.default_rng(task.seed)
     shape = recorder.action_space.shape
     try:
@@ -138,6 +131,8 @@ def record_episode(task: EpisodeTask) -> str:
     except BaseException:
         recorder.discard()
         raise
+    finally:
+        recorder.close()  # after finish or discard only the env is left to close
     return str(path)
 
 
