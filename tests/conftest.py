@@ -1,4 +1,4 @@
-"""Shared fixtures: a fresh Taichi runtime (CPU) per test module, small analytic scenes, concurrent Python runs."""
+"""Shared fixtures: one Taichi runtime (CPU) per test session, small analytic scenes, concurrent Python runs."""
 
 from __future__ import annotations
 
@@ -13,29 +13,16 @@ from physgaia_env.geometry import Box, HalfSpace, Transformed
 from physgaia_env.materials import ElasticMaterial
 from physgaia_env.render.camera import CameraRig
 from physgaia_env.render.primitives import PointLight
-from physgaia_env.runtime import ensure_taichi, restart_taichi
+from physgaia_env.runtime import ensure_taichi
 from physgaia_env.scene import Body, BodyForce, Collider, Scene
 
 
-@pytest.fixture(scope="module", autouse=True)
-def fresh_taichi_per_module():
-    """Every test module runs on a CPU Taichi runtime of its own, restarted when it ends.
-
-    Taichi's kernel-cache keys count the fields allocated before them (`restart_taichi`), so a
-    module that ran after others in the same worker compiled kernels that a fresh process finds
-    in the cache. From a fresh runtime a module's kernels have the same keys whichever worker runs
-    it and whatever ran before, and the restart writes them to the disk cache for the other
-    worker and the next run."""
+@pytest.fixture(scope="session", autouse=True)
+def taichi_cpu():
+    """Every test runs on the CPU backend, initialised once. (Restarting Taichi per module, so
+    that each module's kernels had a fresh process's cache keys, made a cold run slower: 1,338
+    against 1,075 s, as each restart also empties the env pool that later modules reuse.)"""
     ensure_taichi("cpu")
-    yield
-    restart_taichi()
-
-
-@pytest.fixture
-def fresh_taichi():
-    """A fresh Taichi runtime for one test (the parametrised cases of one module that each make a
-    different scene: each then compiles, or finds in the cache, a fresh process's kernels)."""
-    restart_taichi()
 
 
 def block_scene(

@@ -224,3 +224,28 @@ def test_a_stop_signal_inside_a_callback_still_stops_the_worker():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 130
     assert "recording on" not in done.stdout and "Traceback" not in done.stderr
+
+
+def test_a_stop_signal_inside_a_callback_discards_the_episode_being_recorded(tmp_path):
+    """The worker that exits from a callback deletes its partial file and lock itself: a parent
+    killed outright is not there to do it."""
+    code = (
+        "import signal, sys, weakref\n"
+        "import gymnasium as gym, physgaia_env\n"
+        "from physgaia_env.data import generation\n"
+        "from physgaia_env.wrappers import RecordEpisode\n"
+        "env = gym.make('PhysGaia/JellyParty-v0', quality='draft', width=16, height=18, cameras=['train_0'])\n"
+        "recorder = RecordEpisode(env, sys.argv[1], name='episode.h5')\n"
+        "recorder.reset(seed=0)\n"
+        "print(sorted(p.name for p in recorder.directory.iterdir()), flush=True)\n"
+        "generation._RECORDING, generation._recorder = True, recorder\n"
+        "class Thing: pass\n"
+        "thing = Thing()\n"
+        "ref = weakref.ref(thing, lambda r: generation._stop_worker(signal.SIGTERM, None))\n"
+        "del thing\n"
+        "print('recording on')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 130, done.stderr[-2000:]
+    assert done.stdout.splitlines()[-1] == "['.episode.h5.lock', '.episode.h5.partial']"  # it was recording
+    assert list(tmp_path.iterdir()) == []

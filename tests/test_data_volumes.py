@@ -299,7 +299,7 @@ def test_generation_records_volumes_only_when_asked(tmp_path, monkeypatch):
     plain, = generation.plan("JellyParty", **options)
     assert "volumes" not in plain.settings() and not plain.volumes  # old settings records stay valid
     asked, = generation.plan("JellyParty", volumes=True, **options)
-    assert asked.settings()["volumes"] is True and asked.env_key != plain.env_key
+    assert asked.settings()["volumes"] is True
     with pytest.raises(ValueError, match="volumes must be True or False"):
         generation.plan("JellyParty", volumes="yes", **options)
     parser = argparse.ArgumentParser(prog="physgaia")

@@ -42,7 +42,7 @@ def test_import_is_light():
 
 
 @pytest.mark.parametrize("env_id", physgaia_env.ENV_IDS)
-def test_check_env_passes(env_id, fresh_taichi):
+def test_check_env_passes(env_id):
     env = gym.make(env_id, render_mode="rgb_array", **SMALL)
     check_env(env.unwrapped, skip_render_check=False)
     obs, info = env.reset(seed=3)

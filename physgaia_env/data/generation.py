@@ -28,6 +28,7 @@ keeps two writers apart in any case, and resuming checks every finished file's c
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import multiprocessing
@@ -117,8 +118,9 @@ def record_episode(task: EpisodeTask) -> str:
     """Record one episode (in whatever process runs this) and return its path."""
     from ..wrappers.recording import RecordEpisode
 
+    global _recorder
     path = Path(task.path)
-    recorder = RecordEpisode(_make_env(task), path.parent, name=path.name, metadata={"generator": task.settings()})
+    recorder = _recorder = RecordEpisode(_make_env(task), path.parent, name=path.name, metadata={"generator": task.settings()})
     rng = np.random.default_rng(task.seed)
     shape = recorder.action_space.shape
     try:
@@ -132,11 +134,13 @@ def record_episode(task: EpisodeTask) -> str:
         recorder.discard()
         raise
     finally:
+        _recorder = None
         recorder.close()  # after finish or discard only the env is left to close
     return str(path)
 
 
 _RECORDING = False  # True while a pool worker records an episode (see _stop_worker)
+_recorder = None  # the RecordEpisode of the episode being recorded in this process (see _exit_on_lost_interrupt)
 
 
 def _record_in_worker(task: EpisodeTask) -> str:
@@ -172,8 +176,12 @@ def _stop_worker(signum, frame):
 def _exit_on_lost_interrupt(unraisable) -> None:
     """The stop signal arrived inside code whose exceptions Python only prints (a weakref or
     finaliser callback): the KeyboardInterrupt would be lost and the worker record on. Exit at
-    once instead; the parent deletes the partial file a worker leaves (`_discard_leftovers`)."""
+    once instead, once the episode's partial file is discarded: a parent still alive would delete
+    it too (`_discard_leftovers`), one killed outright cannot."""
     if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        if _recorder is not None:
+            with contextlib.suppress(BaseException):
+                _recorder.discard()
         os._exit(130)
     sys.__unraisablehook__(unraisable)
 
