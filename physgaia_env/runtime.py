@@ -41,7 +41,7 @@ that allocates in the same order finds its kernels again: Cereal's reset, 5 s in
 compiled 116 kernels (34 s) when JellyParty had been made before it in the same process.
 `restart_taichi` gives every field back and starts the runtime afresh on the same backend, so
 the next scene's kernels are those of a fresh process; a driver that runs several scenes in one
-process calls it between them (the test suite does, before each test module).
+process calls it between them.
 
 Taichi's runtime does not survive ``fork``: a child forked from a process that had initialised
 it hangs in its first kernel. Envs initialise Taichi only when they first need it (their first
@@ -68,8 +68,8 @@ DEFAULT_KERNEL_CACHE_MAX_MB = 1024
 #: Taichi stores the cap in a C ``int`` of bytes.
 _MAX_KERNEL_CACHE_MB = (2**31 - 1) // 2**20
 _initialised_arch: str | None = None
-#: Called by `restart_taichi` before the runtime goes; each gives back what it holds, or raises to refuse.
 _we_initialised = False  # whether `ensure_taichi` called ti.init (not the application)
+#: Called by `restart_taichi` before the runtime goes; each gives back what it holds, or raises to refuse.
 _before_restart: list[Callable[[], None]] = []
 _forked_from: int | None = None  # pid of the parent whose initialised Taichi runtime this process inherited
 
