@@ -181,7 +181,7 @@ class PhysGaiaEnv(gym.Env):
         self.action_labels = tuple(describe_actions(self.scene.actuators))
         self.action_space = spaces.Box(-1.0, 1.0, (self.scene.action_size,), np.float32)
         self.observation_space = self._make_observation_space()
-        self._pool_key = env_pool.pool_key(self.base_scene, self.preset, self.width, self.height)
+        self._pool_keys = env_pool.pool_keys(self.base_scene, self.preset, self.width, self.height)
         self._parts: tuple[Any, Any] | None = None  # (World, SceneRenderer), built on first use
         self._frame_obs: dict | None = None
         self._needs_reset = True
@@ -202,20 +202,24 @@ class PhysGaiaEnv(gym.Env):
         self._check_open()
         if self._parts is None:
             ensure_taichi(self._arch)
-            parts = env_pool.take(self._pool_key)
-            if parts is None:
-                from .render.scene_view import SceneRenderer  # taichi-backed: imported after init
+            world_key, renderer_key = self._pool_keys
+            world = env_pool.take(world_key)
+            if world is None:
                 from .world import World
 
                 world = World(self.base_scene, self.preset)
+            else:  # a closed env's World: put it in the state a new World starts in
+                world.reset(self.base_scene, 0)
+            renderer = env_pool.take(renderer_key)
+            if renderer is None:
+                from .render.scene_view import SceneRenderer  # taichi-backed: imported after init
+
                 triangles = sum(len(mesh.triangles) for mesh in world.snapshot().meshes)
                 spacing = world.family("flip").solver.model.spacing_m if "flip" in self.base_scene.solvers else None
-                parts = (world, SceneRenderer(self.base_scene, self.width, self.height, world.n_points, triangles,
-                                              liquid_particle_spacing_m=spacing,
-                                              smoke_downsample=self.preset.smoke_render_downsample))
-            else:  # a closed env's parts: put them in the state a new World starts in
-                parts[0].reset(self.base_scene, 0)
-            self._parts = parts
+                renderer = SceneRenderer(self.base_scene, self.width, self.height, world.n_points, triangles,
+                                         liquid_particle_spacing_m=spacing,
+                                         smoke_downsample=self.preset.smoke_render_downsample)
+            self._parts = (world, renderer)
             _holding.add(self)
         return self._parts
 
@@ -229,7 +233,8 @@ class PhysGaiaEnv(gym.Env):
     def close(self) -> None:
         """Release the World and renderer to the per-process pool (`physgaia_env.env_pool`); idempotent."""
         if self._parts is not None:
-            env_pool.give_back(self._pool_key, *self._parts)
+            for key, part in zip(self._pool_keys, self._parts):
+                env_pool.give_back(key, part)
             self._parts = None
             _holding.discard(self)
         self._frame_obs = None

@@ -59,12 +59,26 @@ def test_close_hands_the_simulation_to_the_next_env_of_the_same_configuration():
 def test_other_configurations_do_not_share():
     a = gym.make("PhysGaia/JellyParty-v0", **TINY)
     a.reset(seed=0)
-    world = a.unwrapped.world
+    world, renderer = a.unwrapped.world, a.unwrapped.renderer
     a.close()
-    for kwargs in ({"width": 24}, {"config_overrides": {"n_jellies": 2}}, {"params": {"jelly": {"poissons_ratio": 0.3}}}):
+    for kwargs in ({"config_overrides": {"n_jellies": 2}}, {"params": {"jelly": {"poissons_ratio": 0.3}}}):
         b = gym.make("PhysGaia/JellyParty-v0", **{**TINY, **kwargs})
-        assert b.unwrapped.world is not world
+        assert b.unwrapped.world is not world and b.unwrapped.renderer is not renderer
         b.close()
+
+
+def test_another_image_size_takes_the_world_and_builds_only_a_renderer():
+    a = gym.make("PhysGaia/JellyParty-v0", **{**TINY, "width": 22})  # a size no other test uses
+    a.reset(seed=2)
+    expected = run(a, 2)["positions"]
+    world, renderer = a.unwrapped.world, a.unwrapped.renderer
+    a.close()
+    b = gym.make("PhysGaia/JellyParty-v0", **{**TINY, "width": 26})
+    obs, _ = b.reset(seed=2)
+    assert b.unwrapped.world is world and b.unwrapped.renderer is not renderer
+    assert obs["rgb"]["train_0"].shape == (18, 26, 3)
+    np.testing.assert_array_equal(run(b, 2)["positions"], expected)
+    b.close()
 
 
 SOAK = """
