@@ -1,4 +1,4 @@
-"""Env lifecycle: close releases the simulation (reused by the next make), pickling, lazy Taichi."""
+"""Env lifecycle: close releases the simulation (reused by the next make), pickling, lazy Taichi, restarting Taichi."""
 
 from __future__ import annotations
 
