@@ -88,16 +88,16 @@ from .snapshot import POINT_SMOKE_TRACER
 
 OBSERVATION_KINDS = ("rgb", "depth", "mask")
 FULL_WIDTH, FULL_HEIGHT = 640, 720  # PhysGaia's render size (width x height)
-#: Envs whose World and renderer are built and not yet handed back by close().
-_holding: weakref.WeakSet = weakref.WeakSet()
+_envs: weakref.WeakSet = weakref.WeakSet()  # every env of this process not yet collected
 
 
 def _refuse_restart_while_open() -> None:
     """`physgaia_env.runtime.restart_taichi`'s check: no env may hold a simulation; then the
     pool's closed Worlds and renderers go with the runtime."""
     gc.collect()  # an env dropped without close() holds its parts until it is collected
-    if _holding:
-        raise RuntimeError(f"{len(_holding)} PhysGaia env(s) still hold a simulation; close() them before "
+    holding = sum(env._parts is not None for env in _envs)
+    if holding:
+        raise RuntimeError(f"{holding} PhysGaia env(s) still hold a simulation; close() them before "
                            "restarting Taichi (their fields would be lost)")
     env_pool.clear()
 
@@ -186,6 +186,7 @@ class PhysGaiaEnv(gym.Env):
         self._frame_obs: dict | None = None
         self._needs_reset = True
         self._closed = False
+        _envs.add(self)
 
     # ------------------------------------------------------------------ Taichi-backed parts
     @property
@@ -220,7 +221,6 @@ class PhysGaiaEnv(gym.Env):
                                          liquid_particle_spacing_m=spacing,
                                          smoke_downsample=self.preset.smoke_render_downsample)
             self._parts = (world, renderer)
-            _holding.add(self)
         return self._parts
 
     def _check_open(self) -> None:
@@ -236,7 +236,6 @@ class PhysGaiaEnv(gym.Env):
             for key, part in zip(self._pool_keys, self._parts):
                 env_pool.give_back(key, part)
             self._parts = None
-            _holding.discard(self)
         self._frame_obs = None
         self._closed = True
         super().close()

@@ -269,5 +269,5 @@ def restart_taichi() -> str | None:
     for hook in _before_restart:
         hook()
     arch, _initialised_arch = _initialised_arch, None
-    ti.reset()  # writes this runtime's new kernels to the cache
+    ti.reset()  # writes this runtime's new kernels to the cache; ensure_taichi then sees no runtime and starts one
     return ensure_taichi(arch)

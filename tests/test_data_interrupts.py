@@ -212,9 +212,9 @@ def test_a_stop_signal_inside_a_callback_still_stops_the_worker():
     import sys
 
     code = (
-        "import signal, weakref\n"
+        "import signal, types, weakref\n"
         "from physgaia_env.data import generation\n"
-        "generation._RECORDING = True\n"
+        "generation._recorder = types.SimpleNamespace(discard=lambda: None)\n"
         "class Thing: pass\n"
         "thing = Thing()\n"
         "ref = weakref.ref(thing, lambda r: generation._stop_worker(signal.SIGTERM, None))\n"
@@ -238,7 +238,7 @@ def test_a_stop_signal_inside_a_callback_discards_the_episode_being_recorded(tmp
         "recorder = RecordEpisode(env, sys.argv[1], name='episode.h5')\n"
         "recorder.reset(seed=0)\n"
         "print(sorted(p.name for p in recorder.directory.iterdir()), flush=True)\n"
-        "generation._RECORDING, generation._recorder = True, recorder\n"
+        "generation._recorder = recorder\n"
         "class Thing: pass\n"
         "thing = Thing()\n"
         "ref = weakref.ref(thing, lambda r: generation._stop_worker(signal.SIGTERM, None))\n"

@@ -139,8 +139,7 @@ def record_episode(task: EpisodeTask) -> str:
     return str(path)
 
 
-_RECORDING = False  # True while a pool worker records an episode (see _stop_worker)
-_recorder = None  # the RecordEpisode of the episode being recorded in this process (see _exit_on_lost_interrupt)
+_recorder = None  # the RecordEpisode of the episode being recorded in this process (see _stop_worker)
 
 
 def _record_in_worker(task: EpisodeTask) -> str:
@@ -149,14 +148,10 @@ def _record_in_worker(task: EpisodeTask) -> str:
     A pool worker that merely reported the KeyboardInterrupt would go on with the tasks already
     queued to it; exiting makes the interrupt final (the parent sees a broken pool and stops).
     """
-    global _RECORDING
-    _RECORDING = True
     try:
         return record_episode(task)
     except KeyboardInterrupt:
         os._exit(130)
-    finally:
-        _RECORDING = False
 
 
 def _stop_worker(signum, frame):
@@ -167,7 +162,7 @@ def _stop_worker(signum, frame):
     SIGTERM, and a second KeyboardInterrupt would cut the discarding short (leaving the partial file)."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if _RECORDING:
+    if _recorder is not None:
         sys.unraisablehook = _exit_on_lost_interrupt
         raise KeyboardInterrupt(f"signal {signum}")
     os._exit(130)
