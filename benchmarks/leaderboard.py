@@ -22,7 +22,9 @@ of the ``--scenes`` (a budget), and the table shows it in place of the row.
 
 Results are merged into ``--out`` (JSON, written atomically) per scene, task and model, so
 ``--models gns`` reruns only the GNS rows; the Markdown table of everything in the file is
-printed (and written next to it as ``.md``).
+printed (and written next to it as ``.md``). Taichi is restarted between scenes
+(`physgaia_env.runtime.restart_taichi`): a scene's kernels then hit the cache that a process
+making that scene alone filled, whatever ran before it.
 
     python benchmarks/leaderboard.py                                # everything (tens of minutes on 2 cores)
     python benchmarks/leaderboard.py --scenes BouncingBalls --models static oracle
@@ -39,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from physgaia_env.runtime import restart_taichi
 from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
 from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULE, SCHEDULE
@@ -225,6 +228,8 @@ def main() -> None:
                 entry.setdefault("inference", {}).update(
                     inference_rows(scene, simulator, inference_models, args.inference_episodes, args.search_points, args.search_sweeps))
         save_json({"machine": f"{platform.machine()} {platform.processor() or ''} CPU", "scenes": board}, args.out)  # after every scene: an interrupted run keeps what it finished
+        del simulator
+        restart_taichi()  # the next scene's kernels get a fresh process's cache keys, so it finds them cached
     table = markdown(board)
     save_text(table + "\n", args.out.with_suffix(".md"))
     print(table)
