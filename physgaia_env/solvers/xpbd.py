@@ -174,7 +174,7 @@ RUNTIME_PARAMETERS = ("stretch_stiffness_n", "bend_stiffness_nm", "stretch_dampi
                       "wind", "air_density_kg_m3", "drag_normal", "drag_tangent", "lift", "gravity_m_s2")
 #: Edge (nodes) of the blocks the static-collider grid is stored in; only blocks near a collider are kept.
 COLLIDER_BLOCK = 4
-#: Signed distance (m) of the nodes of the shared far block, as of a point outside the grid.
+#: Signed distance (m) of a point outside the collider and rigid-body grids (and of the shared far block's nodes).
 FAR_SDF_M = 1e6
 #: Interior edges with |rest dihedral| below this (rad) use isometric bending, the others dihedral.
 FLAT_REST_RAD = 1e-4
@@ -1323,7 +1323,7 @@ class XPBDClothSolver:
     @ti.func
     def _sample_grid(self, p):
         """(signed distance, unit normal, friction) of the collider grid at p; far outside the grid."""
-        sdf = 1e6
+        sdf = FAR_SDF_M
         nrm = ti.Vector([0.0, 0.0, 0.0])
         mu = 0.0
         if ti.static(self.has_grid):
@@ -1347,13 +1347,13 @@ class XPBDClothSolver:
                 if ln > 1e-9:
                     nrm /= ln
                 else:
-                    sdf = 1e6
+                    sdf = FAR_SDF_M
         return sdf, nrm, mu
 
     @ti.func
     def _sample_rigid(self, b, xb):
         """(signed distance, unit normal) of body b's body-frame grid at xb; far outside the grid."""
-        sdf = 1e6
+        sdf = FAR_SDF_M
         nrm = ti.Vector([0.0, 0.0, 0.0])
         g = (xb - self.rigid_origin[b]) / self.rigid_dx[b]
         base = ti.floor(g, ti.i32)
@@ -1375,7 +1375,7 @@ class XPBDClothSolver:
             if ln > 1e-9:
                 nrm /= ln
             else:
-                sdf = 1e6
+                sdf = FAR_SDF_M
         return sdf, nrm
 
     @ti.func
