@@ -14,7 +14,8 @@ of the ``test`` and ``ood`` splits; rows are the prior's centre and the simulati
 error of scale parameters (E, viscosity), absolute error of nu. A search row records its
 ``objective`` and sweep ``schedule`` (`physgaia_env.tasks.baselines.parameter_search.OBJECTIVE`,
 ``SCHEDULE``); the table names them where a row was made by another one (the earlier all-particle
-TD; the schedule without the full-band re-sweep, which rows without a ``schedule`` used).
+TD; an earlier schedule, `EARLIER_SCHEDULES`: rows without a ``schedule`` had no re-sweep). A
+one-parameter search is the same under every schedule, so its row names none.
 
 Scenes without an inference task (`physgaia_env.tasks.inference.NOT_INFERABLE`: Ice) get no
 inference rows and the reason instead; ``--not-run MODEL REASON`` records why a model was left out
@@ -44,7 +45,7 @@ import numpy as np
 from physgaia_env.runtime import restart_taichi
 from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
-from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULE, SCHEDULE
+from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULES, SCHEDULE
 from physgaia_env.tasks.inference import NOT_INFERABLE
 from physgaia_env.tasks.results import save_json, save_text
 
@@ -146,15 +147,23 @@ def markdown(board: dict) -> str:
 def _model_cell(model: str, row: dict) -> str:
     """The model's name, with the objective and schedule that produced the row where they are not the
     search's current ones (rows from before the per-material objective say "all-particle"; a search row
-    without a schedule predates the full-band re-sweep)."""
+    without a schedule predates the full-band re-sweep; `EARLIER_SCHEDULES` says how each differs)."""
     if model != "simulation-search":
         return model
     notes = []
     if row.get("objective", SimulationSearch.objective) != SimulationSearch.objective:
         notes.append(f"{row['objective']} objective")
-    if row.get("schedule", EARLIER_SCHEDULE) != SCHEDULE:
-        notes.append("no re-sweep")
+    schedule = row.get("schedule", next(iter(EARLIER_SCHEDULES)))
+    if schedule != SCHEDULE and _parameters_searched(row) > 1:
+        notes.append(EARLIER_SCHEDULES.get(schedule, f"schedule {schedule!r}"))
     return f"{model} ({', '.join(notes)})" if notes else model
+
+
+def _parameters_searched(row: dict) -> int:
+    """How many parameters an inference row's episodes inferred (its first result's count)."""
+    results = row["test"].get("results") or [{}]
+    per_parameter = results[0].get("metrics", {}).get("per_parameter", {})
+    return sum(len(parameters) for parameters in per_parameter.values())
 
 
 def _not_run(not_run: dict, models, rows: dict) -> list[tuple[str, str]]:

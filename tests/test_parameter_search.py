@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from physgaia_env.tasks.baselines import SimulationSearch
-from physgaia_env.tasks.baselines.parameter_search import ALL_PARTICLES, SCHEDULE, objective_bodies, objective_scores
+from physgaia_env.tasks.baselines.parameter_search import (ALL_PARTICLES, EARLIER_SCHEDULES, SCHEDULE, objective_bodies,
+                                                           objective_scores)
 from physgaia_env.tasks.inference import InferenceTask, scene_prior
 from physgaia_env.tasks.metrics import trajectory_distance
 from physgaia_env.tasks.rollout import Trajectory
@@ -186,14 +187,15 @@ COUPLED_TRUTH = (0.25, 0.75)  # search coordinates of flag_small's and flag_big'
 
 class CoupledFlagsStandIn:
     """flag_small's points move 1 cm per unit of search coordinate from a best value that depends on flag_big's:
-    0.25 - 3 (c_big - 0.75), which with flag_big at the prior's centre (0.5) is the band's top. flag_big's points
-    move with its own error only. A trap for a parameter swept while the other is still far off."""
+    t_small - 3 (c_big - t_big) for the true coordinates `truth` = (t_small, t_big); with the default
+    truth and flag_big at the prior's centre (0.5) that is the band's top. flag_big's points move with its
+    own error only. A trap for a parameter swept while the other is still far off."""
 
     preset = SimpleNamespace(name="draft")
     scene_name = "Flags"
 
-    def __init__(self, observed: Trajectory):
-        self.observed = observed
+    def __init__(self, observed: Trajectory, truth: tuple[float, float] = COUPLED_TRUTH):
+        self.observed, self.truth = observed, truth
         self.runs: list[Trajectory] = []
 
     def run(self, frames, *, seed, params):
@@ -201,17 +203,17 @@ class CoupledFlagsStandIn:
         c_big = BIG.search_coordinate(params["flag_big"][BIG.parameter])
         positions = self.observed.positions_m.copy()
         small = self.observed.body_id == 0
-        positions[:, small, 1] += 0.01 * abs(c_small - (COUPLED_TRUTH[0] - 3.0 * (c_big - COUPLED_TRUTH[1])))
-        positions[:, ~small, 1] += 0.01 * abs(c_big - COUPLED_TRUTH[1])
+        positions[:, small, 1] += 0.01 * abs(c_small - (self.truth[0] - 3.0 * (c_big - self.truth[1])))
+        positions[:, ~small, 1] += 0.01 * abs(c_big - self.truth[1])
         run = dataclasses.replace(self.observed, positions_m=positions[:frames], frame_indices=np.arange(frames),
                                   parameters=params)
         self.runs.append(run)
         return run
 
 
-def coupled_flags() -> Trajectory:
-    parameters = {"flag_small": {SMALL.parameter: SMALL.from_search_coordinate(COUPLED_TRUTH[0])},
-                  "flag_big": {BIG.parameter: BIG.from_search_coordinate(COUPLED_TRUTH[1])}}
+def coupled_flags(truth: tuple[float, float] = COUPLED_TRUTH) -> Trajectory:
+    parameters = {"flag_small": {SMALL.parameter: SMALL.from_search_coordinate(truth[0])},
+                  "flag_big": {BIG.parameter: BIG.from_search_coordinate(truth[1])}}
     return trajectory("Flags", parameters, [("flag_small", "flag_small", lattice(5, 0.0)), ("flag_big", "flag_big", lattice(5, 1.0))])
 
 
@@ -223,12 +225,37 @@ def test_the_full_band_re_sweep_leaves_the_value_a_parameter_took_while_the_othe
     assert errors["flag_small"][SMALL.parameter]["error"] == pytest.approx(0.0, abs=1e-9)
     assert errors["flag_big"][BIG.parameter]["error"] == pytest.approx(0.0, abs=1e-9)
     points, sweeps, n = 5, 2, 2
-    assert len(search.history) <= n * (points + 2 * (sweeps - 1)) + n * (points - 1)
+    assert len(search.history) <= n * (points + 2 * sweeps) + n * (2 * points - 1)
     # without it: flag_small, swept first with flag_big at the centre, goes to the band's top; refining
     # with the neighbours only moves it one half-step down
-    plain = SimulationSearch(points=5, sweeps=2, resweep=False, simulator=CoupledFlagsStandIn(observed))
+    plain = SimulationSearch(points=5, sweeps=2, schedule="full band, refinements", simulator=CoupledFlagsStandIn(observed))
     predicted = plain.predict(task.observation())["flag_small"][SMALL.parameter]
     assert SMALL.search_coordinate(predicted) == pytest.approx(0.875)
+
+
+def test_the_re_sweep_after_the_refinements_follows_a_partner_that_moved_in_them():
+    """flag_big's true coordinate (0.625) lies between the full band's points (5: spacing 0.25), so only the
+    refinement finds it; flag_small's best value moves with it, by three times as much (Pancake's honey and nu)."""
+    truth = (0.25, 0.625)
+    observed = coupled_flags(truth)
+    task = InferenceTask(observed, "state-observed/1")
+    search = SimulationSearch(points=5, sweeps=2, simulator=CoupledFlagsStandIn(observed, truth))
+    predicted = search.predict(task.observation())
+    assert SMALL.search_coordinate(predicted["flag_small"][SMALL.parameter]) == pytest.approx(truth[0])
+    assert BIG.search_coordinate(predicted["flag_big"][BIG.parameter]) == pytest.approx(truth[1])
+    points, sweeps, n = 5, 2, 2
+    assert len(search.history) <= n * (points + 2 * sweeps) + n * (2 * points - 1)
+    # without it flag_small keeps the value it took while flag_big was at a grid point
+    earlier = SimulationSearch(points=5, sweeps=2, schedule="full band, full-band re-sweep, refinements",
+                               simulator=CoupledFlagsStandIn(observed, truth))
+    predicted = earlier.predict(task.observation())
+    assert SMALL.search_coordinate(predicted["flag_small"][SMALL.parameter]) == pytest.approx(0.625)
+    assert BIG.search_coordinate(predicted["flag_big"][BIG.parameter]) == pytest.approx(truth[1])
+
+
+def test_an_unknown_schedule_is_refused_with_the_known_ones():
+    with pytest.raises(ValueError, match="unknown sweep schedule 'full band'; known: "):
+        SimulationSearch(schedule="full band")
 
 
 def test_a_one_parameter_search_is_the_plain_one_and_simulates_no_candidate_twice():
@@ -248,11 +275,11 @@ def test_a_one_parameter_search_is_the_plain_one_and_simulates_no_candidate_twic
 
     task = InferenceTask(observed, "state-observed/1")
     runs = {}
-    for resweep in (True, False):
-        search = SimulationSearch(points=5, sweeps=3, resweep=resweep, simulator=Shift())
-        runs[resweep] = (search.predict(task.observation()), [c for c, _ in search.history])
-    assert runs[True] == runs[False]
-    keys = [bend.search_coordinate(c["flag"][bend.parameter]) for c in runs[True][1]]
+    for schedule in (SCHEDULE, *EARLIER_SCHEDULES):
+        search = SimulationSearch(points=5, sweeps=3, schedule=schedule, simulator=Shift())
+        runs[schedule] = (search.predict(task.observation()), [c for c, _ in search.history])
+    assert all(run == runs[SCHEDULE] for run in runs.values())
+    keys = [bend.search_coordinate(c["flag"][bend.parameter]) for c in runs[SCHEDULE][1]]
     assert len(keys) == len(set(keys)) == 5 + 2 * 2
 
 
@@ -264,13 +291,23 @@ def test_the_leaderboard_names_the_objective_of_a_search_row_made_by_another_one
     spec = importlib.util.spec_from_file_location("leaderboard", Path(__file__).parents[1] / "benchmarks" / "leaderboard.py")
     leaderboard = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(leaderboard)
-    errors = {"test": {"log10_relative": 0.1, "absolute": 0.02}, "ood": {"log10_relative": 1.3, "absolute": None}}
+    def errors(*parameters):  # a row's errors; its first result names the parameters it inferred
+        per_parameter = {"body": {p: {} for p in parameters}}
+        return {"test": {"log10_relative": 0.1, "absolute": 0.02, "results": [{"metrics": {"per_parameter": per_parameter}}]},
+                "ood": {"log10_relative": 1.3, "absolute": None}}
+
+    two, one = errors("youngs_modulus_pa", "poissons_ratio"), errors("density_kg_m3")
     current = {"objective": SimulationSearch.objective, "schedule": SCHEDULE}
-    board = {"Pancake": {"inference": {"prior-centre": errors, "simulation-search": {**current, "objective": "all-particle", **errors}}},
-             "Flags": {"inference": {"simulation-search": {**current, **errors}}},
-             "Basin": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **errors}}}}
+    middle = "full band, full-band re-sweep, refinements"
+    board = {"Pancake": {"inference": {"prior-centre": two, "simulation-search": {**current, "objective": "all-particle", **two}}},
+             "Flags": {"inference": {"simulation-search": {**current, **two}}},
+             "Basin": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **two}}},
+             "Cow": {"inference": {"simulation-search": {**current, "schedule": middle, **two}}},
+             "Ship": {"inference": {"simulation-search": {**current, "schedule": middle, **one}}}}
     lines = leaderboard.markdown(board).splitlines()
     assert "| Pancake | prior-centre | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Pancake | simulation-search (all-particle objective) | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Flags | simulation-search | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Basin | simulation-search (no re-sweep) | | | 0.100 | 0.020 | 1.300 | - |" in lines
+    assert "| Cow | simulation-search (no re-sweep after the refinements) | | | 0.100 | 0.020 | 1.300 | - |" in lines
+    assert "| Ship | simulation-search | | | 0.100 | 0.020 | 1.300 | - |" in lines  # one parameter: every schedule is the same

@@ -35,18 +35,21 @@ observed frames says nothing and is left out of its material's mean.
 The search is coordinate descent in each parameter's search coordinate (log10 for scale
 parameters) over the whole declared band, out-of-distribution part included: sweep 1 evaluates
 ``points`` values evenly spaced over the band for each parameter in turn (the others held at their
-current best). With ``resweep`` (the default) and more than one parameter, each parameter's band is
-then swept once more, the others now at their new values: a parameter swept while the others were
-still far off can have settled on a value that made up for them, which a refinement, trying only
-neighbours, never undoes. (It does not free Pancake's OOD honey: swept first with the pancakes at the
-prior's centre it goes to 8 Pa s against a true 0.021, and at the re-sweep, with the pancakes' nu
-still at its grid value, the honey's own TD still prefers 8 Pa s.)
-Each later sweep tries the two neighbours of the best value at half the previous spacing. A
-candidate already simulated is not simulated again (its scores are kept): a parameter's re-sweep
-costs nothing where no other parameter moved since its last sweep, and a one-parameter search is
-the plain coordinate search. A candidate whose simulation diverges scores +inf. Cost: at most
-``n_params * (points + 2 * (sweeps - 1)) + n_params * (points - 1)`` simulations of F frames
-(plus one nearest-neighbour match per body and candidate, small beside a simulation).
+current best). Each later sweep (a refinement) tries the two neighbours of the best value at half
+the previous spacing. In the default ``schedule`` (`SCHEDULE`), with more than one parameter, each
+parameter's band is swept once more after the first sweep and again after the refinements, the
+others now at their new values, and the last refinement is repeated after that: a parameter swept while the
+others were still far off can have settled on a value that made up for them, which a refinement,
+trying only neighbours, never undoes. Both re-sweeps are needed on Pancake's OOD episode: swept
+first with the pancakes at the prior's centre, the honey goes to 8 Pa s against a true 0.021; at
+the first re-sweep the pancakes' nu is still at its grid value (0.34), where the honey's own TD
+still prefers 8 Pa s; only once the refinements have moved nu towards its true value does the
+honey's TD prefer the low end. A candidate already simulated is not simulated again (its scores
+are kept): a re-sweep costs nothing where no other parameter moved since that parameter's last
+sweep, and a one-parameter search is the plain coordinate search. A candidate whose simulation
+diverges scores +inf. Cost: at most ``n_params * (points + 2 * sweeps) + n_params * (2 * points - 1)``
+simulations of F frames (plus one nearest-neighbour match per body and candidate, small beside a
+simulation).
 Limits: the objective is only as informative as the observed motion of the material's own bodies
 (E hardly matters before the first contact; nu is weakly identifiable when the motion is mostly
 bending), and what a material does to the other bodies (the honey pressing on the pancakes, the
@@ -68,9 +71,28 @@ from ..rollout import Simulator
 #: "all-particle": one TD over every point, whatever parameter was swept.
 OBJECTIVE = "per-material"
 #: The sweep schedule (recorded with the leaderboard's rows): one full-band sweep, a full-band
-#: re-sweep (:class:`SimulationSearch` ``resweep``), then the refinements. The earlier one had no re-sweep.
-SCHEDULE = "full band, full-band re-sweep, refinements"
-EARLIER_SCHEDULE = "full band, refinements"
+#: re-sweep, the refinements, a second full-band re-sweep and the last refinement again.
+SCHEDULE = "full band, full-band re-sweep, refinements, full-band re-sweep, last refinement"
+#: Earlier schedules that rows of the leaderboard may have been made by (oldest first), each with how
+#: it differs from `SCHEDULE`. A row without a schedule was made by the first.
+EARLIER_SCHEDULES = {
+    "full band, refinements": "no re-sweep",
+    "full band, full-band re-sweep, refinements": "no re-sweep after the refinements",
+}
+
+
+def sweep_stages(schedule: str, n_params: int, sweeps: int) -> list[tuple[int, bool]]:
+    """The sweeps of `schedule` in order, each as (refinement level, full band?): level 0 with the full
+    band, level k >= 1 the two neighbours at the first spacing / 2**k. With one parameter every
+    schedule is the plain coordinate search (nothing else moves between its sweeps)."""
+    if schedule != SCHEDULE and schedule not in EARLIER_SCHEDULES:
+        raise ValueError(f"unknown sweep schedule {schedule!r}; known: {[SCHEDULE, *EARLIER_SCHEDULES]}")
+    full, refinements = [(0, True)], [(level, False) for level in range(1, sweeps)]
+    if n_params == 1 or schedule == "full band, refinements":
+        return full + refinements
+    if schedule == "full band, full-band re-sweep, refinements":
+        return full + full + refinements
+    return full + full + refinements + full + refinements[-1:]
 ALL_PARTICLES = None  # the objective key of a parameter that belongs to no body
 
 
@@ -165,20 +187,16 @@ class SimulationSearch:
     name = "simulation-search"
     objective = OBJECTIVE
 
-    def __init__(self, *, points: int = 7, sweeps: int = 3, resweep: bool = True, sampling_seed: int = 987_654,
+    def __init__(self, *, points: int = 7, sweeps: int = 3, schedule: str = SCHEDULE, sampling_seed: int = 987_654,
                  simulator: Simulator | None = None):
         if points < 2 or sweeps < 1:
             raise ValueError(f"points must be >= 2 and sweeps >= 1, got points={points}, sweeps={sweeps}")
-        self.points, self.sweeps, self.resweep, self.sampling_seed = int(points), int(sweeps), bool(resweep), int(sampling_seed)
+        sweep_stages(schedule, 1, 1)  # an unknown schedule is refused here, not at the first predict
+        self.points, self.sweeps, self.schedule, self.sampling_seed = int(points), int(sweeps), schedule, int(sampling_seed)
         self._simulator = simulator
         # (candidate, score under the objective of the parameter being swept) of each simulation of the
         # last predict, in order (a candidate met again is not simulated again and not repeated here)
         self.history: list[tuple[dict, float]] = []
-
-    @property
-    def schedule(self) -> str:
-        """The sweep schedule this search runs (recorded with the leaderboard's rows)."""
-        return SCHEDULE if self.resweep else EARLIER_SCHEDULE
 
     def _simulator_for(self, observation: InferenceObservation) -> Simulator:
         sim = self._simulator
@@ -215,12 +233,10 @@ class SimulationSearch:
         done: dict[tuple, dict] = {}  # scores of every candidate simulated, by its search coordinates
         spacing = 1.0 / (self.points - 1)
         full_band = np.linspace(0.0, 1.0, self.points)
-        schedule = [(0, full_band)] + ([(0, full_band)] if self.resweep and len(priors) > 1 else [])
-        schedule += [(sweep, None) for sweep in range(1, self.sweeps)]
-        for sweep, band in schedule:
+        for level, whole_band in sweep_stages(self.schedule, len(priors), self.sweeps):
             for i in range(len(priors)):
-                # a full band, or the refinement: the two neighbours of the best value at half the previous spacing
-                grid = band if band is not None else coords[i] + np.array([-1.0, 1.0]) * spacing / 2**sweep
+                # a full band, or a refinement: the two neighbours of the best value at spacing / 2**level
+                grid = full_band if whole_band else coords[i] + np.array([-1.0, 1.0]) * spacing / 2**level
                 for value in np.clip(grid, 0.0, 1.0):
                     trial = coords.copy()
                     trial[i] = value
