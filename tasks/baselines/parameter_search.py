@@ -38,18 +38,18 @@ parameters) over the whole declared band, out-of-distribution part included: swe
 current best). Each later sweep (a refinement) tries the two neighbours of the best value at half
 the previous spacing. In the default ``schedule`` (`SCHEDULE`), with more than one parameter, each
 parameter's band is swept once more after the first sweep and again after the refinements, the
-others now at their new values, and the last refinement is repeated after that: a parameter swept while the
-others were still far off can have settled on a value that made up for them, which a refinement,
-trying only neighbours, never undoes. Both re-sweeps are needed on Pancake's OOD episode: swept
-first with the pancakes at the prior's centre, the honey goes to 8 Pa s against a true 0.021; at
-the first re-sweep the pancakes' nu is still at its grid value (0.34), where the honey's own TD
-still prefers 8 Pa s; only once the refinements have moved nu towards its true value does the
-honey's TD prefer the low end. A candidate already simulated is not simulated again (its scores
-are kept): a re-sweep costs nothing where no other parameter moved since that parameter's last
-sweep, and a one-parameter search is the plain coordinate search. A candidate whose simulation
-diverges scores +inf. Cost: at most ``n_params * (points + 2 * sweeps) + n_params * (2 * points - 1)``
-simulations of F frames (plus one nearest-neighbour match per body and candidate, small beside a
-simulation).
+others now at their new values, and the last refinement is repeated after that: a parameter swept
+while the others were still far off can have settled on a value that made up for them, which a
+refinement, trying only neighbours, never undoes. Both re-sweeps are needed on Pancake's OOD
+episode: swept first with the pancakes at the prior's centre, the honey goes to 8 Pa s against a
+true 0.021; at the first re-sweep the pancakes' nu is still at a grid value (0.45, true 0.44), where
+the honey's own TD still prefers 8 Pa s; only once the refinement has moved nu (to 0.40) does the
+honey's TD prefer the band's low end (0.0125 Pa s: 0.23 decades from the truth). A candidate already
+simulated is not simulated again (its scores are kept): a re-sweep costs nothing where no other
+parameter moved since that parameter's last sweep, and a one-parameter search is the plain
+coordinate search. A candidate whose simulation diverges scores +inf. Cost: at most
+``n_params * (points + 2 * sweeps) + n_params * (2 * points - 1)`` simulations of F frames (plus
+one nearest-neighbour match per body and candidate, small beside a simulation).
 Limits: the objective is only as informative as the observed motion of the material's own bodies
 (E hardly matters before the first contact; nu is weakly identifiable when the motion is mostly
 bending), and what a material does to the other bodies (the honey pressing on the pancakes, the
@@ -79,6 +79,7 @@ EARLIER_SCHEDULES = {
     "full band, refinements": "no re-sweep",
     "full band, full-band re-sweep, refinements": "no re-sweep after the refinements",
 }
+ALL_PARTICLES = None  # the objective key of a parameter that belongs to no body
 
 
 def sweep_stages(schedule: str, n_params: int, sweeps: int) -> list[tuple[int, bool]]:
@@ -93,7 +94,6 @@ def sweep_stages(schedule: str, n_params: int, sweeps: int) -> list[tuple[int, b
     if schedule == "full band, full-band re-sweep, refinements":
         return full + full + refinements
     return full + full + refinements + full + refinements[-1:]
-ALL_PARTICLES = None  # the objective key of a parameter that belongs to no body
 
 
 def _first_frame_with_points(alive: np.ndarray | None) -> int:
