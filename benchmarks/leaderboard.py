@@ -45,7 +45,7 @@ import numpy as np
 from physgaia_env.runtime import restart_taichi
 from physgaia_env.tasks import ForecastTask, InferenceTask, Simulator, forecast_oracle
 from physgaia_env.tasks.baselines import PriorCentre, SimulationSearch, constant_acceleration, constant_velocity, static
-from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULES, SCHEDULE
+from physgaia_env.tasks.baselines.parameter_search import EARLIER_SCHEDULES, NO_RESWEEP, SCHEDULE
 from physgaia_env.tasks.inference import NOT_INFERABLE
 from physgaia_env.tasks.results import save_json, save_text
 
@@ -153,7 +153,7 @@ def _model_cell(model: str, row: dict) -> str:
     notes = []
     if row.get("objective", SimulationSearch.objective) != SimulationSearch.objective:
         notes.append(f"{row['objective']} objective")
-    schedule = row.get("schedule", next(iter(EARLIER_SCHEDULES)))
+    schedule = row.get("schedule", NO_RESWEEP)
     if schedule != SCHEDULE and _parameters_searched(row) > 1:
         notes.append(EARLIER_SCHEDULES.get(schedule, f"schedule {schedule!r}"))
     return f"{model} ({', '.join(notes)})" if notes else model

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from physgaia_env.tasks.baselines import SimulationSearch
-from physgaia_env.tasks.baselines.parameter_search import (ALL_PARTICLES, EARLIER_SCHEDULES, SCHEDULE, objective_bodies,
-                                                           objective_scores)
+from physgaia_env.tasks.baselines.parameter_search import (ALL_PARTICLES, EARLIER_SCHEDULES, NO_RESWEEP, ONE_RESWEEP,
+                                                           SCHEDULE, objective_bodies, objective_scores)
 from physgaia_env.tasks.inference import InferenceTask, scene_prior
 from physgaia_env.tasks.metrics import trajectory_distance
 from physgaia_env.tasks.rollout import Trajectory
@@ -228,7 +228,7 @@ def test_the_full_band_re_sweep_leaves_the_value_a_parameter_took_while_the_othe
     assert len(search.history) <= n * (points + 2 * sweeps) + n * (2 * points - 1)
     # without it: flag_small, swept first with flag_big at the centre, goes to the band's top; refining
     # with the neighbours only moves it one half-step down
-    plain = SimulationSearch(points=5, sweeps=2, schedule="full band, refinements", simulator=CoupledFlagsStandIn(observed))
+    plain = SimulationSearch(points=5, sweeps=2, schedule=NO_RESWEEP, simulator=CoupledFlagsStandIn(observed))
     predicted = plain.predict(task.observation())["flag_small"][SMALL.parameter]
     assert SMALL.search_coordinate(predicted) == pytest.approx(0.875)
 
@@ -246,7 +246,7 @@ def test_the_re_sweep_after_the_refinements_follows_a_partner_that_moved_in_them
     points, sweeps, n = 5, 2, 2
     assert len(search.history) <= n * (points + 2 * sweeps) + n * (2 * points - 1)
     # without it flag_small keeps the value it took while flag_big was at a grid point
-    earlier = SimulationSearch(points=5, sweeps=2, schedule="full band, full-band re-sweep, refinements",
+    earlier = SimulationSearch(points=5, sweeps=2, schedule=ONE_RESWEEP,
                                simulator=CoupledFlagsStandIn(observed, truth))
     predicted = earlier.predict(task.observation())
     assert SMALL.search_coordinate(predicted["flag_small"][SMALL.parameter]) == pytest.approx(0.625)
@@ -298,12 +298,11 @@ def test_the_leaderboard_names_the_objective_of_a_search_row_made_by_another_one
 
     two, one = errors("youngs_modulus_pa", "poissons_ratio"), errors("density_kg_m3")
     current = {"objective": SimulationSearch.objective, "schedule": SCHEDULE}
-    middle = "full band, full-band re-sweep, refinements"
     board = {"Pancake": {"inference": {"prior-centre": two, "simulation-search": {**current, "objective": "all-particle", **two}}},
              "Flags": {"inference": {"simulation-search": {**current, **two}}},
              "Basin": {"inference": {"simulation-search": {"objective": SimulationSearch.objective, **two}}},
-             "Cow": {"inference": {"simulation-search": {**current, "schedule": middle, **two}}},
-             "Ship": {"inference": {"simulation-search": {**current, "schedule": middle, **one}}}}
+             "Cow": {"inference": {"simulation-search": {**current, "schedule": ONE_RESWEEP, **two}}},
+             "Ship": {"inference": {"simulation-search": {**current, "schedule": ONE_RESWEEP, **one}}}}
     lines = leaderboard.markdown(board).splitlines()
     assert "| Pancake | prior-centre | | | 0.100 | 0.020 | 1.300 | - |" in lines
     assert "| Pancake | simulation-search (all-particle objective) | | | 0.100 | 0.020 | 1.300 | - |" in lines

@@ -76,27 +76,32 @@ OBJECTIVE = "per-material"
 #: The sweep schedule (recorded with the leaderboard's rows): one full-band sweep, a full-band
 #: re-sweep, the refinements, a second full-band re-sweep and the last refinement again.
 SCHEDULE = "full band, full-band re-sweep, refinements, full-band re-sweep, last refinement"
-#: Earlier schedules that rows of the leaderboard may have been made by (oldest first), each with how
-#: it differs from `SCHEDULE`. A row without a schedule was made by the first.
-EARLIER_SCHEDULES = {
-    "full band, refinements": "no re-sweep",
-    "full band, full-band re-sweep, refinements": "no re-sweep after the refinements",
+NO_RESWEEP = "full band, refinements"  # the first schedule (rows without a recorded schedule)
+ONE_RESWEEP = "full band, full-band re-sweep, refinements"
+#: Earlier schedules that rows of the leaderboard may have been made by, each with how it differs from `SCHEDULE`.
+EARLIER_SCHEDULES = {NO_RESWEEP: "no re-sweep", ONE_RESWEEP: "no re-sweep after the refinements"}
+#: Each schedule's sweeps with more than one parameter, from the full-band sweep and the refinements.
+_STAGES = {
+    SCHEDULE: lambda full, refinements: full + full + refinements + full + refinements[-1:],
+    ONE_RESWEEP: lambda full, refinements: full + full + refinements,
+    NO_RESWEEP: lambda full, refinements: full + refinements,
 }
 ALL_PARTICLES = None  # the objective key of a parameter that belongs to no body
+
+
+def check_schedule(schedule: str) -> str:
+    """`schedule` if it is `SCHEDULE` or one of `EARLIER_SCHEDULES`; a ValueError naming them otherwise."""
+    if schedule not in _STAGES:
+        raise ValueError(f"unknown sweep schedule {schedule!r}; known: {list(_STAGES)}")
+    return schedule
 
 
 def sweep_stages(schedule: str, n_params: int, sweeps: int) -> list[tuple[int, bool]]:
     """The sweeps of `schedule` in order, each as (refinement level, full band?): level 0 with the full
     band, level k >= 1 the two neighbours at the first spacing / 2**k. With one parameter every
     schedule is the plain coordinate search (nothing else moves between its sweeps)."""
-    if schedule != SCHEDULE and schedule not in EARLIER_SCHEDULES:
-        raise ValueError(f"unknown sweep schedule {schedule!r}; known: {[SCHEDULE, *EARLIER_SCHEDULES]}")
     full, refinements = [(0, True)], [(level, False) for level in range(1, sweeps)]
-    if n_params == 1 or schedule == "full band, refinements":
-        return full + refinements
-    if schedule == "full band, full-band re-sweep, refinements":
-        return full + full + refinements
-    return full + full + refinements + full + refinements[-1:]
+    return full + refinements if n_params == 1 else _STAGES[check_schedule(schedule)](full, refinements)
 
 
 def _first_frame_with_points(alive: np.ndarray | None) -> int:
@@ -194,8 +199,8 @@ class SimulationSearch:
                  simulator: Simulator | None = None):
         if points < 2 or sweeps < 1:
             raise ValueError(f"points must be >= 2 and sweeps >= 1, got points={points}, sweeps={sweeps}")
-        sweep_stages(schedule, 1, 1)  # an unknown schedule is refused here, not at the first predict
-        self.points, self.sweeps, self.schedule, self.sampling_seed = int(points), int(sweeps), schedule, int(sampling_seed)
+        self.points, self.sweeps, self.sampling_seed = int(points), int(sweeps), int(sampling_seed)
+        self.schedule = check_schedule(schedule)  # refused here, not at the first predict
         self._simulator = simulator
         # (candidate, score under the objective of the parameter being swept) of each simulation of the
         # last predict, in order (a candidate met again is not simulated again and not repeated here)
