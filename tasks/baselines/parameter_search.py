@@ -57,7 +57,9 @@ ship displacing water) is not scored when its parameter is swept; coordinate des
 in a valley that no single parameter's sweep leaves; where the objective's minimum is not at the
 truth a better search of it errs more (Basin: with the boxes' density off, the cloth's own TD
 changes by a tenth over 1.3 decades of bend and is lowest far from the true bend, which the re-sweep
-after the refinements finds); it inherits the simulator's discretisation, so
+after the refinements finds); a chaotic motion identifies nothing (a flag fluttering in gusts: with the
+observation's own gusts its TD is 0 at the true bend and as high at 1 % off it as at 4x, see
+``benchmarks/bench_identifiability.py``); it inherits the simulator's discretisation, so
 against ground truth from a finer preset it is biased; it needs particles (state protocols).
 """
 
