@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import os
 import sys
 import time
@@ -101,23 +102,32 @@ def clear_stale_cache_lock(cache_dir: str) -> bool:
     return True
 
 
+def megabytes_setting(name: str, default_mb: float, *, minimum_mb: float = 0.0, maximum_mb: float = math.inf,
+                      why: str = "") -> int:
+    """Bytes of environment variable `name`, read as megabytes ("64", "2.5"), `default_mb` where it is
+    unset. A value that is not a finite number in [`minimum_mb`, `maximum_mb`] raises, naming the
+    variable, the range and `why` it is that range. The package's size caps all read their settings here."""
+    text = os.environ.get(name)
+    if text is None:
+        return int(default_mb * 2**20)
+    bounds = f">= {minimum_mb:g}" if maximum_mb == math.inf else f"in {minimum_mb:g} .. {maximum_mb:g}"
+    try:
+        megabytes = float(text)
+    except ValueError:
+        megabytes = math.nan
+    if not (math.isfinite(megabytes) and minimum_mb <= megabytes <= maximum_mb):
+        raise ValueError(f"{name} must be a finite number of megabytes {bounds}{why}, got {text!r}")
+    return int(megabytes * 2**20)
+
+
 def kernel_cache_max_bytes() -> int | None:
     """The kernel cache's size cap to give Taichi, in bytes: ``PHYSGAIA_KERNEL_CACHE_MAX_MB``
     megabytes (default `DEFAULT_KERNEL_CACHE_MAX_MB`); None where Taichi's own
     ``TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES`` is set (it then applies)."""
     if os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"):
         return None
-    text = os.environ.get("PHYSGAIA_KERNEL_CACHE_MAX_MB")
-    if text is None:
-        return DEFAULT_KERNEL_CACHE_MAX_MB * 2**20
-    try:
-        megabytes = int(text)
-    except ValueError:
-        raise ValueError(f"PHYSGAIA_KERNEL_CACHE_MAX_MB must be a whole number of megabytes, got {text!r}") from None
-    if not 1 <= megabytes <= _MAX_KERNEL_CACHE_MB:
-        raise ValueError(f"PHYSGAIA_KERNEL_CACHE_MAX_MB must lie in 1 .. {_MAX_KERNEL_CACHE_MB} (Taichi keeps the cap "
-                         f"in a 32-bit count of bytes), got {text!r}")
-    return megabytes * 2**20
+    return megabytes_setting("PHYSGAIA_KERNEL_CACHE_MAX_MB", DEFAULT_KERNEL_CACHE_MAX_MB, minimum_mb=1,
+                             maximum_mb=_MAX_KERNEL_CACHE_MB, why=" (Taichi keeps the cap in a 32-bit count of bytes)")
 
 
 @functools.lru_cache(maxsize=None)

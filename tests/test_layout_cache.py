@@ -172,12 +172,12 @@ def test_cache_is_pruned_to_its_size_cap_least_recently_used_first(cache, monkey
     layout_cache.store("k4", megabyte)
     assert [p.stem for p in entries(cache)] == ["k4"]  # the entry just written always stays
     monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "lots")
-    with pytest.raises(ValueError, match="PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number"):
+    with pytest.raises(ValueError, match="PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a finite number of megabytes >= 0, got 'lots'"):
         layout_cache.store("k5", megabyte)
     assert [p.stem for p in entries(cache)] == ["k4"]  # nothing written under a bad setting
     for bad in ("inf", "nan", "-1"):
         monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", bad)
-        with pytest.raises(ValueError, match="finite number >= 0"):
+        with pytest.raises(ValueError, match="PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a finite number of megabytes >= 0"):
             layout_cache.store("k5", megabyte)
 
 
@@ -262,14 +262,25 @@ def test_kernel_cache_cap_reaches_taichi_and_taichis_own_setting_wins(tmp_path):
     assert cap(PHYSGAIA_KERNEL_CACHE_MAX_MB="64", TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES="5000") == 5000
 
 
-@pytest.mark.parametrize("bad", ["lots", "0", "2.5", "4096"])
+@pytest.mark.parametrize("bad", ["lots", "nan", "0", "0.5", "4096"])
 def test_a_bad_kernel_cache_cap_is_refused_with_its_range(monkeypatch, bad):
     from physgaia_env import runtime
 
     monkeypatch.delenv("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", raising=False)
     monkeypatch.setenv("PHYSGAIA_KERNEL_CACHE_MAX_MB", bad)
-    with pytest.raises(ValueError, match="PHYSGAIA_KERNEL_CACHE_MAX_MB must"):
+    with pytest.raises(ValueError, match=r"PHYSGAIA_KERNEL_CACHE_MAX_MB must be a finite number of megabytes in 1 \.\. 2047 "
+                                         r"\(Taichi keeps the cap in a 32-bit count of bytes\), got"):
         runtime.kernel_cache_max_bytes()
+
+
+def test_the_caps_read_megabytes_alike(monkeypatch):
+    """Both caches' settings take the same numbers ("2.5" MB is 2.5 MiB of bytes for either)."""
+    from physgaia_env import runtime
+
+    monkeypatch.delenv("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", raising=False)
+    monkeypatch.setenv("PHYSGAIA_KERNEL_CACHE_MAX_MB", "2.5")
+    monkeypatch.setenv("PHYSGAIA_LAYOUT_CACHE_MAX_MB", "2.5")
+    assert runtime.kernel_cache_max_bytes() == layout_cache.max_bytes() == int(2.5 * 2**20)
 
 
 def test_kernel_sources_are_read_once_for_this_package_and_each_time_for_other_files(tmp_path):

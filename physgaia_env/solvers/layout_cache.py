@@ -39,7 +39,6 @@ import functools
 import hashlib
 import inspect
 import io
-import math
 import os
 import types
 import zipfile
@@ -50,6 +49,7 @@ import numpy as np
 
 from ..atomic import write_atomic
 from ..geometry import grid_sdf
+from ..runtime import megabytes_setting
 
 #: Bump when the entry format changes.
 FORMAT_VERSION = 1
@@ -76,17 +76,9 @@ def cache_dir() -> Path:
 
 
 def max_bytes() -> int:
-    """The cache's size cap: ``PHYSGAIA_LAYOUT_CACHE_MAX_MB`` megabytes (default `DEFAULT_MAX_MB`)."""
-    text = os.environ.get("PHYSGAIA_LAYOUT_CACHE_MAX_MB")
-    if text is None:
-        return DEFAULT_MAX_MB * 2**20
-    try:
-        megabytes = float(text)
-    except ValueError:
-        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a number of megabytes, got {text!r}") from None
-    if not (math.isfinite(megabytes) and megabytes >= 0):
-        raise ValueError(f"PHYSGAIA_LAYOUT_CACHE_MAX_MB must be a finite number >= 0 of megabytes, got {text!r}")
-    return int(megabytes * 2**20)
+    """The cache's size cap: ``PHYSGAIA_LAYOUT_CACHE_MAX_MB`` megabytes (default `DEFAULT_MAX_MB`; 0
+    keeps only the entry just written)."""
+    return megabytes_setting("PHYSGAIA_LAYOUT_CACHE_MAX_MB", DEFAULT_MAX_MB)
 
 
 @functools.lru_cache(maxsize=None)
