@@ -16,6 +16,7 @@ it, even with the episode's seed, is a chaotic motion: a small change of the par
 another motion altogether, and no trajectory distance finds the parameter.
 
     python benchmarks/bench_identifiability.py --scenes SingleFlag Flags [--splits test ood]
+    python benchmarks/bench_identifiability.py --scenes Basin --seeds episode --factors 0.5 0.8 1 1.25 2
 
 Rows are merged into ``benchmarks/results/identifiability.json`` (written atomically) by
 (scene, split); ``--markdown`` prints the table of that file.
@@ -36,16 +37,18 @@ from physgaia_env.tasks.results import save_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "identifiability.json"
 FACTORS = (0.25, 0.5, 0.8, 0.95, 0.99, 1.0, 1.01, 1.05, 1.25, 2.0, 4.0)
+SEED_KINDS = ("episode", "search")
 
 
-def landscape(scene: str, split: str, factors, quality: str = "draft") -> dict:
-    """The objective (m) of each parameter at each factor times its truth, for the episode's seed and the search's."""
+def landscape(scene: str, split: str, factors, quality: str = "draft", seeds=SEED_KINDS) -> dict:
+    """The objective (m) of each parameter at each factor times its truth, for each of `seeds`
+    (`SEED_KINDS`: the episode's seed, the search's)."""
     simulator = Simulator(scene, quality)
     task = InferenceTask.simulate(scene, split, 0, quality=quality, simulator=simulator)
     observation = task.observation()
     truth = task.true_parameters()
     frames = len(observation.observed_frames)
-    seeds = {"episode": task.truth.seed, "search": SimulationSearch().sampling_seed}
+    seeds = {kind: {"episode": task.truth.seed, "search": SimulationSearch().sampling_seed}[kind] for kind in seeds}
     start = time.perf_counter()
     rows = {}
     for prior in observation.priors:
@@ -86,6 +89,8 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="+", default=["SingleFlag"])
     parser.add_argument("--splits", nargs="+", default=["test", "ood"], choices=["test", "ood"])
     parser.add_argument("--factors", nargs="+", type=float, default=list(FACTORS))
+    parser.add_argument("--seeds", nargs="+", default=list(SEED_KINDS), choices=SEED_KINDS,
+                        help="whose seed simulates: the episode's, the search's (one is enough for a deterministic scene)")
     parser.add_argument("--markdown", action="store_true", help="print the table of --out and exit")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -95,7 +100,7 @@ def main() -> None:
         return
     for scene in args.scenes:
         for split in args.splits:
-            board["scenes"].setdefault(scene, {})[split] = row = landscape(scene, split, args.factors)
+            board["scenes"].setdefault(scene, {})[split] = row = landscape(scene, split, args.factors, seeds=args.seeds)
             save_json(board, args.out)
             print(f"{scene} {split}: {row['seconds']:.0f} s", flush=True)
     print(markdown(board))

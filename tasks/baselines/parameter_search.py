@@ -54,11 +54,10 @@ Limits: the objective is only as informative as the observed motion of the mater
 (E hardly matters before the first contact; nu is weakly identifiable when the motion is mostly
 bending), and what a material does to the other bodies (the honey pressing on the pancakes, the
 ship displacing water) is not scored when its parameter is swept; coordinate descent can still stop
-in a valley that no single parameter's sweep leaves; where the objective's minimum is not at the
-truth a better search of it errs more (Basin: with the boxes' density off, the cloth's own TD
-changes by a tenth over 1.3 decades of bend and is lowest far from the true bend, which the re-sweep
-after the refinements finds); a chaotic motion identifies nothing (a flag fluttering in gusts: with the
-observation's own gusts its TD is 0 at the true bend and as high at 1 % off it as at 4x, see
+in a valley that no single parameter's sweep leaves; a chaotic motion identifies nothing, and a better
+search of its objective only finds a lower plateau value farther from the truth (a flag fluttering in
+gusts, with the observation's own gusts: TD 0 at the true bend and as high at 1 % off it as at 4x;
+Basin's boxes landing on the cloth: their TD is 0 at the true density and 9 - 16 cm at 5 % off; see
 ``benchmarks/bench_identifiability.py``); it inherits the simulator's discretisation, so
 against ground truth from a finer preset it is biased; it needs particles (state protocols).
 """
