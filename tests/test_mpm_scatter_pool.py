@@ -79,7 +79,7 @@ def test_the_pool_is_about_one_grid_not_one_per_chunk(monkeypatch):
 
 def test_windows_that_outgrow_the_pool_are_sorted_again_reproducibly(monkeypatch):
     nx = solver_for(monkeypatch).grid_shape[0]
-    roomy = solver_for(monkeypatch, mpm.CPU_SCATTER_GRIDS * nx)  # a whole grid per chunk: never outgrown
+    roomy = solver_for(monkeypatch, mpm.CPU_P2G_CHUNKS * nx)  # a whole grid per chunk: never outgrown
     # room for a freshly sorted state (one plane of slack a chunk), not for slabs that turn
     tight_planes = planes_after_sort(roomy) + roomy.n_chunks
     expected = spin(roomy)

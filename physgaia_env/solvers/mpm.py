@@ -67,13 +67,13 @@ Limits
   applied to the rest, as on the grid nodes; bounded colliders exist only inside the grid.
 - Explicit integration: stiff or very viscous materials cost substeps in proportion to
   sqrt(E) and eta; the step limit turns an impractical run into a clear error.
-- Determinism: on the CPU the P2G scatter goes to one grid per particle chunk (a fixed number
-  of chunks, `CPU_SCATTER_GRIDS`, whatever the core or thread count; no float atomics; chunks are
+- Determinism: on the CPU the P2G scatter goes to one private window per particle chunk (a fixed
+  number of chunks, `CPU_P2G_CHUNKS`, whatever the core or thread count; no float atomics; chunks are
   merged in a fixed order) and particles are counting-sorted by cell at every frame (in canonical
   id order within a cell), so a run is bit-for-bit reproducible on one machine with any number of
   threads (the compiled code, and so the last bits, may differ between CPU models). On CUDA, P2G
   uses float atomics, whose order varies: runs agree statistically, not bitwise.
-- Scatter memory: a chunk's scatter grid is not a whole grid but a window, the slab of
+- Scatter memory: a chunk's scatter window is not a whole grid but the slab of
   x-planes its particles' stencils reach (all y and z), packed one after another into one pool.
   Sorted chunks are consecutive slabs, so right after a sort the windows hold at most
   nx - 1 + 3 * chunks planes; the pool holds `SCATTER_DRIFT_PLANES` more per chunk for the
@@ -116,7 +116,7 @@ NU_CAP = 0.49
 #: Particle chunks, each with its own scatter window, on the CPU backend. Fixed, not derived from the core count, so the
 #: order of the floating-point sums (and so every bit of a run) does not depend on the machine's
 #: cores or Taichi's thread count; eight chunks also keep a few cores busy when one is loaded.
-CPU_SCATTER_GRIDS = 8
+CPU_P2G_CHUNKS = 8
 #: x-planes of slack per chunk in the scatter pool for the particles' drift between two sorts (see
 #: "Scatter memory" above); outgrowing it costs one extra sort, never a wrong result.
 SCATTER_DRIFT_PLANES = 2
@@ -308,14 +308,14 @@ def _index_mask(size: int) -> int:
     return (1 << max(1, (size - 1).bit_length())) - 1
 
 
-def default_private_grids() -> int:
+def default_p2g_chunks() -> int:
     """Number of particle chunks (scatter windows) on the CPU backend; 0 means atomics (GPU).
 
     Chunks are spatial slabs (particles are sorted), so each writes and clears only its box.
     """
     if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64):
         return 0
-    return CPU_SCATTER_GRIDS
+    return CPU_P2G_CHUNKS
 
 
 @ti.data_oriented
@@ -336,7 +336,7 @@ class MPMSolver:
         self.n = model.n_particles
         self.kinds = frozenset(int(k) for k in model.materials.kind)  # compiled in: others drop out
         self.viscous_terms = _has_viscosity(model.materials)  # Kelvin-Voigt stress compiled in only if used
-        self.n_chunks = default_private_grids()
+        self.n_chunks = default_p2g_chunks()
         self.private = self.n_chunks > 0
         chunks = max(self.n_chunks, 1)
         nx, ny, nz = model.grid_shape
