@@ -6,7 +6,8 @@ material's bodies against the observation) is evaluated with that parameter move
 ``--offsets`` value from its truth, every other parameter at its truth. An offset is a fraction of
 the parameter's whole declared band in the search's own coordinate (`ParameterPrior.search_coordinate`:
 log10 for scale parameters, so 0.01 of a bend band of 1.8 decades is a factor 1.04); the search's
-first sweep has 0.25 between its points. Offsets that leave the band are not simulated. Two
+first sweep has 0.25 between its points. Offsets that leave the band are not simulated; a simulation
+that diverges (`SimulationError`, which the search scores as no match) is listed under ``diverged``. Two
 particle samplings (and, for the flags, wind gusts) simulate:
 
 - the episode's own seed: the observation is reproduced exactly at offset 0 (TD 0), so the
@@ -38,9 +39,10 @@ from physgaia_env.tasks import InferenceTask, Simulator
 from physgaia_env.tasks.baselines import SimulationSearch
 from physgaia_env.tasks.baselines.parameter_search import objective_bodies, objective_scores
 from physgaia_env.tasks.results import save_json
+from physgaia_env.world import SimulationError
 
 RESULTS = Path(__file__).resolve().parent / "results" / "identifiability.json"
-OFFSETS = (-0.5, -0.25, -0.1, -0.02, -0.005, 0.0, 0.005, 0.02, 0.1, 0.25, 0.5)
+OFFSETS = (-0.5, -0.25, -0.1, -0.02, -0.005, -0.0005, 0.0, 0.0005, 0.005, 0.02, 0.1, 0.25, 0.5)
 SEED_KINDS = ("episode", "search")
 
 
@@ -61,20 +63,26 @@ def landscape(scene: str, split: str, offsets, quality: str = "draft", seeds=SEE
         at = prior.search_coordinate(true_value)
         values = [true_value if offset == 0 else prior.from_search_coordinate(at + offset) if 0 <= at + offset <= 1 else None
                   for offset in offsets]
-        per_seed = {}
+        per_seed, diverged = {}, {}
         for label, seed in seeds.items():
             scores = []
-            for value in values:
+            for offset, value in zip(offsets, values):
                 if value is None:
                     scores.append(None)
                     continue
                 params = {m: {**observation.fixed_parameters.get(m, {}), **v} for m, v in truth.items()}
                 params[prior.material] = {**params[prior.material], prior.parameter: value}
-                run = simulator.run(frames, seed=seed, params=params)
+                try:
+                    run = simulator.run(frames, seed=seed, params=params)
+                except SimulationError:  # as the search scores it: no match (here no number)
+                    scores.append(None)
+                    diverged.setdefault(label, []).append(offset)
+                    continue
                 scores.append(float(objective_scores(observation, run, [bodies])[bodies]))
             per_seed[label] = scores
         rows[prior.key] = {"true": float(true_value), "band_position": at, "values": values,
-                           "objective_bodies": list(bodies) if bodies else None, "objective_m": per_seed}
+                           "objective_bodies": list(bodies) if bodies else None, "objective_m": per_seed,
+                           "diverged": diverged}
     return {"quality": quality, "observed_frames": frames, "seeds": seeds, "offsets": list(offsets),
             "seconds": time.perf_counter() - start, "parameters": rows}
 
@@ -93,7 +101,9 @@ def markdown(board: dict) -> str:
                       "", f"| parameter | seed | {header} |", "|---|---|" + "---|" * len(row["offsets"])]
             for key, p in row["parameters"].items():
                 for label, scores in p["objective_m"].items():
-                    cells = " | ".join("-" if s is None else f"{100 * s:.2f}" for s in scores)
+                    failed = p.get("diverged", {}).get(label, [])
+                    cells = " | ".join("diverged" if o in failed else "-" if s is None else f"{100 * s:.2f}"
+                                       for o, s in zip(row["offsets"], scores))
                     lines.append(f"| {key} (true {p['true']:.3g}) | {label} ({row['seeds'][label]}) | {cells} |")
             lines.append("")
     return "\n".join(lines)

@@ -33,16 +33,17 @@ def test_the_episode_seed_reproduces_the_observation_at_the_truth_and_the_search
     assert row["seeds"]["episode"] == 200_000 and row["seeds"]["search"] != 200_000
 
 
-def test_markdown_has_a_row_per_parameter_and_seed(bench):
+def test_markdown_has_a_row_per_parameter_and_seed_and_marks_what_diverged(bench):
     board = {"scenes": {"SingleFlag": {"ood": {
         "quality": "draft", "observed_frames": 48, "offsets": [-0.5, 0.0, 0.1], "seeds": {"episode": 300000, "search": 987654},
         "parameters": {"flag.bend_stiffness_nm": {"true": 7e-4, "objective_m": {"episode": [None, 0.0, 0.05],
-                                                                                "search": [None, 0.06, 0.065]}}}}}}}
+                                                                                "search": [None, 0.06, None]},
+                                                      "diverged": {"search": [0.1]}}}}}}}
     table = bench.markdown(board).splitlines()
     assert table[0].startswith("**SingleFlag, ood episode** (objective TD in cm") and "48 frames, draft" in table[0]
     assert table[2] == "| parameter | seed | -0.5 | 0 | +0.1 |"
     assert table[4] == "| flag.bend_stiffness_nm (true 0.0007) | episode (300000) | - | 0.00 | 5.00 |"
-    assert table[5] == "| flag.bend_stiffness_nm (true 0.0007) | search (987654) | - | 6.00 | 6.50 |"
+    assert table[5] == "| flag.bend_stiffness_nm (true 0.0007) | search (987654) | - | 6.00 | diverged |"
 
 
 def test_summary_gives_the_truth_near_and_far_means_and_where_the_search_is_lowest(bench):
