@@ -54,7 +54,8 @@ def landscape(scene: str, split: str, offsets, quality: str = "draft", seeds=SEE
     observation = task.observation()
     truth = task.true_parameters()
     frames = len(observation.observed_frames)
-    seeds = {kind: {"episode": task.truth.seed, "search": SimulationSearch().sampling_seed}[kind] for kind in seeds}
+    known = {"episode": task.truth.seed, "search": SimulationSearch().sampling_seed}
+    seeds = {kind: known[kind] for kind in seeds}
     start = time.perf_counter()
     rows = {}
     for prior in observation.priors:
