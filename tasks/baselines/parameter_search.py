@@ -56,9 +56,10 @@ bending), and what a material does to the other bodies (the honey pressing on th
 ship displacing water) is not scored when its parameter is swept; coordinate descent can still stop
 in a valley that no single parameter's sweep leaves; a chaotic motion identifies nothing, and a better
 search of its objective only finds a lower plateau value farther from the truth (a flag fluttering in
-gusts, with the observation's own gusts: TD 0 at the true bend and as high at 1 % off it as at 4x;
-Basin's boxes landing on the cloth: their TD is 0 at the true density and 9 - 16 cm at 5 % off; see
-``benchmarks/bench_identifiability.py``); it inherits the simulator's discretisation, so
+gusts, with the observation's own gusts: TD 0 at the true bend and about as high at 0.2 % off it as at
+2.8x; Basin's boxes landing on the cloth: TD 0 at the true density and 7.5 - 11 cm at 0.14 % off; a
+parameter whose effect is smooth but smaller than another sampling's offset, as Hanok's OOD viscosity;
+see ``benchmarks/bench_identifiability.py``); it inherits the simulator's discretisation, so
 against ground truth from a finer preset it is biased; it needs particles (state protocols).
 """
 
