@@ -129,11 +129,12 @@ def summary(board: dict, near: float = 0.02, far: float = 0.25) -> str:
                 episode = p["objective_m"].get("episode")
                 cells = [f"{cm(_mean_at(row, episode, near))} / {cm(_mean_at(row, episode, far))}" if episode else "-"]
                 search = p["objective_m"].get("search")
-                if search:
-                    lowest = min((s, o) for o, s in zip(row["offsets"], search) if s is not None)[1]
-                    cells.append(" / ".join(cm(_mean_at(row, search, m)) for m in (0.0, near, far)) + f", {_offset_label(lowest)}")
-                else:
-                    cells.append("- (deterministic: the episode's seed is the search's)")
+                simulated = [(s, o) for o, s in zip(row["offsets"], search or []) if s is not None]
+                if simulated:
+                    cells.append(" / ".join(cm(_mean_at(row, search, m)) for m in (0.0, near, far))
+                                 + f", {_offset_label(min(simulated)[1])}")
+                else:  # not run (`--seeds episode`), or every candidate diverged
+                    cells.append("-")
                 lines.append(f"| {scene} | {split} | {key} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -55,5 +55,5 @@ def test_summary_gives_the_truth_near_and_far_means_and_where_the_search_is_lowe
             "parameters": {"jelly.poissons_ratio": {"objective_m": {"episode": [0.02, 0.001, 0.0, 0.003, None],
                                                                     "search": [0.03, 0.012, 0.01, 0.016, None]}}}}}}}
     lines = bench.summary(board).splitlines()
-    assert lines[2] == "| Basin | test | box.density_kg_m3 | 12.00 / 20.00 | - (deterministic: the episode's seed is the search's) |"
+    assert lines[2] == "| Basin | test | box.density_kg_m3 | 12.00 / 20.00 | - |"
     assert lines[3] == "| JellyParty | ood | jelly.poissons_ratio | 0.20 / 2.00 | 1.00 / 1.40 / 3.00, 0 |"
