@@ -36,7 +36,9 @@ Info (ground truth; arrays are float32 / int32, points in a fixed canonical orde
   "camera_to_world_opengl" (4, 4), "fov_y_rad", "width", "height", "convention"}}`` for this frame
 - ``telemetry``: the solver family's frame statistics (MPM: substeps, dt_s, max_cfl,
   kinetic_energy_j, momentum_kg_m_s, mass_kg, ...; cloth: substeps, mean/max edge strain, and
-  with rigid bodies their energy, momentum and the cloth's contact force on each)
+  with rigid bodies their energy, momentum and the cloth's contact force on each; liquid: substeps,
+  pressure iterations and residual, liquid volume, ``time_step_retries``, the frame's reruns with
+  more substeps, `physgaia_env.world.World`)
 - ``frame``, ``time_s``
 - ``tracks`` (only with ``point_tracks=``): ``{cam: {"ids" (K,) int64 particle ids, "uv_px" (K, 2)
   float32 pixels (NaN behind the camera), "depth_m" (K,) float32 camera z, "visible" (K,) bool}}``

@@ -24,7 +24,7 @@ from .quality import PRESETS, QualityPreset
 from .scene import BodyForce, JetControl, Muscle, Scene, SourceControl, WindControl
 from .snapshot import Snapshot, concatenate
 from .solvers.family import Forcing
-from .solvers.common import DivergenceError, SubstepLimitError
+from .solvers.common import DivergenceError, SubstepLimitError, TimeStepError
 
 #: Solver-family combinations World can simulate (a family's solvers, coupled inside it).
 IMPLEMENTED_SOLVER_SETS = (
@@ -32,6 +32,9 @@ IMPLEMENTED_SOLVER_SETS = (
     frozenset({"smoke"}), frozenset({"smoke", "rigid"}),
 )
 
+#: Substep factors a frame that fails its time step (`TimeStepError`) is tried with, in order, by a
+#: family that checkpoints (``retries_time_step``): the frame's own count, then twice and four times it.
+TIME_STEP_FACTORS = (1, 2, 4)
 #: A frame whose estimated simulation time exceeds this many seconds warns before it runs.
 SLOW_FRAME_WARNING_S = 60.0
 #: Point-substeps per second assumed per CPU core before the first frame is measured (the MPM
@@ -74,6 +77,7 @@ class World:
         self._action_slots = list(zip(scene.actuators, starts[:-1].tolist()))
         self.frame = 0
         self.last_stats: dict | None = None
+        self.time_step_retries: dict[str, int] = {}  # last frame's reruns per family that checkpoints
         self._rate = _prior_rate()  # point-substeps per second, measured after each frame
         self._compiled = False
         self._warned_slow = False
@@ -127,6 +131,7 @@ class World:
             family.reset(scene, seed)
         self.frame = 0
         self.last_stats = None
+        self.time_step_retries = {}
         self._warned_slow = False
 
     def _forcing(self, action: np.ndarray) -> Forcing:
@@ -169,9 +174,7 @@ class World:
         for family in self.families:
             family.set_forcing(forcing)
             try:
-                substeps = family.substeps_for_frame(self.scene.frame_dt_s)
-                self._warn_if_slow(family, substeps, where)
-                stats[family.name] = family.advance(self.scene.frame_dt_s, substeps)
+                stats[family.name], substeps = self._advance_family(family, where)
             except SubstepLimitError as error:
                 raise SimulationLimitError(f"{where}: {error}. {self._limit_advice(family, error.cause)}") from None
             except DivergenceError as error:
@@ -183,6 +186,36 @@ class World:
         self.frame += 1
         self.last_stats = stats
         return stats
+
+    def _advance_family(self, family, where: str):
+        """One frame of `family`; returns its statistics and the substeps run (retries included).
+
+        A frame that raises `TimeStepError` (a substep moved particles too far) in a family that
+        checkpoints is restored to its start and rerun with each factor of `TIME_STEP_FACTORS` on
+        the substeps its rule asks for; the count of reruns is in ``time_step_retries``. The same
+        state gives the same reruns, so runs stay reproducible."""
+        frame_dt = self.scene.frame_dt_s
+        start = family.get_state() if family.retries_time_step else None
+        factors = TIME_STEP_FACTORS if start is not None else TIME_STEP_FACTORS[:1]
+        run = 0
+        for retries, factor in enumerate(factors):
+            if retries:
+                family.set_state(start)
+            substeps = family.substeps_for_frame(frame_dt) * factor  # the rule reads the restored state
+            if not retries:
+                self._warn_if_slow(family, substeps, where)
+            try:
+                stats = family.advance(frame_dt, substeps)
+            except TimeStepError as error:
+                if factor == factors[-1]:
+                    if retries:
+                        reruns = " and ".join(f"{f}x" for f in factors[1:])
+                        raise TimeStepError(f"{error}, also when rerun from the frame's start with {reruns} the substeps") from None
+                    raise
+                run += substeps
+                continue
+            self.time_step_retries[family.name] = retries
+            return stats, run + substeps
 
     def estimated_frame_seconds(self, substeps: int, family=None) -> float:
         """Simulation seconds `substeps` substeps of `family` (default: the first) will take, from
@@ -223,6 +256,9 @@ class World:
         family's keys are top level (as MPM scenes always had); several are nested by family."""
         stats = self.last_stats or {}
         parts = {f.name: f.telemetry(stats.get(f.name)) for f in self.families}
+        for f in self.families:
+            if f.retries_time_step:
+                parts[f.name]["time_step_retries"] = self.time_step_retries.get(f.name, 0)
         return next(iter(parts.values())) if len(parts) == 1 else parts
 
     def _state_shapes(self) -> dict[str, tuple[int, ...]]:

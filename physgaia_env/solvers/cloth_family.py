@@ -55,6 +55,7 @@ class ClothFamily:
 
     points_name = "cloth vertices"  # what `work_per_substep` counts, in messages
     name = "xpbd"
+    retries_time_step = False  # its checks (finite, speed) are not time-step failures
 
     def __init__(self, scene: Scene, preset: QualityPreset):
         self.preset = preset

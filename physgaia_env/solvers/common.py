@@ -19,6 +19,12 @@ class DivergenceError(SolverError):
     """The state became non-finite or physically implausible."""
 
 
+class TimeStepError(DivergenceError):
+    """A substep moved particles farther than the step's stability allows (a realised CFL past its
+    limit) while the state stayed finite: the same frame with shorter substeps may succeed, so a
+    family that checkpoints (``retries_time_step``) has it rerun by `World`."""
+
+
 class SubstepLimitError(SolverError):
     """The CFL rule asks for more substeps per frame than allowed.
 

@@ -13,7 +13,10 @@ order). A family:
 - ``set_forcing(forcing)`` before each frame, then ``substeps_for_frame(frame_dt)`` (its stable
   time-step rule; raises `SubstepLimitError` with a `cause` past the preset's cap) and
   ``advance(frame_dt, substeps)`` returning its frame statistics, raising `DivergenceError` with
-  the cause when its own checks fail (MPM: realised CFL and det F; cloth: finite, speed);
+  the cause when its own checks fail (MPM: realised CFL and det F; cloth: finite, speed), or its
+  subclass `TimeStepError` when a substep moved particles too far; where ``retries_time_step`` is
+  true, `World` then restores the frame's start (``get_state`` taken before it) and reruns it with
+  more substeps;
 - ``snapshot()``: its rows of the ground truth; ``get_state()`` / ``set_state()`` with
   ``state_shapes()`` (keys disjoint between families, arrays' shapes for validation);
   ``telemetry(stats)``: plain numbers for ``info["telemetry"]``;

@@ -58,7 +58,10 @@ Time-step rule (CFL, Bridson 2015): dt <= cfl dx / (u_max + sqrt(5 dx |g + a|)),
 particle, jet or rigid surface point; the second term bounds the speed gravity adds in a step.
 The frame's rule at its start bounds every substep (rigid contacts included); each substep then
 takes the rule again from the speeds the last one left, so a splash that speeds up within the frame
-gets shorter substeps. Past `max_substeps_per_frame` a `SubstepLimitError` says why.
+gets shorter substeps. Past `max_substeps_per_frame` a `SubstepLimitError` says why. A substep
+can still speed particles up past the rule (a heavy body's impact: its impulse enters the pressure
+solve at once); a frame whose fastest particle moved more than `MAX_REALISED_CFL` cells in a substep
+raises `TimeStepError`, and `World` reruns it from its start with 2x, then 4x the substeps.
 
 Limits
 ------
@@ -85,7 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .common import CHUNK_STRIDE, DivergenceError, SubstepLimitError
+from .common import CHUNK_STRIDE, DivergenceError, SubstepLimitError, TimeStepError
 from .pressure import PressureSolver
 from .viscosity import ImplicitViscosity
 
@@ -107,7 +110,7 @@ MIN_OPEN_FRACTION = 0.1
 MIN_THETA = 0.2
 #: Ceiling on the pressure solver's iterations per substep.
 MAX_PRESSURE_ITERATIONS = 1000
-#: A particle moving more than this many cells in a substep means the step failed.
+#: A particle moving more than this many cells in a substep means the step failed (`TimeStepError`).
 MAX_REALISED_CFL = 2.0
 #: Least kernel open fraction a cell's density is divided by (a cell nearly inside a solid).
 MIN_KERNEL_OPEN = 0.25
@@ -529,8 +532,10 @@ class FlipSolver:
             self.time_s += dt
             elapsed += dt
         self._check_finite()
-        if worst_cfl > MAX_REALISED_CFL or not np.isfinite(worst_cfl):
-            raise DivergenceError(
+        if not np.isfinite(worst_cfl):
+            raise DivergenceError("the liquid's realised CFL number is not finite")
+        if worst_cfl > MAX_REALISED_CFL:
+            raise TimeStepError(
                 f"liquid particles moved {worst_cfl:.3g} cells in one substep (limit {MAX_REALISED_CFL:g})")
         return self._stats(taken, frame_dt / taken, worst_iterations, worst_residual, pockets, visc_iterations, worst_cfl)
 

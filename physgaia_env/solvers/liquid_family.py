@@ -68,6 +68,9 @@ class LiquidFamily:
 
     points_name = "liquid particles"
     name = "flip"
+    #: World checkpoints each frame and reruns one that raises `TimeStepError` with more substeps
+    #: (the checkpoint costs about 1 % of a draft Cereal frame).
+    retries_time_step = True
 
     def __init__(self, scene: Scene, preset: QualityPreset):
         liquids = [i for i, b in enumerate(scene.bodies) if isinstance(b, Liquid)]

@@ -38,6 +38,10 @@ class MPMFamily:
 
     points_name = "particles"  # what `work_per_substep` counts, in messages
     name = "mpm"
+    #: No frame retry: the substep rule includes the speed the frame's gravity and actuation can
+    #: add, no measured case has failed the realised-CFL check, and a checkpoint would cost 2 - 3 %
+    #: of a draft frame.
+    retries_time_step = False
 
     def __init__(self, scene: Scene, preset: QualityPreset):
         self.preset = preset

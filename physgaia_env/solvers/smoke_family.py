@@ -72,6 +72,7 @@ class SmokeFamily:
 
     points_name = "grid cells"
     name = "smoke"
+    retries_time_step = False  # semi-Lagrangian advection has no realised-CFL failure
 
     def __init__(self, scene: Scene, preset: QualityPreset):
         smokes = [i for i, b in enumerate(scene.bodies) if isinstance(b, Smoke)]
