@@ -57,7 +57,7 @@ ship displacing water) is not scored when its parameter is swept; coordinate des
 in a valley that no single parameter's sweep leaves; a chaotic motion identifies nothing, and a better
 search of its objective only finds a lower plateau value farther from the truth (a flag fluttering in
 gusts, with the observation's own gusts: TD 0 at the true bend and about as high at 0.2 % off it as at
-2.8x; Basin's boxes landing on the cloth: TD 0 at the true density and 7.5 - 11 cm at 0.14 % off; a
+2.8x; Basin's boxes landing on the cloth: TD 0 at the true density and 5.6 - 8 cm at 3e-6 of it off; a
 parameter whose effect is smooth but smaller than another sampling's offset, as Hanok's OOD viscosity;
 see ``benchmarks/bench_identifiability.py``); it inherits the simulator's discretisation, so
 against ground truth from a finer preset it is biased; it needs particles (state protocols).
