@@ -232,7 +232,7 @@ class World:
                 f"{seconds:.0f} s to simulate, and later frames likely as long. "
                 f"{self._limit_advice(family, family.limiting_term)}",
                 SlowFrameWarning,
-                stacklevel=3,
+                stacklevel=4,  # the caller of World.advance
             )
 
     def _limit_advice(self, family, cause: str) -> str:

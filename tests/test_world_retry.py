@@ -14,7 +14,7 @@ from physgaia_env.quality import PRESETS
 from physgaia_env.scenes import load_scene
 from physgaia_env.solvers.common import TimeStepError
 from physgaia_env.tasks.rollout import particle_seed
-from physgaia_env.world import TIME_STEP_FACTORS, SimulationDivergedError, World
+from physgaia_env.world import TIME_STEP_FACTORS, SimulationDivergedError, SlowFrameWarning, World
 
 
 class SteppedFamily:
@@ -51,6 +51,9 @@ class SteppedFamily:
 
     def likely_cause(self) -> str:
         return "likely cause: too fast"
+
+    def advice(self, cause: str) -> str:
+        return "go slower"
 
     def telemetry(self, stats) -> dict:
         return dict(stats or {})
@@ -117,3 +120,12 @@ def test_cereals_heavy_loops_at_draft_rerun_frame_11_and_go_on():
     family = world.families[0]
     family.advance(scene.frame_dt_s, 2 * family.substeps_for_frame(scene.frame_dt_s))
     np.testing.assert_array_equal(world.snapshot().positions_m, after)
+
+
+def test_the_slow_frame_warning_points_at_the_caller_of_advance():
+    family = SteppedFamily(needs=1)
+    family.work_per_substep = 10**12  # hours at any throughput
+    world = world_with(family)
+    with pytest.warns(SlowFrameWarning) as record:
+        world.advance(np.zeros(world.scene.action_size))
+    assert record[0].filename == __file__
