@@ -68,6 +68,9 @@ Limits
 - One liquid per scene (one density in the pressure solve); no surface tension.
 - Free-slip solid walls (the variational face weights); particles never leave the domain.
 - Thin walls leak below about 2 cells (the colliders should be at least 2 dx thick).
+- The volume correction's push is set per substep in cells, not in time: over a large over-dense
+  region it can add up past `MAX_REALISED_CFL` whatever the substep, which no rerun cures (Cereal at
+  reference, seed 2, frame 1: 2.67 cells, 2.2 at 4x the substeps, 0.57 with the correction off).
 - Momentum between a body and the liquid is exchanged equal and opposite on the grid, but the
   particles' face masses next to a body are not the variational rho dx^3 w_f, and the ghost-fluid
   surface is not conservative: the liquid gains too much momentum from a pushed body, an error
