@@ -3,9 +3,8 @@
 Each scene runs at draft and default (and reference where it is the finest) against its finest
 run, with the short horizon `HORIZONS` gives it (frames recorded after ``start`` untimed ones),
 seeds 0 and 1 (the second is the sampling floor), every preset in its own subprocess (peak RSS),
-rendering timed at 160 x 180 on every rig camera. The finest run is ``reference`` where this
-2-core machine affords it and ``default`` for the scenes whose reference costs 40 - 115 s per
-frame (Ice: README); a scene's JSON says which. The smoke scenes' finest is reference, run
+rendering timed at 160 x 180 on every rig camera. The finest run is ``reference`` on every
+scene in `HORIZONS` (``--finest`` overrides it; a scene's JSON says which). The smoke scenes' finest is reference, run
 once (seed 0, `FINEST_ONCE`): their rows also give the density L1 error. After each scene the
 merged study is written (atomically) to ``benchmarks/results/tradeoff.json``, to the package's
 stored study ``physgaia_env/studies/tradeoff.json`` (what ``quality={"max_error": ...}`` reads),
@@ -44,7 +43,7 @@ HORIZONS = {
     "Basin": (8, 24, "reference"),
     "Cow": (4, 0, "reference"),  # about 127 s a frame on one thread
     "Pancake": (4, 0, "reference"),  # about 77 s a frame
-    "Ice": (4, 6, "default"),
+    "Ice": (4, 6, "reference"),  # about 10 s a frame on two threads
     "Ship": (2, 0, "reference"),  # its reference: about 13 s a frame on one thread
     "Cereal": (3, 0, "reference"),  # about 15 s a frame
     "Hanok": (1, 1, "reference"),  # its pours begin after reset: no point exists at frame 0; about 99 s a frame
