@@ -6,7 +6,9 @@ the MuJoCo bodies inside its pressure solve; smoke for a `Smoke` with the MuJoCo
 carry its sources), splits the action into a
 `Forcing`, advances every family one frame in its own stable substeps and turns solver failures
 into `SimulationDivergedError` / `SimulationLimitError` messages that name the scene, the
-frame, the likely cause and a fix. No NaN leaves the world: every family checks its frame.
+frame, the likely cause and a fix. No NaN leaves the world: every family checks its frame. A
+frame that fails its time step (`TimeStepError`) in a family that checkpoints is rerun from its
+start with more substeps (`TIME_STEP_FACTORS`) before it is reported.
 `snapshot()` concatenates the families' ground truth (`physgaia_env.snapshot`).
 """
 
