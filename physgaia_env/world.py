@@ -194,8 +194,9 @@ class World:
 
         A frame that raises `TimeStepError` (a substep moved particles too far) in a family that
         checkpoints is restored to its start and rerun with each factor of `TIME_STEP_FACTORS` on
-        the substeps its rule asks for; the count of reruns is in ``time_step_retries``. The same
-        state gives the same reruns, so runs stay reproducible."""
+        the substeps its rule asks for, the factor passed as ``time_step_factor`` (a rate the family
+        sets per substep stays the same per second); the count of reruns is in
+        ``time_step_retries``. The same state gives the same reruns, so runs stay reproducible."""
         frame_dt = self.scene.frame_dt_s
         start = family.get_state() if family.retries_time_step else None
         factors = TIME_STEP_FACTORS if start is not None else TIME_STEP_FACTORS[:1]
@@ -207,7 +208,10 @@ class World:
             if not retries:
                 self._warn_if_slow(family, substeps, where)
             try:
-                stats = family.advance(frame_dt, substeps)
+                if start is None:
+                    stats = family.advance(frame_dt, substeps)
+                else:
+                    stats = family.advance(frame_dt, substeps, time_step_factor=factor)
             except TimeStepError as error:
                 if factor == factors[-1]:
                     if retries:

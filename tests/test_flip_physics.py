@@ -1,5 +1,5 @@
 """The FLIP/APIC liquid against analytic expectations: a tank at rest, volume over a sloshing run,
-the implicit viscosity's decay rate, Archimedes, neutral buoyancy, momentum exchanged with a
+the volume correction's rate in time, the implicit viscosity's decay rate, Archimedes, neutral buoyancy, momentum exchanged with a
 moving body, jets' growing rows, determinism and the extremes."""
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from physgaia_env.quality import PRESETS
 from physgaia_env.render.camera import CameraRig
 from physgaia_env.render.primitives import PointLight
 from physgaia_env.scene import BodyForce, Collider, Jet, Liquid, RigidBody, Scene
+from physgaia_env.solvers.flip import FlipModel, FlipSolver
 from physgaia_env.world import SimulationDivergedError, World
 
 G = 9.81
@@ -105,6 +106,49 @@ def test_volume_is_kept_over_ten_seconds_of_sloshing(tank):
     assert max(s.max_speed_m_s for s in push) > 0.3  # it really sloshed
     assert np.abs(volumes / start - 1.0).max() < 0.03
     assert abs(volumes[-1] / start - 1.0) < 0.02
+
+
+def compressed_block() -> FlipSolver:
+    """A free 4.8-cell cube of liquid sampled at 0.8 of the rest spacing (density 1.95 rest:
+    the volume correction's cap), at rest without gravity in a 16^3 tank: only the correction moves it."""
+    n, dx = 16, 1.0 / 16
+    axes = [(5 + (np.arange(12) + 0.5) * 0.4) * dx] * 3
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+    model = FlipModel(
+        origin_m=np.zeros(3), dx_m=dx, shape=(n, n, n), density_kg_m3=1000.0, kinematic_viscosity_m2_s=0.0,
+        gravity_m_s2=np.zeros(3), birth_position_m=points, jet_rows=np.zeros((0, 2), np.int64), jet_disc=1,
+        jet_centre_m=np.zeros((0, 3)), jet_direction=np.zeros((0, 3)), jet_speed_m_s=np.zeros(0),
+        jet_window_s=np.zeros((0, 2)), static_sdf_nodes=np.full((n + 1,) * 3, 1e6, np.float32),
+        n_initial=len(points),
+    )
+    solver = FlipSolver(model, cfl=0.8, pressure_tolerance=1e-4)
+    solver.refresh_density()
+    return solver
+
+
+def test_the_volume_correction_is_a_rate_in_time_so_a_rerun_with_more_substeps_converges():
+    """The correction pushes an over-dense cell apart by a fraction of its excess per substep.
+    Passed a rerun's `time_step_factor` k (k times the substeps), the fraction is divided by k:
+    the block's expansion over a frame converges as k grows (0.3 % between 4x and 8x), and the
+    cells a particle moves in a substep fall as 1 / k. Without the factor, 4x the substeps push
+    1.66x as far (4x the rate per second) and the cells per substep do not fall at all: the
+    Cereal reference frame whose rerun could not get under the 2-cell check."""
+    solver = compressed_block()
+    start = solver.get_state()
+    r0 = np.linalg.norm(solver.positions() - solver.positions().mean(0), axis=1).mean()
+
+    def frame(substeps: int, factor: int) -> tuple[float, float]:
+        solver.set_state(start)
+        stats = solver.advance(1.0 / 24, substeps, time_step_factor=factor)
+        x = solver.positions()
+        return float(np.linalg.norm(x - x.mean(0), axis=1).mean() - r0), stats.max_cfl
+
+    (rule, rule_cfl), (twice, _), (four, four_cfl), (eight, eight_cfl) = (frame(2 * k, k) for k in (1, 2, 4, 8))
+    assert rule > 0.3 / 16  # the correction really expands the block (0.32 cells in the frame)
+    assert abs(four / eight - 1.0) < 0.01 and abs(twice / eight - 1.0) < 0.02 and abs(rule / eight - 1.0) < 0.06
+    assert four_cfl == pytest.approx(rule_cfl / 4, rel=0.05) and eight_cfl == pytest.approx(rule_cfl / 8, rel=0.05)
+    uncorrected, uncorrected_cfl = frame(8, 1)
+    assert uncorrected > 1.5 * eight and uncorrected_cfl > 0.9 * rule_cfl
 
 
 def _taylor_green_energy_ratio(world: World, nu: float, frames: int) -> float:

@@ -27,7 +27,7 @@ class SteppedFamily:
 
     def __init__(self, needs: int, retries_time_step: bool = True):
         self.needs, self.retries_time_step = needs, retries_time_step
-        self.state, self.attempts, self.restores = 0.0, [], 0
+        self.state, self.attempts, self.factors, self.restores = 0.0, [], [], 0
 
     def set_forcing(self, forcing) -> None:
         pass
@@ -35,8 +35,9 @@ class SteppedFamily:
     def substeps_for_frame(self, frame_dt: float) -> int:
         return 3
 
-    def advance(self, frame_dt: float, substeps: int) -> dict:
+    def advance(self, frame_dt: float, substeps: int, time_step_factor: int = 1) -> dict:
         self.attempts.append(substeps)
+        self.factors.append(time_step_factor)
         self.state += 1.0
         if substeps < self.needs:
             raise TimeStepError("particles moved 2.5 cells in one substep (limit 2)")
@@ -71,7 +72,7 @@ def test_a_failed_frame_is_restored_and_rerun_with_twice_the_substeps():
     family = SteppedFamily(needs=6)
     world = world_with(family)
     world.advance(np.zeros(world.scene.action_size))
-    assert family.attempts == [3, 6] and family.restores == 1
+    assert family.attempts == [3, 6] and family.factors == [1, 2] and family.restores == 1
     assert family.state == 1.0  # only the successful attempt's work remains
     assert world.time_step_retries == {"stepped": 1} and world.frame == 1
     assert world.telemetry() == {"substeps": 6, "time_step_retries": 1}
@@ -85,7 +86,8 @@ def test_a_frame_failing_at_every_factor_raises_naming_the_reruns():
     with pytest.raises(SimulationDivergedError, match=r"moved 2\.5 cells .* also when rerun from the frame's start "
                                                       r"with 2x and 4x the substeps; likely cause: too fast"):
         world.advance(np.zeros(world.scene.action_size))
-    assert family.attempts == [3 * f for f in TIME_STEP_FACTORS] and world.frame == 0
+    assert family.attempts == [3 * f for f in TIME_STEP_FACTORS] and family.factors == list(TIME_STEP_FACTORS)
+    assert world.frame == 0
 
 
 def test_a_family_without_checkpoints_is_not_rerun():
@@ -99,8 +101,9 @@ def test_a_family_without_checkpoints_is_not_rerun():
 
 def test_cereals_heavy_loops_at_draft_rerun_frame_11_and_go_on():
     """Loops at 1947 kg/m^3 (a simulation-search candidate on the OOD episode) with its seed: frame 11
-    moved particles 2.16 cells in a substep. Rerun with twice the substeps it stays under 0.5 cells,
-    and the rerun is exactly that frame from its start with twice the substeps."""
+    moved particles 2.16 cells in a substep. Rerun with twice the substeps it stays under 0.6 cells,
+    and the rerun is exactly that frame from its start with twice the substeps and half the volume
+    correction per substep."""
     scene = load_scene("Cereal").with_parameters({"cereal": {"density_kg_m3": 1947.0508890933613}})
     world = World(scene, PRESETS["draft"])
     world.reset(scene, particle_seed(300000))
@@ -112,13 +115,13 @@ def test_cereals_heavy_loops_at_draft_rerun_frame_11_and_go_on():
     world.advance(action)
     liquid = world.telemetry()  # one family: its keys at the top
     assert world.time_step_retries == {"flip": 1} and liquid["time_step_retries"] == 1
-    assert liquid["substeps"] >= 2 * 5 and liquid["max_cfl"] < 0.5
+    assert liquid["substeps"] >= 2 * 5 and liquid["max_cfl"] < 0.6
     after = world.snapshot().positions_m
     assert np.isfinite(after).all()
     # the rerun is the frame from its exact start with twice the substeps, nothing of the failed try left
     world.set_state(start)
     family = world.families[0]
-    family.advance(scene.frame_dt_s, 2 * family.substeps_for_frame(scene.frame_dt_s))
+    family.advance(scene.frame_dt_s, 2 * family.substeps_for_frame(scene.frame_dt_s), time_step_factor=2)
     np.testing.assert_array_equal(world.snapshot().positions_m, after)
 
 

@@ -16,7 +16,8 @@ order). A family:
   the cause when its own checks fail (MPM: realised CFL and det F; cloth: finite, speed), or its
   subclass `TimeStepError` when a substep moved particles too far; where ``retries_time_step`` is
   true, `World` then restores the frame's start (``get_state`` taken before it) and reruns it with
-  more substeps;
+  more substeps, calling ``advance(frame_dt, substeps, time_step_factor=k)`` (k: 1 on the first
+  try, then the rerun's factor on the substeps the rule asked for);
 - ``snapshot()``: its rows of the ground truth; ``get_state()`` / ``set_state()`` with
   ``state_shapes()`` (keys disjoint between families, arrays' shapes for validation);
   ``telemetry(stats)``: plain numbers for ``info["telemetry"]``;

@@ -47,9 +47,11 @@ One substep of length dt
    the impulse the liquid gives the body, applied to MuJoCo as a wrench for the substep. The
    body is inside the solve, so it is stable at any density ratio (no added-mass instability).
    Volume correction (Kugelstadt et al. 2019): a liquid cell whose density exceeds the rest
-   density by e gets the divergence target `VOLUME_CORRECTION` min(e, `MAX_DENSITY_EXCESS`) dx / dt,
+   density by e gets the divergence target `VOLUME_CORRECTION` min(e, `MAX_DENSITY_EXCESS`) dx / (k dt),
    pushing clustered particles apart, so volume lost to drift comes back; the cap keeps a
-   misread density next to thin solids from throwing particles at cells per substep.
+   misread density next to thin solids from throwing particles at cells per substep. k is 1 on
+   a frame's first try and the rerun's factor on the rule's substeps after a `TimeStepError`:
+   the correction is a rate per second set by the time-step rule, which a rerun refines.
 7. Velocities are extrapolated `EXTRAPOLATION_LAYERS` faces into the air; G2P; advection;
    particles inside a solid (or within `SOLID_MARGIN_CELLS` of it) are moved out along its
    normal and lose their velocity into it (relative to the solid); the domain is a closed tank.
@@ -68,9 +70,10 @@ Limits
 - One liquid per scene (one density in the pressure solve); no surface tension.
 - Free-slip solid walls (the variational face weights); particles never leave the domain.
 - Thin walls leak below about 2 cells (the colliders should be at least 2 dx thick).
-- The volume correction's push is set per substep in cells, not in time: over a large over-dense
-  region it can add up past `MAX_REALISED_CFL` whatever the substep, which no rerun cures (Cereal at
-  reference, seed 2, frame 1: 2.67 cells, 2.2 at 4x the substeps, 0.57 with the correction off).
+- The volume correction's push on a frame's first try is set per substep in cells: over a large
+  over-dense region it can add up past `MAX_REALISED_CFL` (Cereal at reference, seed 2, frame 1:
+  2.67 cells; 0.57 with the correction off). The rerun's k shrinks it with the step (that frame:
+  1.24 cells at 2x the substeps); a rerun that kept it per substep stayed at 2.2 cells at 4x.
 - Momentum between a body and the liquid is exchanged equal and opposite on the grid, but the
   particles' face masses next to a body are not the variational rho dx^3 w_f, and the ghost-fluid
   surface is not conservative: the liquid gains too much momentum from a pushed body, an error
@@ -472,9 +475,15 @@ class FlipSolver:
                 f"cfl {self.cfl:g}), more than max_substeps_per_frame={self.max_substeps_per_frame}", term)
         return substeps
 
-    def advance(self, frame_dt: float, substeps: int, rigid=None, wrench=None) -> LiquidFrameStats:
+    def advance(self, frame_dt: float, substeps: int, rigid=None, wrench=None,
+                time_step_factor: int = 1) -> LiquidFrameStats:
         """One frame of `substeps` substeps; with `rigid` (a `RigidSolver`), its bodies are inside
-        the pressure solve and stepped by MuJoCo every substep (`wrench`: extra (R, 6) world wrench)."""
+        the pressure solve and stepped by MuJoCo every substep (`wrench`: extra (R, 6) world wrench).
+
+        `time_step_factor`: how many times the substeps of the time-step rule `substeps` is (a
+        rerun); the volume correction per substep is divided by it, so its rate per second stays
+        the rule's and the rerun refines the same equations in time."""
+        correction = VOLUME_CORRECTION / time_step_factor
         dt_max = frame_dt / substeps  # the frame's rule at its start (rigid contacts included)
         gravity_speed = math.sqrt(5.0 * self.dx * float(np.linalg.norm(self.gravity + self.accel)))
         worst_iterations, worst_residual, visc_iterations, worst_cfl = 0, 0.0, 0, 0.0
@@ -506,7 +515,7 @@ class FlipSolver:
             self._liquid_cells()
             if self.viscosity is not None and self.model.kinematic_viscosity_m2_s > 0.0:
                 visc_iterations = max(visc_iterations, self.viscosity.solve(dt, self.model.kinematic_viscosity_m2_s))
-            self._pressure_system(dt, VOLUME_CORRECTION)
+            self._pressure_system(dt, correction)
             n_rigid = self.n_bodies if rigid is not None else 0
             if n_rigid:
                 self._rigid_jacobians(self.pressure.rigid_J, self.pressure.rigid_origin)

@@ -236,8 +236,9 @@ class LiquidFamily:
     def substeps_for_frame(self, frame_dt: float) -> int:
         return self.solver.substeps_for_frame(frame_dt, self._extra_speed, self.rigid)
 
-    def advance(self, frame_dt: float, substeps: int) -> LiquidFrameStats:
-        self._stats = self.solver.advance(frame_dt, substeps, self.rigid, self._wrench)
+    def advance(self, frame_dt: float, substeps: int, time_step_factor: int = 1) -> LiquidFrameStats:
+        self._stats = self.solver.advance(frame_dt, substeps, self.rigid, self._wrench,
+                                          time_step_factor=time_step_factor)
         return self._stats
 
     def likely_cause(self) -> str:
