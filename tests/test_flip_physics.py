@@ -1,6 +1,6 @@
 """The FLIP/APIC liquid against analytic expectations: a tank at rest, volume over a sloshing run,
-the volume correction's rate in time, the implicit viscosity's decay rate, Archimedes, neutral buoyancy, momentum exchanged with a
-moving body, jets' growing rows, determinism and the extremes."""
+the volume correction's rate in time, the implicit viscosity's decay rate, Archimedes, neutral
+buoyancy, momentum exchanged with a moving body, jets' growing rows, determinism and the extremes."""
 
 from __future__ import annotations
 
